@@ -1,0 +1,21 @@
+# Two entry points for newcomers: `make demo` and `make test`. Each creates .venv first.
+PY ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+
+$(BIN)/clvit: pyproject.toml
+	@command -v $(PY) >/dev/null || { echo "error: $(PY) not found (clvit needs Python 3.11)"; exit 2; }
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[test]'
+	touch $(BIN)/clvit
+
+venv: $(BIN)/clvit
+
+demo: venv
+	$(BIN)/clvit demo --out demo-out
+
+test: venv
+	$(BIN)/python -m pytest -q
+
+.PHONY: venv demo test

@@ -1,0 +1,79 @@
+"""The `clvit` command line. Each subcommand lives in a small module of this package that
+parses flags and calls into the library; heavy imports (torch) happen inside the handlers so
+`clvit --help` stays fast.
+
+A module registers itself with `add_commands(subparsers)`; every handler takes the parsed
+`args` and returns an exit status (or None for 0).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from ..errors import ClvitError
+
+# One line per command group; a new group is one new module and one new line here.
+COMMAND_MODULES = [
+    "clvit.cli.data",      # synth
+    "clvit.cli.train",     # train, eval
+    "clvit.cli.demo",      # demo
+    "clvit.cli.models",    # models (list the registry)
+    "clvit.cli.bench",     # bench                      (issue 3)
+    "clvit.cli.detect",    # lines, detect, export      (issue 4)
+    "clvit.cli.weak",      # weak ..., review, experiment (issue 5)
+]
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a bad flag as one `error:` line and exit status 2."""
+
+    def error(self, message):  # noqa: D401 - argparse API
+        sys.stderr.write(f"error: {self.prog}: {message} (see '{self.prog} --help')\n")
+        raise SystemExit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .. import __version__
+
+    parser = _Parser(
+        prog="clvit",
+        description="Find the caveline in underwater-cave video: render data, train CL-ViT and "
+        "baselines, adapt to a new cave with a human in the loop, detect, export, benchmark.",
+        epilog="Start with 'clvit demo'. Every command has --help.",
+    )
+    parser.add_argument("--version", action="version", version=f"clvit {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as e:
+            if e.name == name:  # a command group that has not landed yet
+                continue
+            raise
+        module.add_commands(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "handler", None):
+        parser.print_help()
+        return 2
+    try:
+        status = args.handler(args)
+    except ClvitError as e:
+        sys.stderr.write(f"error: {e}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("error: interrupted\n")
+        return 130
+    except BrokenPipeError:  # `clvit lines ... | head`
+        return 0
+    return int(status or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,118 @@
+"""File helpers shared by every command: atomic writes and checked image reads.
+
+Everything that matters is written to a temporary file in the same folder and then renamed,
+so a killed command never leaves a half-written file behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import IO, Iterator
+
+import cv2
+import numpy as np
+
+from .errors import ClvitError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | os.PathLike, mode: str = "w") -> Iterator[IO]:
+    """Open a temporary sibling of `path` for writing; rename it over `path` on success."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, mode) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    with atomic_open(path, "wb") as f:
+        f.write(data)
+
+
+def write_text(path: str | os.PathLike, text: str) -> None:
+    with atomic_open(path, "w") as f:
+        f.write(text)
+
+
+def write_json(path: str | os.PathLike, obj) -> None:
+    write_text(path, json.dumps(obj, indent=2) + "\n")
+
+
+def write_image(path: str | os.PathLike, image: np.ndarray, jpeg_quality: int = 95) -> None:
+    """Write an RGB (HxWx3) or grey (HxW) uint8 image atomically; format from the suffix."""
+    path = Path(path)
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if path.suffix.lower() in (".jpg", ".jpeg") else []
+    ok, buf = cv2.imencode(path.suffix or ".png", image, params)
+    if not ok:
+        raise ClvitError(f"{path}: could not encode image")
+    write_bytes(path, buf.tobytes())
+
+
+def read_image(path: str | os.PathLike) -> np.ndarray:
+    """Read an image file as RGB uint8 HxWx3, or raise ClvitError naming the file."""
+    path = Path(path)
+    data = _read_file(path)
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        raise ClvitError(f"{path}: not a readable image (corrupt, truncated or unknown format)")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def read_mask(path: str | os.PathLike) -> np.ndarray:
+    """Read a caveline mask as uint8 HxW with values {0, 1} (any non-zero pixel is caveline)."""
+    path = Path(path)
+    data = _read_file(path)
+    mask = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if mask is None:
+        raise ClvitError(f"{path}: not a readable mask image (corrupt, truncated or unknown format)")
+    if mask.ndim == 3:
+        mask = mask.max(axis=2)
+    return (mask > 0).astype(np.uint8)
+
+
+def _read_file(path: Path) -> bytes:
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise ClvitError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ClvitError(f"{path}: is a folder, expected an image file") from None
+    except OSError as e:
+        raise ClvitError(f"{path}: cannot read ({e.strerror})") from None
+    if not data:
+        raise ClvitError(f"{path}: file is empty")
+    return data
+
+
+def list_images(folder: str | os.PathLike) -> list[Path]:
+    """Image files directly inside `folder`, sorted by name."""
+    folder = Path(folder)
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'960x540' -> (960, 540) as (width, height)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ClvitError(f"size {text!r}: expected WIDTHxHEIGHT, e.g. 960x540") from None
+    if w < 16 or h < 16:
+        raise ClvitError(f"size {text!r}: width and height must be at least 16 pixels")
+    return w, h
