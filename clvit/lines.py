@@ -65,7 +65,7 @@ class LineParams:
     """Post-processing thresholds. Pixel values are at 960x540 and scale with the image
     diagonal (`scaled_to`); angles do not scale."""
 
-    probability_threshold: float = 0.5  # a probability map is caveline where p >= this
+    probability_threshold: float = 0.5  # a probability map is caveline where p > this
     max_line_width_px: float = 14.0  # anything thicker is a blob (marker, splotch), cut out
     working_max_side_px: int = 480  # larger masks are reduced to this (longest side) first:
     # Hough time grows with the pixel count, and half of 960x540 keeps a 2 px line visible
@@ -206,7 +206,7 @@ def clean_mask(mask: np.ndarray, params: LineParams) -> tuple[np.ndarray, np.nda
         mask = mask.max(axis=2)
     if np.issubdtype(mask.dtype, np.floating):
         weights = np.clip(mask, 0.0, 1.0).astype(np.float32)
-        binary = (weights >= params.probability_threshold).astype(np.uint8) * 255
+        binary = (weights > params.probability_threshold).astype(np.uint8) * 255
     else:
         binary = (mask > 0).astype(np.uint8) * 255
         weights = (binary > 0).astype(np.float32)

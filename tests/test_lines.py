@@ -204,3 +204,66 @@ def test_json_shape():
     assert set(back["dominant"]) == {"x1", "y1", "x2", "y2", "angle_deg", "offset_px", "votes"}
     assert back["lines"][0] == back["dominant"]
     assert detect_lines(np.zeros((H, W), np.uint8)).to_dict("e.png")["dominant"] is None
+
+
+# --- navigation signal ----------------------------------------------------------------
+
+from clvit.lines import Line  # noqa: E402
+from clvit.navigation import NavigationFilter, NavigationParams, heading_error_deg  # noqa: E402
+
+
+def vertical_ish(angle_deg, offset_px):
+    return Line(0, 0, 0, 0, angle_deg, offset_px, 1000)
+
+
+def test_heading_error_hand_computed():
+    assert heading_error_deg(vertical_ish(90.0, 0)) == 0.0
+    assert heading_error_deg(vertical_ish(60.0, 0)) == -30.0  # goes up to the left
+    assert heading_error_deg(vertical_ish(120.0, 0)) == 30.0
+    assert heading_error_deg(vertical_ish(0.0, 0)) == -90.0
+
+
+def test_lateral_offset_sign_from_a_detected_line():
+    mask = np.zeros((H, W), np.uint8)
+    cv2.line(mask, (600, 0), (600, 539), 1, 4)  # line right of the centre
+    state = NavigationFilter().update(detect_lines(mask).dominant, W, H)
+    assert state.lateral_offset_px == pytest.approx(120.0, abs=1.0)
+    assert state.heading_error_deg == pytest.approx(0.0, abs=0.5)
+
+
+def test_smoothing_rejects_one_bad_frame_and_follows_a_real_change():
+    nav = NavigationFilter(NavigationParams(smoothing=0.5, confirm_frames=3))
+    assert nav.update(vertical_ish(90.0, 10.0), W, H).heading_error_deg == 0.0
+    s = nav.update(vertical_ish(100.0, 20.0), W, H)  # a small move is averaged
+    assert s.heading_error_deg == pytest.approx(5.0) and s.lateral_offset_px == pytest.approx(15.0)
+    s = nav.update(vertical_ish(150.0, 15.0), W, H)  # one wild frame: ignored
+    assert s.outlier and s.heading_error_deg == pytest.approx(5.0)
+    s = nav.update(vertical_ish(100.0, 15.0), W, H)
+    assert s.heading_error_deg == pytest.approx(7.5) and not s.outlier
+    for _ in range(2):  # a jump that persists ...
+        assert nav.update(vertical_ish(40.0, -200.0), W, H).outlier
+    s = nav.update(vertical_ish(40.0, -200.0), W, H)  # ... is taken after confirm_frames
+    assert s.heading_error_deg == pytest.approx(-50.0) and s.lateral_offset_px == pytest.approx(-200.0)
+
+
+def test_heading_wraps_for_near_horizontal_lines():
+    nav = NavigationFilter(NavigationParams(smoothing=0.5))
+    nav.update(vertical_ish(2.0, 30.0), W, H)  # heading -88
+    s = nav.update(vertical_ish(178.0, -30.0), W, H)  # the same line, opposite direction
+    assert not s.outlier
+    assert abs(abs(s.heading_error_deg) - 90.0) < 0.01  # halfway between -88 and +88 via 90
+    assert abs(s.lateral_offset_px) == pytest.approx(30.0)
+
+
+def test_line_lost_after_missing_frames_and_recovery():
+    nav = NavigationFilter(NavigationParams(lost_after_frames=3))
+    assert nav.update(None, W, H).line_lost  # nothing seen yet
+    nav.update(vertical_ish(95.0, 5.0), W, H)
+    for _ in range(2):  # short dropouts hold the last value
+        s = nav.update(None, W, H)
+        assert not s.line_lost and s.heading_error_deg == pytest.approx(5.0)
+    s = nav.update(None, W, H)
+    assert s.line_lost and s.heading_error_deg is None and s.to_dict()["lateral_offset_px"] is None
+    s = nav.update(vertical_ish(70.0, -40.0), W, H)  # seen again: restarts, no stale average
+    assert not s.line_lost and s.heading_error_deg == pytest.approx(-20.0)
+    assert s.to_dict() == {"heading_error_deg": -20.0, "lateral_offset_px": -40.0, "line_lost": False}

@@ -1,0 +1,118 @@
+"""The navigation signal: heading error and lateral offset from the dominant caveline, smoothed
+over a stream of frames, and a flag for when the line is lost.
+
+For a forward-looking camera following the line away from the vehicle:
+
+- `heading_error_deg` = angle_deg - 90, in [-90, 90): 0 when the line runs straight up the
+  image, positive when it leans to the right as it goes up (steer right), negative when it
+  leans left. A line at angle 60 (going up to the left) gives -30; at 120 gives +30.
+- `lateral_offset_px` = the line's `offset_px`: the signed perpendicular distance from the image
+  centre to the line, positive when the line lies to the right of the centre (vertical line at
+  x = 600 in a 960-wide image: +120; at x = 400: -80).
+
+The robot moves smoothly, so the filter is an exponential average with an outlier gate: a
+measurement that jumps more than `max_heading_jump_deg` / `max_offset_jump_px` from the
+smoothed state is ignored, unless such jumps persist for `confirm_frames` frames in a row (the
+line really moved, e.g. a turn at a junction), then the filter restarts from it. Frames without
+a line hold the last state; after `lost_after_frames` of them in a row the line is lost and the
+fields are None until the line is seen again.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .lines import REFERENCE_SIZE, Line
+
+
+@dataclass
+class NavigationParams:
+    smoothing: float = 0.4  # weight of a new measurement in the exponential average (1 = none)
+    max_heading_jump_deg: float = 20.0
+    max_offset_jump_px: float = 120.0  # at 960x540; scaled with the image diagonal
+    confirm_frames: int = 3
+    lost_after_frames: int = 5
+
+
+@dataclass
+class NavigationState:
+    heading_error_deg: float | None
+    lateral_offset_px: float | None
+    line_lost: bool
+    outlier: bool = False  # this frame's line was rejected by the gate
+
+    def to_dict(self) -> dict:
+        return {
+            "heading_error_deg": None if self.heading_error_deg is None else round(self.heading_error_deg, 2),
+            "lateral_offset_px": None if self.lateral_offset_px is None else round(self.lateral_offset_px, 1),
+            "line_lost": self.line_lost,
+        }
+
+
+def heading_error_deg(line: Line) -> float:
+    """Unsmoothed heading error of one line, in [-90, 90)."""
+    return (line.angle_deg - 90.0 + 90.0) % 180.0 - 90.0
+
+
+def _wrap_heading_deg(value: float) -> float:
+    return (value + 90.0) % 180.0 - 90.0
+
+
+class NavigationFilter:
+    """Feed it the dominant line of each frame (or None) in order; read the smoothed signal.
+
+        >>> nav = NavigationFilter()
+        >>> nav.update(None, 960, 540).line_lost
+        True
+    """
+
+    def __init__(self, params: NavigationParams | None = None):
+        self.params = params or NavigationParams()
+        self.reset()
+
+    def reset(self) -> None:
+        self._heading_deg: float | None = None
+        self._offset_px: float | None = None
+        self._frames_missing = 0
+        self._outliers_in_a_row = 0
+
+    def update(self, line: Line | None, width: int, height: int) -> NavigationState:
+        p = self.params
+        if line is None:
+            self._frames_missing += 1
+            if self._frames_missing >= p.lost_after_frames or self._heading_deg is None:
+                self.reset()
+                self._frames_missing = p.lost_after_frames
+                return NavigationState(None, None, True)
+            return NavigationState(self._heading_deg, self._offset_px, False)
+
+        self._frames_missing = 0
+        heading, offset = heading_error_deg(line), line.offset_px
+        if self._heading_deg is None:
+            self._heading_deg, self._offset_px = heading, offset
+            return NavigationState(heading, offset, False)
+
+        # a line near horizontal can wrap from -89 to +89: that is the same line with its
+        # direction flipped, and with it the sign of its offset
+        raw_diff = heading - self._heading_deg
+        if abs(raw_diff) > 90.0:
+            offset = -offset
+        heading_jump = _wrap_heading_deg(raw_diff)
+        offset_jump = offset - self._offset_px
+        scale = math.hypot(width, height) / math.hypot(*REFERENCE_SIZE)
+        if abs(heading_jump) > p.max_heading_jump_deg or abs(offset_jump) > p.max_offset_jump_px * scale:
+            self._outliers_in_a_row += 1
+            if self._outliers_in_a_row < p.confirm_frames:
+                return NavigationState(self._heading_deg, self._offset_px, False, outlier=True)
+            self._heading_deg, self._offset_px = heading_error_deg(line), line.offset_px
+            self._outliers_in_a_row = 0
+            return NavigationState(self._heading_deg, self._offset_px, False)
+
+        self._outliers_in_a_row = 0
+        smoothed = self._heading_deg + p.smoothing * heading_jump
+        self._offset_px += p.smoothing * offset_jump
+        self._heading_deg = _wrap_heading_deg(smoothed)
+        if self._heading_deg != smoothed:  # crossed the wrap: the other direction's sign
+            self._offset_px = -self._offset_px
+        return NavigationState(self._heading_deg, self._offset_px, False)
