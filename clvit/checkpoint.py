@@ -1,0 +1,123 @@
+"""Checkpoints: one .safetensors file whose header carries everything later commands need.
+
+The metadata (model name, input size, normalisation, threshold, package version) lives under the
+header key "clvit" as JSON, so `--weights FILE` is all that detect/eval/export ask for. Nothing
+here unpickles: a checkpoint from a stranger cannot run code.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+import torch.nn as nn
+
+from . import __version__
+from .data.dataset import IMAGENET_MEAN, IMAGENET_STD
+from .errors import ClvitError
+from .io import write_bytes
+
+META_KEY = "clvit"
+
+
+@dataclass
+class ModelMeta:
+    model: str                      # registry name, e.g. "clvit-light"
+    width: int = 960                # input size the model was trained at (frames are resized to it)
+    height: int = 540
+    mean: tuple = IMAGENET_MEAN
+    std: tuple = IMAGENET_STD
+    threshold: float = 0.5          # probability above which a pixel is caveline
+    version: str = __version__
+    model_kwargs: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)  # free-form: training sites, epoch, metrics
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self))
+
+    @classmethod
+    def from_json(cls, text: str) -> "ModelMeta":
+        d = json.loads(text)
+        d["mean"], d["std"] = tuple(d["mean"]), tuple(d["std"])
+        known = {f for f in cls.__dataclass_fields__}
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+
+def tensors_to_bytes(tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> bytes:
+    from safetensors.torch import save
+
+    # safetensors refuses views and shared storage; give it plain contiguous copies.
+    return save({k: v.detach().cpu().contiguous().clone() for k, v in tensors.items()}, metadata=metadata)
+
+
+def read_safetensors(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+    """Tensors and header metadata of a .safetensors file, with one-line errors for bad files."""
+    from safetensors import SafetensorError, safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise ClvitError(f"{path}: no such weights file")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            metadata = f.metadata() or {}
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except (SafetensorError, OSError, ValueError, RuntimeError) as e:
+        raise ClvitError(f"{path}: not a readable .safetensors checkpoint ({str(e).splitlines()[0]})") from None
+    return tensors, metadata
+
+
+def save_checkpoint(path: str | Path, model: nn.Module, meta: ModelMeta) -> Path:
+    """Write model weights + metadata atomically (temp file, then rename)."""
+    path = Path(path)
+    model = getattr(model, "module", model)  # unwrap DistributedDataParallel
+    write_bytes(path, tensors_to_bytes(model.state_dict(), {META_KEY: meta.to_json()}))
+    return path
+
+
+def read_meta(path: str | Path) -> ModelMeta:
+    from safetensors import SafetensorError, safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise ClvitError(f"{path}: no such weights file")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            metadata = f.metadata() or {}
+    except (SafetensorError, OSError, ValueError, RuntimeError) as e:
+        raise ClvitError(f"{path}: not a readable .safetensors checkpoint ({str(e).splitlines()[0]})") from None
+    if META_KEY not in metadata:
+        raise ClvitError(f"{path}: not a clvit checkpoint (no '{META_KEY}' metadata in its header)")
+    try:
+        return ModelMeta.from_json(metadata[META_KEY])
+    except (ValueError, TypeError, KeyError) as e:
+        raise ClvitError(f"{path}: damaged clvit metadata ({e})") from None
+
+
+def load_model(path: str | Path, device: str | torch.device = "cpu", expect_model: str | None = None) -> tuple[nn.Module, ModelMeta]:
+    """Rebuild the model a checkpoint was saved from and load its weights (eval mode)."""
+    from .models import create_model
+
+    path = Path(path)
+    meta = read_meta(path)
+    if expect_model is not None and meta.model != expect_model:
+        raise ClvitError(f"{path}: checkpoint is of model {meta.model!r}, not {expect_model!r}")
+    tensors, _ = read_safetensors(path)
+    model = create_model(meta.model, **meta.model_kwargs)
+    load_weights(model, tensors, path)
+    return model.to(device).eval(), meta
+
+
+def load_weights(model: nn.Module, tensors: dict[str, torch.Tensor], path: Path) -> None:
+    """load_state_dict, with a one-line error when the file is for another architecture."""
+    own = model.state_dict()
+    missing = [k for k in own if k not in tensors]
+    unexpected = [k for k in tensors if k not in own]
+    wrong_shape = [k for k in own if k in tensors and tensors[k].shape != own[k].shape]
+    if missing or unexpected or wrong_shape:
+        detail = (f"missing {missing[0]!r}" if missing else f"unexpected {unexpected[0]!r}" if unexpected
+                  else f"shape of {wrong_shape[0]!r}")
+        raise ClvitError(f"{path}: weights do not fit model ({detail}; {len(missing)} missing, "
+                         f"{len(unexpected)} unexpected, {len(wrong_shape)} mis-shaped tensors)")
+    model.load_state_dict(tensors)
