@@ -26,7 +26,7 @@ import torch.nn.functional as F
 from torch.utils.data import DataLoader, Sampler
 
 from . import __version__
-from .checkpoint import ModelMeta, read_safetensors, save_checkpoint, tensors_to_bytes
+from .checkpoint import ModelMeta, load_weights, read_safetensors, save_checkpoint, tensors_to_bytes
 from .data.dataset import CavelineDataset, Sample, find_samples
 from .errors import ClvitError
 from .io import atomic_open, write_bytes, write_json
@@ -60,6 +60,7 @@ class TrainConfig:
     threshold: float = 0.5
     seed: int = 0
     pretrained: str | None = None           # local .safetensors backbone weights
+    init_weights: str | None = None         # start from a whole clvit checkpoint (e.g. the previous weak phase)
     model_kwargs: dict = field(default_factory=dict)
     workers: int = 0
     device: str = "cpu"
@@ -156,12 +157,14 @@ def make_optimizer(name: str, params, lr: float, weight_decay: float) -> torch.o
     return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
 
 
-def lr_factor(step: int, total: int, schedule: str, warmup: int = 20) -> float:
+def lr_factor(step: int, total: int, schedule: str, warmup: int = 20, time_share: float = 0.0) -> float:
+    """Warm-up then cosine decay over the run; `time_share` (elapsed / --max-minutes) lets a
+    time-limited run finish its decay when its time, not its epochs, runs out."""
     if schedule == "constant":
         return 1.0
     if step < warmup:
         return (step + 1) / warmup
-    progress = min((step - warmup) / max(total - warmup, 1), 1.0)
+    progress = min(max((step - warmup) / max(total - warmup, 1), time_share), 1.0)
     return 0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * progress))
 
 
@@ -250,6 +253,8 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
     val_loader = DataLoader(CavelineDataset(val_samples, cfg.size), batch_size=cfg.batch, num_workers=cfg.workers)
 
     model = create_model(cfg.model, pretrained=cfg.pretrained, **cfg.model_kwargs).to(device).train()
+    if cfg.init_weights and not resume:  # on resume the saved state has the weights
+        load_weights(model, read_safetensors(cfg.init_weights)[0], Path(cfg.init_weights))
     recipe = RECIPES[cfg.recipe]
     optimizer = make_optimizer(recipe["optimizer"], model.parameters(), cfg.lr, cfg.weight_decay)
     steps_per_epoch = math.ceil(len(train_set) / cfg.batch)
@@ -284,7 +289,8 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
         for batch in bar:
             t0 = time.perf_counter()
             for group in optimizer.param_groups:
-                group["lr"] = cfg.lr * lr_factor(loop["step"], total_steps, recipe["schedule"])
+                time_share = loop["seconds"] / (cfg.max_minutes * 60) if cfg.max_minutes else 0.0
+                group["lr"] = cfg.lr * lr_factor(loop["step"], total_steps, recipe["schedule"], time_share=time_share)
             x, y, w = batch["image"].to(device), batch["mask"].to(device), batch["weight"].to(device)
             loss = caveline_loss(model(x), y, w, cfg.lambda_ce, cfg.lambda_dice)
             optimizer.zero_grad(set_to_none=True)

@@ -1,0 +1,59 @@
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from clvit.data.dataset import CavelineDataset, find_samples, resize_mask
+from clvit.errors import ClvitError
+from clvit.io import write_image
+
+
+def make_site(root, site, n=2, size=(64, 48), mask_size=None):
+    for i in range(n):
+        image = np.full((size[1], size[0], 3), 40, np.uint8)
+        mask = np.zeros((mask_size or size)[::-1], np.uint8)
+        cv2.line(mask, (0, 5 + i), (mask.shape[1] - 1, 30), 255, 2)
+        write_image(root / site / "images" / f"f{i}.png", image)
+        write_image(root / site / "masks" / f"f{i}.png", mask)
+
+
+def test_a_two_pixel_line_survives_downscaling():
+    mask = np.zeros((540, 960), np.uint8)
+    cv2.line(mask, (0, 100), (959, 400), 1, 2)
+    small = resize_mask(mask, (240, 135))
+    assert small.shape == (135, 240)
+    # every column still crosses the line
+    assert (small.sum(axis=0) > 0).mean() > 0.98
+    nearest = cv2.resize(mask, (240, 135), interpolation=cv2.INTER_NEAREST)
+    assert (nearest.sum(axis=0) > 0).mean() < 0.9  # what the naive resize loses
+
+
+def test_dataset_items(tmp_path):
+    make_site(tmp_path, "a")
+    ds = CavelineDataset(find_samples(tmp_path, ["a"]), size=(32, 24), augment=True)
+    item = ds[0]
+    assert item["image"].shape == (3, 24, 32) and item["mask"].shape == (1, 24, 32)
+    assert set(torch.unique(item["mask"]).tolist()) <= {0.0, 1.0}
+    assert item["weight"].item() == 1.0
+
+
+def test_bad_layouts_name_the_file(tmp_path):
+    with pytest.raises(ClvitError, match="does not exist"):
+        find_samples(tmp_path / "nope", ["a"])
+    make_site(tmp_path, "a")
+    with pytest.raises(ClvitError, match="sites in .*: a"):
+        find_samples(tmp_path, ["b"])
+    (tmp_path / "empty" / "images").mkdir(parents=True)
+    with pytest.raises(ClvitError, match="no images"):
+        find_samples(tmp_path, ["empty"])
+    make_site(tmp_path, "c")
+    (tmp_path / "c" / "masks" / "f1.png").unlink()
+    with pytest.raises(ClvitError, match=r"f1.png: no mask"):
+        find_samples(tmp_path, ["c"])
+    make_site(tmp_path, "d", mask_size=(60, 48))
+    with pytest.raises(ClvitError, match="mask is 60x48 but its image is 64x48"):
+        find_samples(tmp_path, ["d"])
+    make_site(tmp_path, "e")
+    (tmp_path / "e" / "images" / "f0.png").write_bytes(b"\x89PNG truncated")
+    with pytest.raises(ClvitError, match="f0.png: not a readable image"):
+        find_samples(tmp_path, ["e"])
