@@ -1,0 +1,74 @@
+"""Bad input from the command line: one `error:` line on stderr naming the file, exit 2."""
+
+import subprocess
+import sys
+
+import pytest
+
+from test_dataset import make_site
+
+
+def clvit(*args):
+    return subprocess.run([sys.executable, "-m", "clvit", *map(str, args)], capture_output=True, text=True)
+
+
+def assert_one_line_error(proc, *fragments):
+    assert proc.returncode == 2, proc.stderr
+    lines = [l for l in proc.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:"), proc.stderr
+    assert "Traceback" not in proc.stderr
+    for f in fragments:
+        assert f in lines[0]
+
+
+@pytest.fixture(scope="module")
+def broken_data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("broken")
+    make_site(root, "good")
+    make_site(root, "nomask")
+    (root / "nomask" / "masks" / "f0.png").unlink()
+    make_site(root, "badsize", mask_size=(60, 48))
+    make_site(root, "truncated")
+    (root / "truncated" / "images" / "f1.png").write_bytes(b"\x89PNG\r\n\x1a\n trunc")
+    (root / "empty" / "images").mkdir(parents=True)
+    return root
+
+
+@pytest.mark.parametrize("site, fragments", [
+    ("nomask", ["nomask/images/f0.png", "no mask"]),
+    ("badsize", ["badsize/masks/f0.png", "60x48", "64x48"]),
+    ("truncated", ["truncated/images/f1.png", "not a readable image"]),
+    ("empty", ["empty/images", "no images"]),
+])
+def test_train_rejects_broken_data(broken_data, tmp_path, site, fragments):
+    out = tmp_path / "run"
+    proc = clvit("train", "--data", broken_data, "--train-sites", site, "--val-site", "", "--out", out)
+    assert_one_line_error(proc, *fragments)
+    assert not (out / "state.safetensors").exists()
+
+
+def test_missing_data_folder_and_bad_flags(tmp_path):
+    assert_one_line_error(clvit("train", "--data", tmp_path / "nowhere", "--out", tmp_path / "r"), "nowhere", "does not exist")
+    assert_one_line_error(clvit("train", "--epochs", "many"), "--epochs")
+    assert_one_line_error(clvit("train", "--data", tmp_path, "--size", "big"), "WIDTHxHEIGHT")
+
+
+def test_eval_rejects_a_checkpoint_of_another_model(tmp_path, broken_data):
+    from clvit.checkpoint import ModelMeta, save_checkpoint
+    from clvit.models import create_model
+    from conftest import TINY_CLVIT
+
+    # weights of a small variant labelled as the default architecture
+    save_checkpoint(tmp_path / "w.safetensors", create_model("clvit-light", **TINY_CLVIT), ModelMeta(model="clvit-light"))
+    assert_one_line_error(clvit("eval", "--weights", tmp_path / "w.safetensors", "--data", broken_data, "--sites", "good"),
+                          "w.safetensors", "do not fit")
+    (tmp_path / "model.pt").write_bytes(b"\x80\x04pickle")
+    assert_one_line_error(clvit("eval", "--weights", tmp_path / "model.pt", "--data", broken_data, "--sites", "good"),
+                          "model.pt")
+
+
+def test_help_lists_the_commands():
+    proc = clvit("--help")
+    assert proc.returncode == 0
+    for command in ("train", "eval", "demo", "models"):
+        assert command in proc.stdout
