@@ -1,0 +1,1 @@
+"""Caveline data: datasets on disk, the synthetic cave renderer."""
