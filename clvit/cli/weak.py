@@ -87,6 +87,7 @@ def add_commands(sub) -> None:
                    help="hand labels per phase before the last (default: 10%% of the frames)")
     _sort_flags(p)
     _train_flags(p)
+    p.add_argument("--threads", type=int, default=None, help="CPU threads for inference")
     p.add_argument("--json", action="store_true")
     p.set_defaults(handler=_run)
 
@@ -123,6 +124,11 @@ def add_commands(sub) -> None:
     p.add_argument("--epochs", type=int, default=None, help="training epochs per phase")
     p.add_argument("--budget-per-phase", type=int, default=None, metavar="N")
     p.add_argument("--cases", default=None, help="subset of test sites, e.g. mexico,spain")
+    p.add_argument("--accept-iou", type=float, default=0.5, help="simulated expert's IoU to accept (default 0.5)")
+    p.add_argument("--auto-error", type=float, default=None, metavar="SHARE",
+                   help="also let the confidence score decide clear cases from phase 2 on (see 'weak run')")
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--reduced", action="store_true",
                    help="small setting for a 2-core CPU (< 1 h): small size, few epochs, subsampled sites")
     p.add_argument("--json", action="store_true", help="print table1.json to stdout")
@@ -161,6 +167,9 @@ def _sort_flags(p) -> None:
                    help="accept without asking when the confidence score is >= SCORE")
     p.add_argument("--auto-reject", type=float, default=None, metavar="SCORE",
                    help="reject without asking when the confidence score is < SCORE")
+    p.add_argument("--auto-error", type=float, default=None, metavar="SHARE",
+                   help="fit --auto-accept/--auto-reject to the expert's verdicts of earlier phases so that "
+                   "about SHARE (e.g. 0.05) of the automatic verdicts are wrong")
     p.add_argument("--expert", default="oracle", help="name recorded for the simulated expert's decisions")
 
 
@@ -218,7 +227,8 @@ def _sort(args) -> int:
     from ..weak.project import Project
 
     result = oracle.sort_predictions(Project.open(args.project), args.oracle, accept_iou=args.accept_iou,
-                                     auto_accept=args.auto_accept, auto_reject=args.auto_reject, by=args.expert)
+                                     auto_accept=args.auto_accept, auto_reject=args.auto_reject, by=args.expert,
+                                     auto_error=args.auto_error)
     _print(args, result, oracle.format_sort(result))
     return 0
 
@@ -240,7 +250,7 @@ def _run(args) -> int:
     result = loop.run_loop(Project.open(args.project), args.oracle, phases=args.phases,
                            budget_per_phase=args.budget_per_phase, accept_iou=args.accept_iou,
                            auto_accept=args.auto_accept, auto_reject=args.auto_reject, by=args.expert,
-                           **_train_overrides(args))
+                           auto_error=args.auto_error, threads=args.threads, **_train_overrides(args))
     _print(args, result, loop.format_status(result["status"]))
     return 0
 
@@ -271,7 +281,8 @@ def _table1(args) -> int:
     result = experiment.table1(
         data=args.data, models=[m.strip() for m in args.models.split(",") if m.strip()], phases=args.phases,
         out=args.out, size=parse_size(args.size) if args.size else None, epochs=args.epochs,
-        budget_per_phase=args.budget_per_phase, reduced=args.reduced,
+        budget_per_phase=args.budget_per_phase, reduced=args.reduced, accept_iou=args.accept_iou,
+        auto_error=args.auto_error, batch=args.batch, seed=args.seed,
         cases=[c.strip() for c in args.cases.split(",")] if args.cases else None)
     if args.json:
         sys.stdout.write(json.dumps(result, indent=2) + "\n")

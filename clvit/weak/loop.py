@@ -112,6 +112,7 @@ def training_samples(project: Project, weak_weight: float | None = None) -> tupl
     config = project.config
     weak_weight = config["weak_weight"] if weak_weight is None else weak_weight
     seed = find_samples(config["seed_data"], config["seed_sites"]) if config["seed_sites"] else []
+    seed = seed[::config.get("seed_every", 1)]  # a reduced experiment keeps every k-th seed frame
     weak, hand = [], []
     for frame, mask, origin in project.labelled_frames():
         is_hand = frame.status == "hand_labelled"
@@ -124,9 +125,12 @@ def training_samples(project: Project, weak_weight: float | None = None) -> tupl
 TRAIN_OPTIONS = ("epochs", "batch", "lr", "recipe", "seed", "pretrained", "max_steps", "max_minutes", "workers")
 
 
-def train_phase(project: Project, weak_weight: float | None = None, progress: bool = True, **options) -> dict:
+def train_phase(project: Project, weak_weight: float | None = None, warm_start: bool = True,
+                progress: bool = True, **options) -> dict:
     """Train the next phase (current + 1) on seed + weak + hand labels, or finish the run of a
-    phase that was killed. `options` go to TrainConfig (epochs, batch, lr, recipe, seed, ...)."""
+    phase that was killed. With `warm_start`, phase k > 1 starts from phase k-1's weights
+    (fine-tuning: cheaper than starting over, and it keeps what the seed sites taught).
+    `options` go to TrainConfig (epochs, batch, lr, recipe, seed, ...)."""
     from ..train import TrainConfig, train
 
     unknown = set(options) - set(TRAIN_OPTIONS)
@@ -140,13 +144,15 @@ def train_phase(project: Project, weak_weight: float | None = None, progress: bo
                          "or label frames first)")
     out = project.model_dir(phase)
     config = project.config
+    init = str(project.checkpoint(phase - 1)) if warm_start and phase > 1 else None
     cfg = TrainConfig(model=config["model"], out=str(out), size=project.size, train_samples=samples,
-                      val_samples=[], progress=progress, **{k: v for k, v in options.items() if v is not None})
+                      val_samples=[], init_weights=init, progress=progress,
+                      **{k: v for k, v in options.items() if v is not None})
     # A killed run left its state behind: carry on from it instead of starting over.
     result = train(cfg, resume=(out / "state.safetensors").is_file())
     info = {"phase": phase, "samples": len(samples), "seed_samples": len(seed), "weak_samples": len(weak),
             "hand_samples": len(hand), "weak_weight": config["weak_weight"] if weak_weight is None else weak_weight,
-            "history": result.history}
+            "init_weights": _relative(project, Path(init)) if init else None, "history": result.history}
     # The last checkpoint, not "best": without a validation site, best would mean lowest
     # training loss of one batch, which says little.
     project.record_phase(phase, result.last, info)
@@ -210,13 +216,15 @@ def _pearson(a: np.ndarray, b: np.ndarray) -> float | None:
 # -------------------------------------------------------------------- the whole loop
 def run_loop(project: Project, gt, phases: int = 3, budget_per_phase: int | None = None, accept_iou: float = 0.5,
              auto_accept: float | None = None, auto_reject: float | None = None, by: str = "oracle",
-             evaluate: bool = True, threads: int | None = None, progress: bool = True, **train_options) -> dict:
+             auto_error: float | None = None, evaluate: bool = True, threads: int | None = None, progress: bool = True, **train_options) -> dict:
     """train -> predict -> sort -> annotate for phases 1..`phases` with the simulated expert.
 
     Before the last phase the expert hand-labels `budget_per_phase` rejected frames per phase
     (default 8 % of the frames); in the last phase every frame still rejected, so every frame
     ends labelled. With `evaluate`, each phase's model is also scored on all frames (ground
-    truth) and the numbers kept in the project. Re-running continues a killed run.
+    truth) and the numbers kept in the project. With `auto_error`, phases after the first let
+    the confidence score decide the clear cases, with thresholds fitted to the expert's
+    earlier verdicts (see oracle.sort_predictions). Re-running continues a killed run.
     """
     from . import oracle
 
@@ -233,7 +241,8 @@ def run_loop(project: Project, gt, phases: int = 3, budget_per_phase: int | None
         if project.current_phase < k:
             step["train"] = train_phase(project, progress=progress, **train_options)
         step["predict"] = predict_phase(project, k, threads=threads, progress=progress)
-        step["sort"] = oracle.sort_predictions(project, gt, accept_iou, auto_accept, auto_reject, by=by)
+        step["sort"] = oracle.sort_predictions(project, gt, accept_iou, auto_accept, auto_reject, by=by,
+                                               auto_error=auto_error)
         already = len(project.frames(status="hand_labelled", phase=k))
         last = k == phases
         step["annotate"] = oracle.annotate(project, gt, None if last else max(0, budget - already), by=by)

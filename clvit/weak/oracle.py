@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Iterable
 
 import numpy as np
 
@@ -56,10 +57,60 @@ def prediction_iou(project: Project, frame: Frame, gt_dir: Path, phase: int | No
     return mask_iou(pred, true_mask(gt_dir, frame, pred.shape))
 
 
+def calibrate_thresholds(verdicts: list[tuple[float, bool]], max_error: float,
+                         min_support: int = 5) -> tuple[float | None, float | None]:
+    """Confidence thresholds fitted to earlier verdicts [(score, accepted), ...].
+
+    auto_accept: the lowest score such that of the predictions scoring >= it at most
+    `max_error` were rejected; auto_reject: the highest threshold such that of those scoring
+    below it at most `max_error` were accepted. Each must cover `min_support` verdicts, else
+    None (no automatic verdicts on that side).
+    """
+    if not 0.0 <= max_error < 0.5:
+        raise ClvitError(f"--auto-error {max_error}: expected a share in [0, 0.5)")
+    ranked = sorted(verdicts, key=lambda v: -v[0])
+    auto_accept, wrong = None, 0
+    for n, (score, good) in enumerate(ranked, 1):
+        wrong += not good
+        tie_follows = n < len(ranked) and ranked[n][0] == score  # cut only between distinct scores
+        if not tie_follows and n >= min_support and wrong / n <= max_error:
+            auto_accept = score
+    rising = ranked[::-1]
+    auto_reject, wrong = None, 0
+    for n, (score, good) in enumerate(rising, 1):
+        wrong += good
+        if n == len(rising) or rising[n][0] == score:
+            continue
+        if n >= min_support and wrong / n <= max_error:
+            auto_reject = (score + rising[n][0]) / 2  # "score < auto_reject" covers exactly these n
+    if auto_accept is not None and auto_reject is not None and auto_reject > auto_accept:
+        auto_reject = auto_accept
+    return auto_accept, auto_reject
+
+
+def expert_verdicts(project: Project, phases: Iterable[int]) -> list[tuple[float, bool]]:
+    """(prediction score, accepted) of every verdict a person (or the simulated expert) gave on
+    the predictions of `phases` - the last one per frame and phase, undone ones left out."""
+    phases = set(phases)
+    last = {}
+    for d in project.decisions(include_undone=False):
+        if d.action in ("accept", "reject") and d.phase in phases and not d.by.startswith("auto"):
+            last[(d.frame_id, d.phase)] = d.action == "accept"
+    out = []
+    for (frame_id, phase), accepted in last.items():
+        pred = project.prediction(frame_id, phase)
+        if pred is not None:
+            out.append((pred.score, accepted))
+    return out
+
+
 def sort_predictions(project: Project, gt: str | os.PathLike, accept_iou: float = 0.5,
                      auto_accept: float | None = None, auto_reject: float | None = None,
-                     by: str = "oracle") -> dict:
+                     by: str = "oracle", auto_error: float | None = None) -> dict:
     """Decide every frame whose prediction awaits a decision (status "predicted").
+
+    With `auto_error`, thresholds not given are fitted (`calibrate_thresholds`) to the
+    expert's verdicts of the earlier phases, aiming at that share of wrong automatic verdicts.
 
     Returns counts: judged, accepted, rejected, expert_decisions, auto_accepted, auto_rejected,
     auto_wrong (automatic verdicts the expert would have reversed), auto_error (auto_wrong /
@@ -72,6 +123,14 @@ def sort_predictions(project: Project, gt: str | os.PathLike, accept_iou: float 
         raise ClvitError(f"--auto-reject {auto_reject} is above --auto-accept {auto_accept}")
     gt_dir = resolve_ground_truth(gt)
     frames = project.frames(status="predicted", order="score_desc")
+    phase = max((f.phase or 0 for f in frames), default=project.current_phase)
+    calibrated_on = 0
+    if auto_error is not None:
+        verdicts = expert_verdicts(project, range(1, phase))
+        calibrated_on = len(verdicts)
+        fitted_accept, fitted_reject = calibrate_thresholds(verdicts, auto_error)
+        auto_accept = fitted_accept if auto_accept is None else auto_accept
+        auto_reject = fitted_reject if auto_reject is None else auto_reject
     counts = dict(judged=0, accepted=0, rejected=0, expert_decisions=0, auto_accepted=0, auto_rejected=0,
                   auto_wrong=0)
     accepted_ious = []
@@ -98,12 +157,13 @@ def sort_predictions(project: Project, gt: str | os.PathLike, accept_iou: float 
             accepted_ious.append(iou)
     auto = counts["auto_accepted"] + counts["auto_rejected"]
     return {
-        "phase": max((f.phase or 0 for f in frames), default=project.current_phase),
+        "phase": phase,
         **counts,
         "auto_error": counts["auto_wrong"] / auto if auto else 0.0,
         "spared_share": auto / counts["judged"] if counts["judged"] else 0.0,
         "label_iou_accepted": float(np.mean(accepted_ious)) if accepted_ious else None,
         "accept_iou": accept_iou, "auto_accept": auto_accept, "auto_reject": auto_reject,
+        "auto_error_target": auto_error, "calibrated_on": calibrated_on,
     }
 
 
