@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from clvit.checkpoint import load_model, read_meta
+from clvit.checkpoint import load_model, read_meta, read_safetensors
 from clvit.data.dataset import find_samples
 from clvit.errors import ClvitError
 from clvit.evaluate import evaluate_predictor
@@ -79,7 +79,7 @@ def test_killed_process_resumes_from_the_command_line(synthetic_root, tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert (run / "state.safetensors").exists()
-    step_at_kill = json.loads(json.dumps(read_meta(run / "last.safetensors").extra))["step"]
+    step_at_kill = json.loads(read_safetensors(run / "state.safetensors")[1]["loop"])["step"]
     # Resume with a small budget: it must continue from the saved step, not from zero.
     out = subprocess.run([sys.executable, "-c",
                           "from clvit.cli.train import _config_of_run; from clvit.train import train;"
