@@ -60,13 +60,18 @@ import numpy as np
 REFERENCE_SIZE = (960, 540)  # the paper's input size; pixel thresholds below are given at it
 
 
+_FLOOR_PX = {"vote_band_px": 2.0, "merge_collinear_px": 3.0, "max_segment_gap_px": 2.0,
+             "nms_distance_px": 6.0}
+
+
 @dataclass
 class LineParams:
     """Post-processing thresholds. Pixel values are at 960x540 and scale with the image
-    diagonal (`scaled_to`); angles do not scale."""
+    diagonal (`scaled_to`), the width-like ones (band, collinearity, gap, NMS distance) with a
+    floor of a few pixels; angles do not scale."""
 
     probability_threshold: float = 0.5  # a probability map is caveline where p > this
-    max_line_width_px: float = 14.0  # anything thicker is a blob (marker, splotch), cut out
+    max_line_width_px: float = 14.0  # anything thicker (and over 7 px) is a blob, cut out
     working_max_side_px: int = 480  # larger masks are reduced to this (longest side) first:
     # Hough time grows with the pixel count, and half of 960x540 keeps a 2 px line visible
     hough_votes: int = 25  # accumulator threshold of cv2.HoughLinesP
@@ -87,9 +92,12 @@ class LineParams:
         scale = math.hypot(width, height) / math.hypot(*REFERENCE_SIZE)
         px_fields = {f.name: getattr(self, f.name) * scale for f in dataclasses.fields(self)
                      if f.name.endswith("_px") and f.name != "working_max_side_px"}
+        # a line is a few pixels wide in any mask: width-like thresholds keep a floor
+        for name, floor_px in _FLOOR_PX.items():
+            px_fields[name] = max(px_fields[name], floor_px)
         px_fields["hough_votes"] = max(5, round(self.hough_votes * scale))
         # areas (votes are pixel counts over a band) scale with the square of the length
-        px_fields["min_votes_px"] = self.min_votes_px * scale * scale
+        px_fields["min_votes_px"] = max(self.min_votes_px * scale * scale, min(self.min_votes_px, 20.0))
         return dataclasses.replace(self, **px_fields)
 
 
@@ -210,8 +218,9 @@ def clean_mask(mask: np.ndarray, params: LineParams) -> tuple[np.ndarray, np.nda
     else:
         binary = (mask > 0).astype(np.uint8) * 255
         weights = (binary > 0).astype(np.float32)
-    kernel_px = int(params.max_line_width_px) | 1
-    if kernel_px >= 3 and binary.any():
+    # at least 7 px: in a small mask a line is often wider than its scaled share of 960x540
+    kernel_px = max(7, int(params.max_line_width_px)) | 1
+    if binary.any():
         # an opening with a kernel wider than any caveline keeps exactly the blobs
         kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (kernel_px, kernel_px))
         blobs = cv2.morphologyEx(binary, cv2.MORPH_OPEN, kernel)

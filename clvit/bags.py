@@ -1,0 +1,228 @@
+"""ROS 1 / ROS 2 bags with the pure-Python `rosbags` library (no ROS install needed): read the
+frames of an image topic, write the detections to a new bag a ROS user can replay next to it.
+
+Detections go on their own topics, stamped with the input message's header and written at the
+input message's bag time, so `rosbag play in.bag out.bag` (ROS 1) or
+`ros2 bag play in/ out/` (ROS 2) lines them up with the camera:
+
+- /clvit/mask      sensor_msgs/Image, mono8, 255 = caveline, the frame's resolution
+- /clvit/overlay   sensor_msgs/CompressedImage, JPEG of the overlay picture
+- /clvit/line      geometry_msgs/PolygonStamped: the dominant line as two points (x1, y1, 0) and
+                   (x2, y2, 0) in pixels of the input image, (x1, y1) -> (x2, y2) along angle_deg;
+                   an empty polygon when there is no line. A standard message any ROS install
+                   can decode, unlike a custom one.
+- /clvit/navigation geometry_msgs/Vector3Stamped: x = heading_error_deg, y = lateral_offset_px
+                   (smoothed), z = 1.0 when the line is lost else 0.0; x and y are NaN when lost.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+
+from .errors import ClvitError
+
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+TOPIC_MASK, TOPIC_OVERLAY = "/clvit/mask", "/clvit/overlay"
+TOPIC_LINE, TOPIC_NAVIGATION = "/clvit/line", "/clvit/navigation"
+
+
+def is_bag(path: Path) -> bool:
+    """A ROS 1 .bag file or a ROS 2 bag folder (metadata.yaml, or a lone .db3/.mcap file)."""
+    if path.is_file():
+        return path.suffix in (".bag", ".db3", ".mcap")
+    return path.is_dir() and (path / "metadata.yaml").is_file()
+
+
+@dataclass
+class BagFrame:
+    image: np.ndarray  # RGB uint8
+    bag_time_ns: int
+    stamp_ns: int  # header stamp, or the bag time when the header has none
+    frame_id: str
+
+
+class BagSource:
+    """The frames of one image topic (sensor_msgs/Image or CompressedImage) of a bag."""
+
+    def __init__(self, path: str | Path, topic: str | None = None):
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+
+        path = Path(path)
+        if path.is_file() and path.suffix in (".db3", ".mcap"):
+            path = path.parent  # rosbags opens a ROS 2 bag by its folder
+        self.path = path
+        try:
+            # ROS 2 bags may lack message definitions: decode those with the Humble types
+            self.reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+            self.reader.open()
+        except Exception as e:  # rosbags raises several reader error classes
+            raise ClvitError(f"{path}: not a readable ROS bag ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+        self.is_ros2 = self.reader.is2
+        image_topics = sorted({c.topic for c in self.reader.connections if c.msgtype in IMAGE_TYPES})
+        if topic is None:
+            if len(image_topics) != 1:
+                self.close()
+                what = "no image topics" if not image_topics else "several image topics"
+                raise ClvitError(f"{path}: {what} ({_topic_list(self.reader, image_topics)}); "
+                                 f"choose one with --topic")
+            topic = image_topics[0]
+        if topic not in image_topics:
+            listing = _topic_list(self.reader, image_topics)
+            self.close()
+            raise ClvitError(f"{path}: no image topic {topic!r} (available image topics: {listing})")
+        self.topic = topic
+        self.connections = [c for c in self.reader.connections if c.topic == topic]
+        self.total = sum(c.msgcount for c in self.connections)
+
+    def frames(self) -> Iterator[BagFrame]:
+        for connection, bag_time_ns, raw in self.reader.messages(connections=self.connections):
+            try:
+                msg = self.reader.deserialize(raw, connection.msgtype)
+                image = image_message_to_rgb(msg)
+            except ClvitError as e:
+                raise ClvitError(f"{self.path}: {self.topic} at t={bag_time_ns} ns: {e}") from None
+            except Exception as e:
+                raise ClvitError(f"{self.path}: {self.topic} at t={bag_time_ns} ns: cannot decode "
+                                 f"message ({type(e).__name__}: {e})") from None
+            stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            yield BagFrame(image, bag_time_ns, stamp_ns or bag_time_ns, msg.header.frame_id)
+
+    def close(self) -> None:
+        self.reader.close()
+
+
+def _topic_list(reader, image_topics: list[str]) -> str:
+    if image_topics:
+        return ", ".join(image_topics)
+    others = sorted({f"{c.topic} [{c.msgtype}]" for c in reader.connections})
+    return "none; the bag has " + (", ".join(others) if others else "no topics at all")
+
+
+_DIRECT = {"rgb8": None, "bgr8": cv2.COLOR_BGR2RGB, "rgba8": cv2.COLOR_RGBA2RGB,
+           "bgra8": cv2.COLOR_BGRA2RGB, "mono8": cv2.COLOR_GRAY2RGB, "8UC1": cv2.COLOR_GRAY2RGB,
+           "8UC3": cv2.COLOR_BGR2RGB, "bayer_rggb8": cv2.COLOR_BayerRGGB2RGB,
+           "bayer_bggr8": cv2.COLOR_BayerBGGR2RGB, "bayer_gbrg8": cv2.COLOR_BayerGBRG2RGB,
+           "bayer_grbg8": cv2.COLOR_BayerGRBG2RGB}
+
+
+def image_message_to_rgb(msg) -> np.ndarray:
+    """RGB uint8 HxWx3 from a sensor_msgs/Image (8-bit colour/grey/Bayer, 16-bit grey) or a
+    sensor_msgs/CompressedImage (JPEG/PNG)."""
+    if hasattr(msg, "format"):  # CompressedImage
+        image = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_COLOR)
+        if image is None:
+            raise ClvitError(f"compressed image ({msg.format!r}) cannot be decoded")
+        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    encoding, height, width, step = msg.encoding, msg.height, msg.width, msg.step
+    data = np.frombuffer(bytes(msg.data), np.uint8)
+    if encoding in ("mono16", "16UC1"):
+        rows = data[: height * step].reshape(height, step)[:, : width * 2]
+        grey16 = rows.copy().view(">u2" if msg.is_bigendian else "<u2").reshape(height, width)
+        grey = cv2.normalize(grey16.astype(np.float32), None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+        return cv2.cvtColor(grey, cv2.COLOR_GRAY2RGB)
+    if encoding not in _DIRECT:
+        raise ClvitError(f"image encoding {encoding!r} not supported (use one of "
+                         f"{', '.join(list(_DIRECT) + ['mono16', '16UC1'])})")
+    channels = 4 if encoding in ("rgba8", "bgra8") else 3 if encoding in ("rgb8", "bgr8", "8UC3") else 1
+    if step < width * channels or data.size < height * step:
+        raise ClvitError(f"image message is truncated ({data.size} bytes for {width}x{height} {encoding})")
+    rows = data[: height * step].reshape(height, step)[:, : width * channels]
+    image = rows.reshape(height, width, channels) if channels > 1 else rows.reshape(height, width)
+    code = _DIRECT[encoding]
+    return np.ascontiguousarray(image) if code is None else cv2.cvtColor(image, code)
+
+
+class DetectionBagWriter:
+    """A new bag (ROS 1 if the input was ROS 1, else ROS 2) with the detection topics. Written
+    under a temporary name and renamed on close, also after an error, so the frames processed
+    so far survive as a complete, indexed bag."""
+
+    def __init__(self, path: str | Path, ros2: bool):
+        from rosbags.typesys import Stores, get_typestore
+
+        self.path = Path(path)
+        self.ros2 = ros2
+        self.tmp_path = self.path.with_name(f".{self.path.name}.partial")
+        _remove(self.tmp_path)
+        self.typestore = get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC)
+        if ros2:
+            from rosbags.rosbag2 import Writer
+
+            self.writer = Writer(self.tmp_path, version=Writer.VERSION_LATEST)
+        else:
+            from rosbags.rosbag1 import Writer
+
+            self.writer = Writer(self.tmp_path)
+        self.writer.open()
+        self.connections = {
+            topic: self.writer.add_connection(topic, msgtype, typestore=self.typestore)
+            for topic, msgtype in ((TOPIC_MASK, "sensor_msgs/msg/Image"),
+                                   (TOPIC_OVERLAY, "sensor_msgs/msg/CompressedImage"),
+                                   (TOPIC_LINE, "geometry_msgs/msg/PolygonStamped"),
+                                   (TOPIC_NAVIGATION, "geometry_msgs/msg/Vector3Stamped"))
+        }
+        self.seq = 0
+
+    def _header(self, stamp_ns: int, frame_id: str):
+        types = self.typestore.types
+        stamp = types["builtin_interfaces/msg/Time"](sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+        if self.ros2:
+            return types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
+        return types["std_msgs/msg/Header"](seq=self.seq, stamp=stamp, frame_id=frame_id)
+
+    def _write(self, topic: str, msg, bag_time_ns: int) -> None:
+        connection = self.connections[topic]
+        if self.ros2:
+            data = self.typestore.serialize_cdr(msg, connection.msgtype)
+        else:
+            data = self.typestore.serialize_ros1(msg, connection.msgtype)
+        self.writer.write(connection, bag_time_ns, data)
+
+    def write(self, frame: BagFrame, mask: np.ndarray, overlay_rgb: np.ndarray, dominant,
+              navigation: dict) -> None:
+        """One frame's detections: mask (uint8 {0,1}), overlay (RGB), dominant Line or None,
+        navigation fields (heading_error_deg, lateral_offset_px, line_lost)."""
+        types = self.typestore.types
+        header = self._header(frame.stamp_ns, frame.frame_id)
+        h, w = mask.shape
+        mask_msg = types["sensor_msgs/msg/Image"](
+            header=header, height=h, width=w, encoding="mono8", is_bigendian=0, step=w,
+            data=(mask > 0).astype(np.uint8).ravel() * np.uint8(255))
+        ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(overlay_rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90])
+        overlay_msg = types["sensor_msgs/msg/CompressedImage"](header=header, format="jpeg", data=jpeg.ravel())
+        point = types["geometry_msgs/msg/Point32"]
+        points = [] if dominant is None else [point(x=dominant.x1, y=dominant.y1, z=0.0),
+                                              point(x=dominant.x2, y=dominant.y2, z=0.0)]
+        line_msg = types["geometry_msgs/msg/PolygonStamped"](
+            header=header, polygon=types["geometry_msgs/msg/Polygon"](points=points))
+        nan = math.nan
+        nav_msg = types["geometry_msgs/msg/Vector3Stamped"](
+            header=header, vector=types["geometry_msgs/msg/Vector3"](
+                x=nan if navigation["heading_error_deg"] is None else float(navigation["heading_error_deg"]),
+                y=nan if navigation["lateral_offset_px"] is None else float(navigation["lateral_offset_px"]),
+                z=1.0 if navigation["line_lost"] else 0.0))
+        for topic, msg in ((TOPIC_MASK, mask_msg), (TOPIC_OVERLAY, overlay_msg),
+                           (TOPIC_LINE, line_msg), (TOPIC_NAVIGATION, nav_msg)):
+            self._write(topic, msg, frame.bag_time_ns)
+        self.seq += 1
+
+    def close(self) -> Path:
+        self.writer.close()
+        _remove(self.path)
+        self.tmp_path.rename(self.path)
+        return self.path
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir():
+        shutil.rmtree(path)
+    elif path.exists():
+        path.unlink()

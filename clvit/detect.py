@@ -1,0 +1,358 @@
+"""Frames in (image, folder, video, camera, ROS bag) -> masks, lines, overlays and the navigation
+signal out.
+
+    >>> from clvit.detect import run_detection
+    >>> from clvit.inference import Predictor
+    >>> predictor = Predictor.from_weights("best.safetensors")                # doctest: +SKIP
+    >>> summary = run_detection("dive.mp4", predictor, "out/")                # doctest: +SKIP
+
+Outputs in the folder, every picture at the frame's own resolution:
+
+- masks/<name>.png      the binary mask (255 = caveline)
+- overlays/<name>.jpg   the frame, mask tinted, dominant line drawn, heading and offset printed
+- lines.jsonl           one JSON object per frame, appended and flushed frame by frame so an
+                        interrupted run keeps what it has done
+- overlay.mp4           for a video, camera or bag input
+- <bag>_clvit.bag / <bag>_clvit/   for a ROS 1 / ROS 2 bag input (see clvit.bags)
+
+<name> is the image's stem for images and folders, the zero-padded frame number otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+
+from .errors import ClvitError
+from .io import IMAGE_SUFFIXES, list_images, read_image, write_image
+from .lines import LineParams, LineResult, detect_lines
+from .navigation import NavigationFilter, NavigationParams, NavigationState
+
+VIDEO_FOURCC = "mp4v"
+
+
+@dataclass
+class Frame:
+    index: int  # position in the input, counting skipped frames
+    image: np.ndarray  # RGB uint8 HxWx3
+    name: str  # file name stem for outputs
+    source: str
+    timestamp_s: float | None = None
+    bag_frame: object | None = None  # clvit.bags.BagFrame for bag inputs
+
+
+# --- inputs ----------------------------------------------------------------------------
+
+class FrameSource:
+    """Base: `kind`, `total` (frames, or None when unknown), `frames(every)`, `close()`."""
+
+    kind = "?"
+    total: int | None = None
+    fps: float | None = None
+
+    def frames(self, every: int = 1) -> Iterator[Frame]:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+
+class ImageSource(FrameSource):
+    def __init__(self, paths: list[Path], kind: str):
+        self.paths, self.kind, self.total = paths, kind, len(paths)
+
+    def frames(self, every: int = 1) -> Iterator[Frame]:
+        used: set[str] = set()
+        for index, path in enumerate(self.paths):
+            if index % every:
+                continue
+            name = path.stem if path.stem not in used else f"{path.stem}_{path.suffix.lstrip('.')}"
+            used.add(name)
+            yield Frame(index, read_image(path), name, str(path))
+
+
+class CaptureSource(FrameSource):
+    """A video file or a camera, through cv2.VideoCapture."""
+
+    def __init__(self, target: str | int, label: str, kind: str):
+        self.kind, self.label = kind, label
+        # OpenCV and FFmpeg print their own warnings for a missing camera or a broken file;
+        # the ClvitError below says it in one line
+        os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+        log_level = cv2.utils.logging.getLogLevel()
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+        try:
+            self.capture = cv2.VideoCapture(target)
+        finally:
+            cv2.utils.logging.setLogLevel(log_level)
+        if not self.capture.isOpened():
+            if kind == "camera":
+                raise ClvitError(f"camera {target}: not available (no such device, or it is busy)")
+            raise ClvitError(f"{label}: not a readable video (unknown format, corrupt, or no codec)")
+        count = int(self.capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+        self.total = count if kind == "video" and count > 0 else None
+        fps = self.capture.get(cv2.CAP_PROP_FPS) or 0.0
+        self.fps = fps if 0 < fps < 1000 else None
+
+    def frames(self, every: int = 1) -> Iterator[Frame]:
+        index = 0
+        while True:
+            if index % every:
+                if not self.capture.grab():  # skipped frames are not decoded
+                    return
+                index += 1
+                continue
+            ok, bgr = self.capture.read()
+            if not ok or bgr is None:
+                if index == 0:
+                    raise ClvitError(f"{self.label}: no frame could be read")
+                return
+            if self.kind == "camera":
+                timestamp = time.time()
+            else:
+                position_ms = self.capture.get(cv2.CAP_PROP_POS_MSEC)
+                timestamp = index / self.fps if self.fps else position_ms / 1000.0
+            yield Frame(index, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), f"{index:06d}", self.label,
+                        round(timestamp, 6))
+            index += 1
+
+    def close(self) -> None:
+        self.capture.release()
+
+
+class RosbagSource(FrameSource):
+    kind = "bag"
+
+    def __init__(self, path: Path, topic: str | None):
+        from .bags import BagSource
+
+        self.bag = BagSource(path, topic)
+        self.total, self.topic, self.is_ros2 = self.bag.total, self.bag.topic, self.bag.is_ros2
+        self.path = self.bag.path
+        duration_s = self.bag.reader.duration / 1e9
+        self.fps = (self.total - 1) / duration_s if self.total > 1 and duration_s > 0 else None
+
+    def frames(self, every: int = 1) -> Iterator[Frame]:
+        for index, bag_frame in enumerate(self.bag.frames()):
+            if index % every:
+                continue
+            yield Frame(index, bag_frame.image, f"{index:06d}", str(self.path),
+                        bag_frame.stamp_ns / 1e9, bag_frame)
+
+    def close(self) -> None:
+        self.bag.close()
+
+
+def open_source(input: str | os.PathLike, topic: str | None = None) -> FrameSource:
+    """Pick the reader for INPUT: digits = camera index, a ROS bag (.bag file, ROS 2 bag folder),
+    an image file, a folder of images, otherwise a video file."""
+    from .bags import is_bag
+
+    text = str(input)
+    if text.isdigit() and not Path(text).exists():
+        return CaptureSource(int(text), f"camera:{text}", "camera")
+    path = Path(text)
+    if not path.exists():
+        raise ClvitError(f"{path}: no such file or folder")
+    if is_bag(path):
+        return RosbagSource(path, topic)
+    if topic is not None:
+        raise ClvitError(f"{path}: --topic is for ROS bags, and this is not one")
+    if path.is_dir():
+        images = list_images(path)
+        if not images:
+            raise ClvitError(f"{path}: no images in this folder ({', '.join(IMAGE_SUFFIXES)}) and not a ROS 2 bag")
+        return ImageSource(images, "folder")
+    if path.suffix.lower() in IMAGE_SUFFIXES:
+        return ImageSource([path], "image")
+    return CaptureSource(str(path), str(path), "video")
+
+
+# --- pictures --------------------------------------------------------------------------
+
+MASK_TINT_RGB = (0, 255, 120)
+DOMINANT_RGB = (255, 40, 40)
+OTHER_LINE_RGB = (255, 210, 0)
+
+
+def draw_overlay(image_rgb: np.ndarray, mask: np.ndarray, result: LineResult,
+                 navigation: NavigationState | None = None) -> np.ndarray:
+    """The frame with the mask tinted, the other lines thin, the dominant line thick, and the
+    heading error / lateral offset (or 'line lost') printed top left. RGB uint8, same size."""
+    overlay = image_rgb.copy()
+    if overlay.ndim == 2:
+        overlay = cv2.cvtColor(overlay, cv2.COLOR_GRAY2RGB)
+    on = mask > 0
+    overlay[on] = (0.45 * np.array(MASK_TINT_RGB) + 0.55 * overlay[on]).astype(np.uint8)
+    h, w = overlay.shape[:2]
+    scale = max(0.35, min(w, h) / 540)  # line and text sizes follow the frame size
+    for line in result.lines[1:]:
+        cv2.line(overlay, (round(line.x1), round(line.y1)), (round(line.x2), round(line.y2)),
+                 OTHER_LINE_RGB, max(1, round(2 * scale)), cv2.LINE_AA)
+    if result.dominant is not None:
+        d = result.dominant
+        cv2.line(overlay, (round(d.x1), round(d.y1)), (round(d.x2), round(d.y2)), DOMINANT_RGB,
+                 max(2, round(4 * scale)), cv2.LINE_AA)
+    if navigation is not None and not navigation.line_lost:
+        text = (f"heading {navigation.heading_error_deg:+.1f} deg  "
+                f"offset {navigation.lateral_offset_px:+.0f} px")
+    elif navigation is not None:
+        text = "line lost"
+    elif result.dominant is not None:
+        text = f"angle {result.dominant.angle_deg:.1f} deg  offset {result.dominant.offset_px:+.0f} px"
+    else:
+        text = "no line"
+    origin = (round(10 * scale), round(30 * scale))
+    font_scale, thickness = 0.8 * scale, max(1, round(2 * scale))
+    cv2.putText(overlay, text, origin, cv2.FONT_HERSHEY_SIMPLEX, font_scale, (0, 0, 0), thickness + 2, cv2.LINE_AA)
+    cv2.putText(overlay, text, origin, cv2.FONT_HERSHEY_SIMPLEX, font_scale, (255, 255, 255), thickness, cv2.LINE_AA)
+    return overlay
+
+
+class OverlayVideo:
+    """An mp4 of overlays, written under a temporary name and renamed when closed (also after
+    an error, so the frames done so far form a playable video)."""
+
+    def __init__(self, path: Path, fps: float):
+        self.path, self.fps = path, fps
+        self.tmp_path = path.with_name(f".{path.stem}.partial{path.suffix}")
+        self.writer = None
+        self.size = None
+
+    def write(self, overlay_rgb: np.ndarray) -> None:
+        h, w = overlay_rgb.shape[:2]
+        if self.writer is None:
+            self.size = (w, h)
+            self.writer = cv2.VideoWriter(str(self.tmp_path), cv2.VideoWriter_fourcc(*VIDEO_FOURCC), self.fps, self.size)
+            if not self.writer.isOpened():
+                raise ClvitError(f"{self.path}: OpenCV cannot write {VIDEO_FOURCC} video here")
+        if (w, h) != self.size:  # a bag may change resolution; a video cannot
+            overlay_rgb = cv2.resize(overlay_rgb, self.size, interpolation=cv2.INTER_AREA)
+        self.writer.write(cv2.cvtColor(overlay_rgb, cv2.COLOR_RGB2BGR))
+
+    def close(self) -> Path | None:
+        if self.writer is None:
+            return None
+        self.writer.release()
+        os.replace(self.tmp_path, self.path)
+        return self.path
+
+
+# --- the loop --------------------------------------------------------------------------
+
+@dataclass
+class DetectSummary:
+    input: str
+    kind: str
+    out: str
+    frames: int = 0
+    frames_with_line: int = 0
+    mean_latency_ms: float | None = None
+    lines_jsonl: str = ""
+    overlay_video: str | None = None
+    bag: str | None = None
+    topic: str | None = None
+    latencies_ms: list = field(default_factory=list, repr=False)
+
+    def to_dict(self) -> dict:
+        return {"input": self.input, "kind": self.kind, "out": self.out, "frames": self.frames,
+                "frames_with_line": self.frames_with_line, "mean_latency_ms": self.mean_latency_ms,
+                "lines_jsonl": self.lines_jsonl, "overlay_video": self.overlay_video,
+                "bag": self.bag, "topic": self.topic}
+
+
+def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLike, *,
+                  topic: str | None = None, every: int = 1, max_frames: int | None = None,
+                  line_params: LineParams | None = None, nav_params: NavigationParams | None = None,
+                  save_images: bool = True, progress: bool = True) -> DetectSummary:
+    """Detect the caveline in every `every`-th frame of INPUT with `predictor`
+    (clvit.inference.Predictor) and write the outputs listed in the module docstring to
+    `out_dir`. Raises ClvitError for bad input; what was processed before stays written."""
+    from tqdm import tqdm
+
+    if every < 1:
+        raise ClvitError(f"--every {every}: must be 1 or more")
+    source = open_source(input, topic)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    line_params = replace(line_params or LineParams(), probability_threshold=predictor.meta.threshold)
+    navigation = NavigationFilter(nav_params)
+    summary = DetectSummary(str(input), source.kind, str(out), lines_jsonl=str(out / "lines.jsonl"),
+                            topic=getattr(source, "topic", None))
+    video = bag_writer = None
+    if source.kind in ("video", "camera", "bag"):
+        video = OverlayVideo(out / "overlay.mp4", (source.fps or 30.0) / every)
+    if source.kind == "bag":
+        from .bags import DetectionBagWriter
+
+        name = source.path.stem if source.path.is_file() else source.path.name
+        bag_out = out / (f"{name}_clvit" + ("" if source.is_ros2 else ".bag"))
+        bag_writer = DetectionBagWriter(bag_out, ros2=source.is_ros2)
+
+    total = source.total
+    if total is not None:
+        total = (total + every - 1) // every
+        if max_frames is not None:
+            total = min(total, max_frames)
+    bar = tqdm(total=total, unit="frame", desc="detect", file=sys.stderr, disable=not progress,
+               dynamic_ncols=True)
+    try:
+        with open(out / "lines.jsonl", "w") as jsonl:  # appended frame by frame, on purpose
+            for frame in source.frames(every):
+                record = _process_frame(frame, predictor, line_params, navigation, out, save_images,
+                                        video, bag_writer)
+                if source.kind == "bag":
+                    record["topic"] = source.topic
+                jsonl.write(json.dumps(record) + "\n")
+                jsonl.flush()
+                summary.frames += 1
+                summary.frames_with_line += record["dominant"] is not None
+                summary.latencies_ms.append(record["latency_ms"])
+                bar.update(1)
+                if max_frames is not None and summary.frames >= max_frames:
+                    break
+    finally:
+        bar.close()
+        source.close()
+        if video is not None:
+            video_path = video.close()
+            summary.overlay_video = str(video_path) if video_path else None
+        if bag_writer is not None:
+            summary.bag = str(bag_writer.close())
+    if summary.latencies_ms:
+        summary.mean_latency_ms = round(float(np.mean(summary.latencies_ms)), 2)
+    return summary
+
+
+def _process_frame(frame: Frame, predictor, line_params: LineParams, navigation: NavigationFilter,
+                   out: Path, save_images: bool, video: OverlayVideo | None, bag_writer) -> dict:
+    probability = predictor.probability(frame.image)
+    latency_ms = predictor.last_latency_ms
+    start = time.perf_counter()
+    result = detect_lines(probability, line_params)
+    postprocess_ms = (time.perf_counter() - start) * 1000
+    h, w = probability.shape
+    state = navigation.update(result.dominant, w, h)
+    mask = (probability > line_params.probability_threshold).astype(np.uint8)
+    overlay = draw_overlay(frame.image, mask, result, state)
+    record = {"source": frame.source, "frame": frame.index, "timestamp": frame.timestamp_s}
+    record.update(result.to_dict())
+    record.update(latency_ms=round(latency_ms, 2), postprocess_ms=round(postprocess_ms, 2))
+    record.update(state.to_dict())
+    if save_images:
+        write_image(out / "masks" / f"{frame.name}.png", mask * 255)
+        write_image(out / "overlays" / f"{frame.name}.jpg", overlay)
+        record.update(mask=f"masks/{frame.name}.png", overlay=f"overlays/{frame.name}.jpg")
+    if video is not None:
+        video.write(overlay)
+    if bag_writer is not None:
+        bag_writer.write(frame.bag_frame, mask, overlay, result.dominant, state.to_dict())
+    return record
