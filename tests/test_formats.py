@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 
+from clvit.cli import main
 from clvit.errors import ClvitError
 from clvit.io import write_image
 from clvit.weak import formats
@@ -209,28 +210,32 @@ def test_import_refuses_unknown_frames_and_changes_nothing(project, tmp_path):
     ('{"shapes": [{"shape_type": "polygon", "points": [[0, 0]]}], "imagePath": "a.png", '
      '"imageWidth": 8, "imageHeight": 8}', "labelme", "points"),
 ])
-def test_bad_files_give_one_error_line_and_exit_2(project, tmp_path, text, fmt, message):
+def test_bad_files_give_one_error_line_and_exit_2(project, tmp_path, capsys, text, fmt, message):
     bad = _write(tmp_path / "bad.txt", text)
-    run = subprocess.run([sys.executable, "-m", "clvit", "weak", "import", str(project.root), str(bad),
-                          "--format", fmt], capture_output=True, text=True, timeout=60)
-    assert run.returncode == 2, run.stderr
-    lines = run.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0], run.stderr
+    status = main(["weak", "import", str(project.root), str(bad), "--format", fmt])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert status == 2 and len(lines) == 1 and lines[0].startswith("error:") and message in lines[0], lines
 
 
-def test_cli_import_and_export_cvat_json(project, tmp_path):
+def test_cli_import_and_export_cvat_json(project, tmp_path, capsys):
     xml = _write(tmp_path / "a.xml", CVAT_XML)
-    run = subprocess.run([sys.executable, "-m", "clvit", "weak", "import", str(project.root), str(xml),
-                          "--format", "cvat", "--label", "caveline", "--width-px", "3", "--json"],
-                         capture_output=True, text=True, timeout=60)
-    assert run.returncode == 0, run.stderr
-    result = json.loads(run.stdout)
+    assert main(["weak", "import", str(project.root), str(xml), "--format", "cvat", "--label", "caveline",
+                 "--width-px", "3", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
     assert result["imported"] == 2 and result["labels"] == {"caveline": 4}
+    assert project.frame("frame_b").status == "hand_labelled"
     pred = np.zeros((H, W), np.uint8)
     pred[1:3, 1:3] = 1
     project.record_prediction(project.frame("frame_c").id, phase=1, model="m", mask=pred, score=0.5)
     out = tmp_path / "out.xml"
-    run = subprocess.run([sys.executable, "-m", "clvit", "weak", "export-cvat", str(project.root), str(out),
-                          "--json"], capture_output=True, text=True, timeout=60)
-    assert run.returncode == 0, run.stderr
-    assert json.loads(run.stdout)["images"] == 1 and out.is_file()
+    assert main(["weak", "export-cvat", str(project.root), str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == {"images": 1, "shapes": 1, "path": str(out)}
+    assert np.array_equal(formats.read_cvat_xml(out)[0].mask(), pred)
+
+
+def test_cli_runs_as_a_program(project, tmp_path):
+    """The installed entry point, once, as a user runs it."""
+    run = subprocess.run([sys.executable, "-m", "clvit", "weak", "import", str(project.root),
+                          str(tmp_path / "missing.xml"), "--format", "cvat"], capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 2 and run.stderr.strip() == f"error: {tmp_path / 'missing.xml'}: no such file or folder"
