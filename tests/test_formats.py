@@ -35,6 +35,10 @@ def test_polyline_width_is_the_band_of_pixel_centres_within_half_width():
     diag = formats.render_caveline_mask([{"type": "polyline", "points": [[5.5, 5.5], [40.5, 40.5]], "width_px": 5}],
                                         W, H)
     assert diag[20, 20] and diag[20, 23] and not diag[20, 24]  # 3 px across = 2.1 px from the line
+    both = formats.render_caveline_mask([{"type": "polyline", "points": [[10.5, 20.5], [50.5, 20.5]], "width_px": 5},
+                                         {"type": "polyline", "points": [[5.5, 5.5], [40.5, 40.5]], "width_px": 5}],
+                                        W, H)
+    assert np.array_equal(both, mask | diag)  # strokes drawn in one go = their union
 
 
 def test_one_point_polyline_is_a_dot_and_erase_clears():

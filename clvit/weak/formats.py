@@ -31,6 +31,7 @@ import dataclasses
 import json
 import math
 import os
+import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Iterable
@@ -45,6 +46,7 @@ FORMATS = ("cvat", "coco", "labelme")
 DEFAULT_LINE_WIDTH_PX = 5.0
 MAX_LINE_WIDTH_PX = 200.0
 MAX_POINTS_PER_SHAPE = 20_000
+MAX_SHAPES = 5_000
 SHAPE_TYPES = ("polyline", "polygon", "rle")
 _SUBPIXEL_BITS = 4  # cv2 drawing with 1/16 px precision
 
@@ -83,40 +85,55 @@ def render_caveline_mask(shapes: Iterable[dict], width: int, height: int,
         mask = (base > 0).astype(np.uint8)
     else:
         mask = np.zeros((height, width), np.uint8)
+    # Consecutive polylines of one width and kind (a brush session) are drawn in one go: the
+    # union of their bands is the band of their union, and it saves a distance transform each.
+    groups: list[list[dict]] = []
     for shape in shapes:
-        value = 0 if shape.get("erase") else 1
-        mask[_shape_pixels(shape, width, height)] = value
+        previous = groups[-1][-1] if groups else None
+        if (previous is not None and shape["type"] == previous["type"] == "polyline"
+                and bool(shape.get("erase")) == bool(previous.get("erase"))
+                and shape.get("width_px") == previous.get("width_px")):
+            groups[-1].append(shape)
+        else:
+            groups.append([shape])
+    for group in groups:
+        value = 0 if group[0].get("erase") else 1
+        mask[_shape_pixels(group, width, height)] = value
     return mask
 
 
-def _shape_pixels(shape: dict, width: int, height: int) -> np.ndarray:
+def _shape_pixels(group: list[dict], width: int, height: int) -> np.ndarray:
+    shape = group[0]
     kind = shape["type"]
     if kind == "polyline":
-        return _polyline_pixels(shape["points"], float(shape.get("width_px", DEFAULT_LINE_WIDTH_PX)), width, height)
+        return _polyline_pixels([s["points"] for s in group], float(shape.get("width_px", DEFAULT_LINE_WIDTH_PX)),
+                                width, height)
     if kind == "polygon":
         from pycocotools import mask as coco_mask
 
         flat = [float(v) for point in shape["points"] for v in point]
         rles = coco_mask.frPyObjects([flat], height, width)
-        return coco_mask.decode(coco_mask.merge(rles)).astype(bool)
+        return _coco_decode(coco_mask.merge(rles)).astype(bool)
     if kind == "rle":
         return _decode_rle(shape, width, height).astype(bool)
     raise ClvitError(f"shape type {kind!r}: expected one of {', '.join(SHAPE_TYPES)}")
 
 
-def _polyline_pixels(points, width_px: float, width: int, height: int) -> np.ndarray:
-    """Pixels whose centre lies within width_px / 2 of the polyline through `points`.
+def _polyline_pixels(lines: list, width_px: float, width: int, height: int) -> np.ndarray:
+    """Pixels whose centre lies within width_px / 2 of any of the polylines in `lines`
+    (each a list of [x, y] points).
 
-    The line is rasterised one pixel thin (OpenCV, sub-pixel), then widened by a distance
+    The lines are rasterised one pixel thin (OpenCV, sub-pixel), then widened by a distance
     threshold, which gives the same width in every direction and at the joints.
     """
     centreline = np.full((height, width), 255, np.uint8)  # distanceTransform measures to zeros
-    pts = np.asarray(points, np.float64).reshape(-1, 2) - 0.5  # corner origin -> cv2's pixel centres
-    pts = np.round(pts * (1 << _SUBPIXEL_BITS)).astype(np.int64)
-    pts = np.clip(pts, -(1 << 28), 1 << 28).astype(np.int32)  # keep far-off points inside int32
-    if len(pts) == 1:
-        pts = np.concatenate([pts, pts])
-    cv2.polylines(centreline, [pts.reshape(-1, 1, 2)], False, 0, 1, cv2.LINE_8, _SUBPIXEL_BITS)
+    for points in lines:
+        pts = np.asarray(points, np.float64).reshape(-1, 2) - 0.5  # corner origin -> cv2's pixel centres
+        pts = np.round(pts * (1 << _SUBPIXEL_BITS)).astype(np.int64)
+        pts = np.clip(pts, -(1 << 28), 1 << 28).astype(np.int32)  # keep far-off points inside int32
+        if len(pts) == 1:
+            pts = np.concatenate([pts, pts])
+        cv2.polylines(centreline, [pts.reshape(-1, 1, 2)], False, 0, 1, cv2.LINE_8, _SUBPIXEL_BITS)
     if centreline.all():  # entirely outside the image
         return np.zeros((height, width), bool)
     distance_px = cv2.distanceTransform(centreline, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
@@ -136,9 +153,17 @@ def _decode_rle(shape: dict, width: int, height: int) -> np.ndarray:
     else:
         rle["counts"] = counts.encode("ascii") if isinstance(counts, str) else counts
     try:
-        return coco_mask.decode(rle)
+        return _coco_decode(rle)
     except Exception as e:  # pycocotools raises plain exceptions on corrupt counts
         raise ClvitError(f"RLE cannot be decoded ({e})") from None
+
+
+def _coco_decode(rle: dict) -> np.ndarray:
+    from pycocotools import mask as coco_mask
+
+    with warnings.catch_warnings():  # pycocotools 2.0.x vs numpy 2: a harmless copy= deprecation
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return coco_mask.decode(rle)
 
 
 def mask_to_rle_shape(mask: np.ndarray) -> dict:
@@ -155,8 +180,8 @@ def validate_shapes(shapes, width: int, height: int, where: str = "shapes") -> l
     Raises ClvitError naming the first problem. Coordinates may lie outside the image (they
     are clipped when drawn) but must be finite and within a generous margin.
     """
-    if not isinstance(shapes, list):
-        raise ClvitError(f"{where}: expected a list of shapes")
+    if not isinstance(shapes, list) or len(shapes) > MAX_SHAPES:
+        raise ClvitError(f"{where}: expected a list of at most {MAX_SHAPES} shapes")
     margin = 4 * max(width, height)
     out = []
     for i, shape in enumerate(shapes):
