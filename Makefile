@@ -15,7 +15,11 @@ venv: $(BIN)/clvit
 demo: venv
 	$(BIN)/clvit demo --out demo-out
 
-test: venv
+# The review app's browser tests drive Debian's Chromium (never a downloaded browser).
+browser:
+	bash .ci/install-browser.sh
+
+test: venv browser
 	$(BIN)/python -m pytest -q
 
-.PHONY: venv demo test
+.PHONY: venv browser demo test
