@@ -178,6 +178,14 @@ def _train_overrides(args) -> dict:
             if getattr(args, k, None) is not None}
 
 
+def _work_output(args):
+    """With --json, whatever the work prints (training's per-epoch lines) goes to stderr, so
+    stdout holds only the JSON."""
+    import contextlib
+
+    return contextlib.redirect_stdout(sys.stderr) if getattr(args, "json", False) else contextlib.nullcontext()
+
+
 def _print(args, obj, text: str) -> None:
     if getattr(args, "json", False):
         sys.stdout.write(json.dumps(obj, indent=2) + "\n")
@@ -205,7 +213,8 @@ def _train(args) -> int:
     from ..weak import loop
     from ..weak.project import Project
 
-    result = loop.train_phase(Project.open(args.project), **_train_overrides(args))
+    with _work_output(args):
+        result = loop.train_phase(Project.open(args.project), **_train_overrides(args))
     _print(args, result, f"phase {result['phase']}: trained on {result['samples']} samples "
            f"({result['seed_samples']} seed, {result['weak_samples']} weak, {result['hand_samples']} hand) "
            f"-> {result['checkpoint']}")
@@ -216,7 +225,8 @@ def _predict(args) -> int:
     from ..weak import loop
     from ..weak.project import Project
 
-    result = loop.predict_phase(Project.open(args.project), threads=args.threads)
+    with _work_output(args):
+        result = loop.predict_phase(Project.open(args.project), threads=args.threads)
     _print(args, result, f"phase {result['phase']}: predicted {result['predicted']} frames "
            f"({result['skipped']} already done); mean score {result['mean_score']:.3f}")
     return 0
@@ -247,10 +257,11 @@ def _run(args) -> int:
     from ..weak import loop
     from ..weak.project import Project
 
-    result = loop.run_loop(Project.open(args.project), args.oracle, phases=args.phases,
-                           budget_per_phase=args.budget_per_phase, accept_iou=args.accept_iou,
-                           auto_accept=args.auto_accept, auto_reject=args.auto_reject, by=args.expert,
-                           auto_error=args.auto_error, threads=args.threads, **_train_overrides(args))
+    with _work_output(args):
+        result = loop.run_loop(Project.open(args.project), args.oracle, phases=args.phases,
+                               budget_per_phase=args.budget_per_phase, accept_iou=args.accept_iou,
+                               auto_accept=args.auto_accept, auto_reject=args.auto_reject, by=args.expert,
+                               auto_error=args.auto_error, threads=args.threads, **_train_overrides(args))
     _print(args, result, loop.format_status(result["status"]))
     return 0
 
@@ -278,12 +289,13 @@ def _table1(args) -> int:
     from .. import experiment
     from ..io import parse_size
 
-    result = experiment.table1(
-        data=args.data, models=[m.strip() for m in args.models.split(",") if m.strip()], phases=args.phases,
-        out=args.out, size=parse_size(args.size) if args.size else None, epochs=args.epochs,
-        budget_per_phase=args.budget_per_phase, reduced=args.reduced, accept_iou=args.accept_iou,
-        auto_error=args.auto_error, batch=args.batch, seed=args.seed,
-        cases=[c.strip() for c in args.cases.split(",")] if args.cases else None)
+    with _work_output(args):
+        result = experiment.table1(
+            data=args.data, models=[m.strip() for m in args.models.split(",") if m.strip()], phases=args.phases,
+            out=args.out, size=parse_size(args.size) if args.size else None, epochs=args.epochs,
+            budget_per_phase=args.budget_per_phase, reduced=args.reduced, accept_iou=args.accept_iou,
+            auto_error=args.auto_error, batch=args.batch, seed=args.seed,
+            cases=[c.strip() for c in args.cases.split(",")] if args.cases else None)
     if args.json:
         sys.stdout.write(json.dumps(result, indent=2) + "\n")
     else:

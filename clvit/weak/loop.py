@@ -146,7 +146,7 @@ def train_phase(project: Project, weak_weight: float | None = None, warm_start: 
     config = project.config
     init = str(project.checkpoint(phase - 1)) if warm_start and phase > 1 else None
     cfg = TrainConfig(model=config["model"], out=str(out), size=project.size, train_samples=samples,
-                      val_samples=[], init_weights=init, progress=progress,
+                      val_samples=[], init_weights=init, model_kwargs=config.get("model_kwargs", {}), progress=progress,
                       **{k: v for k, v in options.items() if v is not None})
     # A killed run left its state behind: carry on from it instead of starting over.
     result = train(cfg, resume=(out / "state.safetensors").is_file())

@@ -200,6 +200,7 @@ class Project:
         size: tuple[int, int] = (320, 180),
         site: str | None = None,
         weak_weight: float = 0.5,
+        model_kwargs: dict | None = None,
         progress: bool = False,
     ) -> "Project":
         """Create a project in folder `path` over `pool` (a folder of images or a video file).
@@ -208,7 +209,8 @@ class Project:
         PROJ/frames/. `seed_data`/`seed_sites` name the labelled dataset phase 1 trains on;
         `model` and `size` (width, height in px) are the detector and its input size;
         `site` names the new site in exports (default: the pool folder's name);
-        `weak_weight` is the loss weight of accepted weak labels (hand labels weigh 1.0).
+        `weak_weight` is the loss weight of accepted weak labels (hand labels weigh 1.0);
+        `model_kwargs` go to create_model (e.g. a smaller decoder).
         Re-running after a killed `create` carries on: copied frames are kept.
         """
         root = Path(path)
@@ -253,6 +255,7 @@ class Project:
             "width": int(size[0]),
             "height": int(size[1]),
             "weak_weight": float(weak_weight),
+            "model_kwargs": dict(model_kwargs or {}),
         }
         # The database appears under its final name only once complete: a killed create
         # leaves no half-made project, and a re-run finds the copied frames in place.
@@ -353,8 +356,9 @@ class Project:
         return self.path(pred.mask) if pred else None
 
     def label_mask_path(self, frame: Frame | int) -> Path | None:
-        """Mask of the frame's label: the hand label, or the accepted prediction; else None."""
-        frame = self._frame(frame)
+        """Mask of the frame's label: the hand label, or the accepted prediction; else None.
+        (Reads the frame's current state, so a stale Frame object is fine.)"""
+        frame = self.frame(_frame_id(frame))
         if frame.status == "hand_labelled":
             return self.path(frame.label)
         if frame.status == "accepted":
