@@ -87,8 +87,11 @@ def table1(data: str | Path, models: list[str], phases: int = 3, out: str | Path
                 "hand_share": status["hand_share"],
                 "decisions": status["decisions"],
                 "seconds": round(seconds, 1),
+                "confidence_tradeoff": [{k: v for k, v in t.items() if k != "phases"}
+                                        for t in status["confidence_tradeoff"]],
                 "phases": [{k: p[k] for k in ("phase", "iou", "f1", "good_share", "accepted", "rejected",
-                                              "hand_labelled", "labelled", "remaining", "decided_automatically")}
+                                              "hand_labelled", "labelled", "remaining", "decided_automatically",
+                                              "score_iou_spearman")}
                            for p in status["phases"]],
             }
             project.close()
@@ -147,4 +150,16 @@ def table1_markdown(result: dict) -> str:
                              f"{100 * p['good_share']:.1f} | {p['hand_labelled']} | {p['remaining']} |")
             lines.append(f"| {case['test_site'].capitalize()} | {m} | {entry['frames']} | all | "
                          f"{100 * entry['weak_labels'] / max(entry['frames'], 1):.1f} | {entry['hand_labels']} | 0 |")
+    lines += ["", "## Confidence instead of a look (beyond the paper)", "",
+              "From phase 2 on, thresholds fitted to the expert's verdicts of the earlier phases decide the "
+              "clear cases; measured on the expert's actual verdicts (score-IoU Spearman per phase in "
+              "table1.json).", "",
+              "| Test set | Model | Target error | Verdicts (phase >= 2) | Spared | Spared % | Wrong % |",
+              "|---|---|---|---|---|---|---|"]
+    for case in result["cases"]:
+        for m, entry in case["models"].items():
+            for t in entry.get("confidence_tradeoff", []):
+                lines.append(f"| {case['test_site'].capitalize()} | {m} | {100 * t['max_error']:.0f} % | "
+                             f"{t['judged']} | {t['spared']} | {100 * t['spared_share']:.1f} | "
+                             f"{100 * t['error']:.1f} |")
     return "\n".join(lines) + "\n"

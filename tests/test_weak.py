@@ -213,6 +213,25 @@ def test_calibrated_thresholds_keep_the_error_share():
     assert oracle.calibrate_thresholds(verdicts[:4], 0.05) == (None, None)  # too few to trust
 
 
+def test_confidence_tradeoff_by_hand(project):
+    frames = project.frames()
+    for f in frames[:5]:  # phase 1: sure and right, sure and wrong
+        project.record_prediction(f, 1, "m", _line_mask(5), 0.9)
+        project.decide(f.id, "accept", by="ann")
+    for f in frames[5:]:
+        project.record_prediction(f, 1, "m", _line_mask(5), 0.1)
+        project.decide(f.id, "reject", by="ann")
+    # fitted on phase 1: accept at >= 0.9, reject below 0.5
+    for f, score, verdict in zip(frames[5:], [0.95, 0.92, 0.6, 0.2, 0.3],
+                                 ["accept", "reject", "accept", "reject", "accept"]):
+        project.record_prediction(f, 2, "m", _line_mask(5), score)
+        project.decide(f.id, verdict, by="ann")
+    (t,) = oracle.confidence_tradeoff(project, max_errors=[0.05])
+    # spared: 0.95, 0.92 (accepted) and 0.2, 0.3 (rejected); wrong: 0.92 and 0.3
+    assert (t["judged"], t["spared"], t["wrong"], t["error"]) == (5, 4, 2, 0.5)
+    assert (t["phases"][0]["auto_accept"], t["phases"][0]["auto_reject"]) == (0.9, 0.5)
+
+
 def test_score_prefers_crisp_straight_lines():
     crisp = np.zeros((H, W), np.float32)
     crisp[30:33] = 0.95

@@ -263,8 +263,10 @@ def project_status(project: Project) -> dict:
     phases = project.phase_summary()
     for entry in phases:
         evaluation = config.get(f"evaluation_phase{entry['phase']}")
-        entry["iou"] = evaluation["iou"] if evaluation else None
-        entry["f1"] = evaluation["f1"] if evaluation else None
+        for key in ("iou", "f1", "score_iou_spearman"):
+            entry[key] = evaluation.get(key) if evaluation else None
+    from .oracle import confidence_tradeoff
+
     decisions = project.decisions(include_undone=False)
     verdicts = [d for d in decisions if d.action in ("accept", "reject")]
     automatic = [d for d in verdicts if d.by.startswith("auto")]
@@ -294,6 +296,7 @@ def project_status(project: Project) -> dict:
             "spared_share": len(automatic) / len(verdicts) if verdicts else 0.0,
             "undone": sum(1 for d in project.decisions() if d.undone_at),
         },
+        "confidence_tradeoff": confidence_tradeoff(project),
     }
 
 
@@ -312,6 +315,10 @@ def format_status(status: dict) -> str:
     lines.append(f"now: {c['accepted']} weak labels, {c['hand_labelled']} hand labels, {c['predicted']} awaiting a "
                  f"decision, {c['rejected']} rejected, {c['unlabelled']} not predicted; "
                  f"{status['hand_share']:.1%} of labels drawn by hand")
+    tradeoff = [t for t in status.get("confidence_tradeoff", []) if t["judged"]]
+    if tradeoff:
+        lines.append("confidence alone could have decided (of the expert's verdicts from phase 2 on): " + "; ".join(
+            f"{t['spared']}/{t['judged']} at {t['error']:.1%} wrong (target {t['max_error']:.0%})" for t in tradeoff))
     d = status["decisions"]
     if d["automatic"]:
         error = f", {d['automatic_error']:.1%} wrong" if d["automatic_error"] is not None else ""

@@ -104,6 +104,40 @@ def expert_verdicts(project: Project, phases: Iterable[int]) -> list[tuple[float
     return out
 
 
+def confidence_tradeoff(project: Project, max_errors: Iterable[float] = (0.02, 0.05, 0.1)) -> list[dict]:
+    """How many looks the confidence score would have spared, and at what error, measured on the
+    expert's own verdicts: for each phase k >= 2, thresholds fitted to the verdicts of phases
+    < k (as `sort_predictions(auto_error=...)` would) are applied to phase k's verdicts.
+
+    Per target error: judged (phase >= 2 verdicts), spared (those the thresholds would have
+    decided), wrong (of the spared, decided against the expert), spared_share, error, and the
+    same per phase with its thresholds. Later phases' models would have trained on the
+    automatic labels; that knock-on effect is not in these numbers.
+    """
+    phases = sorted({d.phase for d in project.decisions(include_undone=False)
+                     if d.action in ("accept", "reject") and d.phase is not None})
+    verdicts = {k: expert_verdicts(project, [k]) for k in phases}
+    out = []
+    for target in max_errors:
+        rows = []
+        for k in phases[1:]:
+            earlier = [v for j in phases if j < k for v in verdicts[j]]
+            accept_at, reject_below = calibrate_thresholds(earlier, target)
+            spared = wrong = 0
+            for score, good in verdicts[k]:
+                if accept_at is not None and score >= accept_at:
+                    spared, wrong = spared + 1, wrong + (not good)
+                elif reject_below is not None and score < reject_below:
+                    spared, wrong = spared + 1, wrong + good
+            rows.append({"phase": k, "judged": len(verdicts[k]), "spared": spared, "wrong": wrong,
+                         "auto_accept": accept_at, "auto_reject": reject_below})
+        judged, spared, wrong = (sum(r[key] for r in rows) for key in ("judged", "spared", "wrong"))
+        out.append({"max_error": target, "judged": judged, "spared": spared, "wrong": wrong,
+                    "spared_share": spared / judged if judged else 0.0,
+                    "error": wrong / spared if spared else 0.0, "phases": rows})
+    return out
+
+
 def sort_predictions(project: Project, gt: str | os.PathLike, accept_iou: float = 0.5,
                      auto_accept: float | None = None, auto_reject: float | None = None,
                      by: str = "oracle", auto_error: float | None = None) -> dict:
