@@ -11,8 +11,9 @@ The .onnx file carries the checkpoint's ModelMeta (JSON under the metadata key "
 with meta.mean/std, output "logits" (B,1,H,W).
 
 A fixed-size export uses the TorchScript exporter (fast, opsets 14..20, the widest TensorRT
-support); `dynamic=True` (any batch, height and width) uses the torch.export-based exporter,
-because tracing bakes the attention reshapes to the example size.
+support); `dynamic=True` (any height and width, 64..1920) uses the torch.export-based exporter,
+because tracing bakes the attention reshapes to the example size. The batch is 1 in both: the
+runner feeds a batch frame by frame.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ def export_onnx(model, path: str | os.PathLike, size: tuple[int, int] = (960, 54
                 opset: int | None = None) -> Path:
     """Export `model` (B,3,H,W) -> (B,1,H,W) to ONNX at `size` = (width, height), check it with
     onnx.checker, store `meta` (with width/height set to `size`) in its metadata, and write it
-    atomically. `dynamic` leaves batch, height and width free. Without `meta` a default
+    atomically. `dynamic` leaves height and width free (batch 1). Without `meta` a default
     ModelMeta (ImageNet normalisation, threshold 0.5) is stored."""
     import onnx
     import torch
@@ -59,20 +60,20 @@ def export_onnx(model, path: str | os.PathLike, size: tuple[int, int] = (960, 54
 
     with tempfile.TemporaryDirectory(prefix="clvit-export-") as tmp:
         tmp_path = Path(tmp) / "model.onnx"
-        # batch 2 in the example so that the dynamic exporter does not specialise it to 1
-        example = torch.randn(2 if dynamic else 1, 3, height, width)
+        # batch stays 1 (the runner loops over frames): CL-ViT's refiner builds per-sample conv
+        # weights, and a convolution's group count cannot be symbolic in ONNX
+        example = torch.randn(1, 3, height, width)
         with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()) as chatter:
             warnings.simplefilter("ignore")
             try:
                 if dynamic:
-                    batch_dim = torch.export.Dim("batch", min=1, max=64)
                     height_dim = torch.export.Dim("height", min=64, max=1920)
                     width_dim = torch.export.Dim("width", min=64, max=1920)
                     forward_arg = next(iter(_forward_parameters(model)))
                     torch.onnx.export(model, (example,), str(tmp_path), input_names=[INPUT_NAME],
                                       output_names=[OUTPUT_NAME], opset_version=opset, dynamo=True,
                                       external_data=False,
-                                      dynamic_shapes={forward_arg: {0: batch_dim, 2: height_dim, 3: width_dim}})
+                                      dynamic_shapes={forward_arg: {2: height_dim, 3: width_dim}})
                 else:
                     torch.onnx.export(model, (example,), str(tmp_path), input_names=[INPUT_NAME],
                                       output_names=[OUTPUT_NAME], opset_version=opset, dynamo=False,

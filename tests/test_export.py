@@ -88,14 +88,14 @@ class TinyNet(torch.nn.Module):
                              align_corners=False)
 
 
-def test_dynamic_export_runs_any_batch_and_size(tmp_path):
+def test_dynamic_export_runs_any_size(tmp_path):
     torch.manual_seed(0)
     model = TinyNet().eval()
     path = export_onnx(model, tmp_path / "dyn.onnx", size=(96, 64), dynamic=True,
                        meta=ModelMeta(model="tiny", width=96, height=64))
     runner = load_onnx(path)
-    assert runner.fixed_batch is None
-    for batch, size in ((1, (96, 64)), (3, (150, 100))):
+    assert runner.fixed_batch == 1  # a batch runs frame by frame
+    for batch, size in ((1, (96, 64)), (3, (150, 100)), (1, (70, 130))):
         assert parity_max_abs_diff(model, runner, size, batch=batch) < 1e-3
     assert read_onnx_meta(path).extra["onnx"]["dynamic"] is True
 

@@ -64,7 +64,8 @@ def add_commands(sub) -> None:
     e.add_argument("--out", required=True, help="output .onnx file")
     e.add_argument("--size", help="input WxH (default: the size the checkpoint was trained at)")
     e.add_argument("--dynamic", action="store_true",
-                   help="free batch, height and width (torch.export-based exporter, opset >= 18; slower to export)")
+                   help="free height and width, 64..1920 (torch.export-based exporter, opset >= 18; "
+                   "a minute or more to export)")
     e.add_argument("--opset", type=int, help="ONNX opset (default 17, or 18 with --dynamic; 14 is the lowest)")
     e.add_argument("--json", action="store_true", help="print the result as JSON")
     e.set_defaults(handler=run_export)
@@ -201,7 +202,7 @@ def run_export(args) -> int:
     size = parse_size(args.size) if args.size else (meta.width, meta.height)
     path = export_onnx(model, args.out, size=size, dynamic=args.dynamic, meta=meta, opset=args.opset)
     runner = load_onnx(path)
-    max_abs_diff = parity_max_abs_diff(model, runner, size, batch=2 if args.dynamic else 1)
+    max_abs_diff = parity_max_abs_diff(model, runner, size)
     result = {"onnx": str(path), "model": meta.model, "width": size[0], "height": size[1],
               "dynamic": args.dynamic, "opset": runner.meta.extra["onnx"]["opset"],
               "size_mb": round(Path(path).stat().st_size / 1e6, 2), "max_abs_diff": max_abs_diff}
