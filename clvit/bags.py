@@ -82,8 +82,11 @@ class BagSource:
         self.connections = [c for c in self.reader.connections if c.topic == topic]
         self.total = sum(c.msgcount for c in self.connections)
 
-    def frames(self) -> Iterator[BagFrame]:
-        for connection, bag_time_ns, raw in self.reader.messages(connections=self.connections):
+    def frames(self, every: int = 1) -> Iterator[tuple[int, BagFrame]]:
+        """(message index, frame) of every `every`-th message; skipped ones are not decoded."""
+        for index, (connection, bag_time_ns, raw) in enumerate(self.reader.messages(connections=self.connections)):
+            if index % every:
+                continue
             try:
                 msg = self.reader.deserialize(raw, connection.msgtype)
                 image = image_message_to_rgb(msg)
@@ -93,7 +96,7 @@ class BagSource:
                 raise ClvitError(f"{self.path}: {self.topic} at t={bag_time_ns} ns: cannot decode "
                                  f"message ({type(e).__name__}: {e})") from None
             stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-            yield BagFrame(image, bag_time_ns, stamp_ns or bag_time_ns, msg.header.frame_id)
+            yield index, BagFrame(image, bag_time_ns, stamp_ns or bag_time_ns, msg.header.frame_id)
 
     def close(self) -> None:
         self.reader.close()

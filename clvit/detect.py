@@ -141,9 +141,7 @@ class RosbagSource(FrameSource):
         self.fps = (self.total - 1) / duration_s if self.total > 1 and duration_s > 0 else None
 
     def frames(self, every: int = 1) -> Iterator[Frame]:
-        for index, bag_frame in enumerate(self.bag.frames()):
-            if index % every:
-                continue
+        for index, bag_frame in self.bag.frames(every):
             yield Frame(index, bag_frame.image, f"{index:06d}", str(self.path),
                         bag_frame.stamp_ns / 1e9, bag_frame)
 

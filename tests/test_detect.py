@@ -61,8 +61,8 @@ def write_video(path, frames_rgb, fps=10.0):
     return path
 
 
-def write_bag(path, frames_rgb, ros2, compressed, topic="/camera/image", t0_ns=1_700_000_000_000_000_000):
-    """A bag with one image topic (+ an unrelated topic), one message per 100 ms."""
+def write_bag(path, frames_rgb, ros2, compressed, topics=("/camera/image",), t0_ns=1_700_000_000_000_000_000):
+    """A bag with image topics (+ an unrelated topic), one message per 100 ms on each."""
     from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC)
@@ -79,7 +79,7 @@ def write_bag(path, frames_rgb, ros2, compressed, topic="/camera/image", t0_ns=1
         serialize = store.serialize_ros1
     msgtype = "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image"
     with writer:
-        image_conn = writer.add_connection(topic, msgtype, typestore=store)
+        image_conns = [writer.add_connection(topic, msgtype, typestore=store) for topic in topics]
         other_conn = writer.add_connection("/depth", "std_msgs/msg/Float32", typestore=store)
         for i, frame in enumerate(frames_rgb):
             t = t0_ns + i * 100_000_000
@@ -94,7 +94,8 @@ def write_bag(path, frames_rgb, ros2, compressed, topic="/camera/image", t0_ns=1
                 bgr = cv2.cvtColor(frame, cv2.COLOR_RGB2BGR)
                 msg = types[msgtype](header=header, height=h, width=w, encoding="bgr8",
                                      is_bigendian=0, step=w * 3, data=bgr.ravel())
-            writer.write(image_conn, t, serialize(msg, msgtype))
+            for image_conn in image_conns:
+                writer.write(image_conn, t, serialize(msg, msgtype))
             writer.write(other_conn, t, serialize(types["std_msgs/msg/Float32"](data=float(i)), "std_msgs/msg/Float32"))
     return path
 
@@ -238,15 +239,24 @@ def test_bag_in_bag_out(tmp_path, bright_predictor, ros2, compressed):
     assert nav.x == pytest.approx(records[0]["heading_error_deg"], abs=0.01) and nav.z == 0.0
 
 
-def test_bag_with_several_topics_and_wrong_topic(tmp_path, capsys, tiny_checkpoint):
-    bag = write_bag(tmp_path / "in.bag", [frame_with_line(90, 110)] * 2, ros2=False, compressed=False)
+def test_bag_topic_choice(tmp_path, capsys, tiny_checkpoint):
+    bag = write_bag(tmp_path / "in.bag", [frame_with_line(90, 110)] * 2, ros2=False, compressed=False,
+                    topics=("/camera/image", "/camera2/image"))
     status, _, err = run_cli(capsys, "detect", bag, "--topic", "/nope", "--weights", tiny_checkpoint,
                              "--out", tmp_path / "o")
-    assert_one_error_line(status, err, "/nope", "available image topics: /camera/image")
+    assert_one_error_line(status, err, "/nope", "available image topics: /camera/image, /camera2/image")
+    status, _, err = run_cli(capsys, "detect", bag, "--weights", tiny_checkpoint, "--out", tmp_path / "o")
+    assert_one_error_line(status, err, "several image topics", "--topic")
     status, out, err = run_cli(capsys, "detect", bag, "--topic", "/camera/image", "--weights", tiny_checkpoint,
                                "--out", tmp_path / "o", "--json")
     assert status == 0, err
     assert json.loads(out)["frames"] == 2 and (tmp_path / "o" / "in_clvit.bag").is_file()
+    status, out, err = run_cli(capsys, "detect", bag, "--topic", "/camera2/image", "--weights", tiny_checkpoint, "--every", "2",
+                               "--out", tmp_path / "o2", "--json", "--no-frame-images")
+    assert status == 0, err
+    assert [r["frame"] for r in read_jsonl(tmp_path / "o2" / "lines.jsonl")] == [0]
+    assert not (tmp_path / "o2" / "masks").exists()
+    assert len(read_bag(tmp_path / "o2" / "in_clvit.bag")["/clvit/mask"]) == 1
 
 
 def test_bag_without_image_topics(tmp_path, capsys, tiny_checkpoint):
