@@ -2,7 +2,19 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+
+DESCRIPTION = """\
+Render frames of underwater caves lit by a robot's lamp, one caveline in each, into
+  OUT/<site>/images/*.jpg    the frames
+  OUT/<site>/masks/*.png     0 = background, 255 = caveline
+  OUT/<site>/lines.jsonl     per frame: ground-truth polyline (px), width, markers, condition
+Site styles after the paper's Fig. 3: florida (thin grey line), mexico (thick yellow line,
+speleothems), spain (thick orange line); --challenge adds the CL-Challenge conditions.
+The paper's real data is not public: these frames are a procedural stand-in, and the
+same --seed gives byte-identical files.
+"""
 
 EXAMPLES = """examples:
   clvit synth data --per-site 200 --challenge 50 --preview
@@ -14,12 +26,9 @@ def add_commands(sub) -> None:
     p = sub.add_parser(
         "synth",
         help="render a synthetic cave dataset (florida/mexico/spain styles, CL-Challenge set)",
-        description="Render frames of underwater caves lit by a robot's lamp, with a caveline in each, "
-        "into OUT/<site>/images/*.jpg, OUT/<site>/masks/*.png (255 = caveline) and OUT/<site>/lines.jsonl "
-        "(ground-truth polyline, width, markers, challenge condition). The real data of the paper is not "
-        "public: these frames are a procedural stand-in, deterministic per --seed.",
+        description=DESCRIPTION,
         epilog=EXAMPLES,
-        formatter_class=__import__("argparse").RawDescriptionHelpFormatter,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("out", metavar="OUT", help="output folder (created; frames of an earlier run are replaced)")
     p.add_argument("--sites", default="florida,mexico,spain",

@@ -132,10 +132,10 @@ def _fractal_noise(rng, size, cells: tuple[float, ...], persistence: float = 0.5
 
 @functools.lru_cache(maxsize=4)
 def _noise_bank(width: int, height: int) -> np.ndarray:
-    """Gaussian sensor noise for frames of this size plus a margin, made once: drawing 1.5 M normal
+    """Gaussian sensor noise for frames of this size plus 256 spare rows, made once: drawing 1.5 M normal
     numbers per frame would cost more than the rest of the renderer."""
     rng = np.random.default_rng(0x5EED)
-    return rng.standard_normal((height + 64, width + 64, 3), dtype=np.float32)
+    return rng.standard_normal((height + 256, width, 3), dtype=np.float32)
 
 
 def _to_fixed(points: np.ndarray) -> np.ndarray:
@@ -331,255 +331,308 @@ def _render(style, rng, size, condition):
         condition, site = None, style
     else:
         raise ClvitError(f"site {style!r}: unknown (known: {', '.join(SITES + (CHALLENGE_SITE,))})")
-    st = SITE_STYLES[site]
-    scale = w / 960.0
-    tex = max(scale, 0.25)  # texture detail shrinks with the frame, down to what small frames hold
-    low = _LowRes(w, h)
-    lsize = (low.lw, low.lh)
+    frame = _Frame(site, condition, rng, w, h)
+    frame.lamp_and_water()
+    frame.rock()
+    frame.line_shadow()
+    frame.caveline()
+    frame.markers()
+    frame.occluders()
+    frame.backscatter()
+    jpeg, image = frame.camera()
+    return jpeg, image, frame.mask, frame.meta()
 
-    # --- the caveline's geometry first: the lamp and the challenge conditions are placed around it
-    points = _caveline_points(rng, w, h)
-    width_px = max(MIN_LINE_PX, int(round(rng.uniform(*st.line_width_px_at_960) * scale)))
-    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    line_len = float(seg.sum())
 
-    # --- lamp cone, mostly pointed near the line (the pilot follows it)
-    radius = rng.uniform(0.3, 0.6) * w
-    if condition == "outside_light":
-        radius = rng.uniform(0.16, 0.26) * w
-        cand = np.stack([rng.uniform(0, w, 24), rng.uniform(0, h, 24)], 1)
-        dist = np.min(np.linalg.norm(cand[:, None, :] - points[None, :, :], axis=2), axis=1)
-        lamp = cand[int(np.argmax(dist))]
-    elif condition == "over_saturation" or rng.random() < 0.7:
-        lamp = _point_along(points, rng.uniform(0.2, 0.8))[0] + rng.normal(0, 0.1 * w, 2)
-    else:
-        lamp = np.array([rng.uniform(0.1, 0.9) * w, rng.uniform(0.1, 0.9) * h])
-    lamp = np.asarray(lamp, np.float32)  # float64 anywhere would drag every field to float64
-    aspect = rng.uniform(0.75, 1.3)
-    d2 = ((low.x - lamp[0]) / (radius * aspect)) ** 2 + ((low.y - lamp[1]) / (radius / aspect)) ** 2
-    cone = np.exp(-2.2 * d2) + rng.uniform(0.2, 0.7) * np.exp(-9.0 * d2) + rng.uniform(0.01, 0.04)
+class _Frame:
+    """One frame under construction. The steps run in _render's order, each adding a layer on
+    `self.image` (linear RGB float32) in the order things stand from the wall to the camera."""
 
-    # --- passage: walls near the frame edges, the cave going on into darkness somewhere
-    vp = np.array([rng.uniform(0.15, 0.85) * w, rng.uniform(0.15, 0.85) * h], np.float32)
-    sx = rng.uniform(0.12, 0.35) * w
-    sy = sx * rng.uniform(0.5, 1.1)
-    void = np.exp(-(((low.x - vp[0]) / sx) ** 2 + ((low.y - vp[1]) / sy) ** 2))
-    d_near = rng.uniform(0.7, 1.3)
-    depth = d_near * (0.8 + 0.5 * _value_noise(rng, lsize, 3)) + rng.uniform(3.0, 8.0) * void
-    beta = np.asarray(st.water_attenuation_per_m, np.float32) * rng.uniform(0.8, 1.25, 3).astype(np.float32)
-    gain = rng.uniform(1.0, 1.8)
-    haze_strength = rng.uniform(0.02, 0.07)
-    n_specks = int(rng.integers(10, 120) * (w * h) / (960 * 540)) + 2
-    blur_sigma_px = rng.uniform(0.3, 1.0) * max(scale, 0.4)
-    if condition == "over_saturation":
-        gain *= rng.uniform(5.0, 9.0)
-    elif condition == "scattering":
-        haze_strength = rng.uniform(0.25, 0.45)
-        beta = beta * 1.8
-        n_specks *= 10
-        blur_sigma_px *= 2.2
-    elif condition == "low_contrast":
-        gain *= rng.uniform(0.5, 0.8)
+    def __init__(self, site: str, condition: str | None, rng: np.random.Generator, w: int, h: int):
+        self.site, self.condition, self.rng = site, condition, rng
+        self.st = SITE_STYLES[site]
+        self.w, self.h = w, h
+        self.scale = w / 960.0
+        self.tex = max(self.scale, 0.25)  # texture detail shrinks with the frame, down to what small frames hold
+        self.low = _LowRes(w, h)
+        self.lsize = (self.low.lw, self.low.lh)
+        # the caveline's geometry first: the lamp and the challenge conditions are placed around it
+        self.points = _caveline_points(rng, w, h)
+        self.width_px = max(MIN_LINE_PX, int(round(rng.uniform(*self.st.line_width_px_at_960) * self.scale)))
+        chord = self.points[-1] - self.points[0]
+        self.axis = (chord / max(float(np.linalg.norm(chord)), 1e-6)).astype(np.float32)
+        self.normal = np.array([-self.axis[1], self.axis[0]], np.float32)
+        self.markers_meta, self.shadow_offset, self.occluded = [], None, False
 
-    # the line hangs in the water in front of the walls; its distance changes along its length
-    axis = ((points[-1] - points[0]) / max(float(np.linalg.norm(points[-1] - points[0])), 1e-6)).astype(np.float32)
-    along = np.clip(((low.x - points[0, 0]) * axis[0] + (low.y - points[0, 1]) * axis[1]) / max(line_len, 1), 0, 1)
-    d_a, d_b = d_near * rng.uniform(0.65, 1.1, 2)
-    line_depth = d_a + (d_b - d_a) * along
-    wall_light = (gain * cone / (depth * depth))[..., None] * np.exp(-2.0 * depth[..., None] * beta)
-    line_light = (gain * cone / (line_depth * line_depth))[..., None] * np.exp(-2.0 * line_depth[..., None] * beta)
-    if condition == "low_contrast":  # the line lies on the wall, lit exactly like it
-        line_light = wall_light
-    if condition == "outside_light":  # the line in the dark, just visible as in the paper's Fig. 5d
-        line_light += 0.004
-    veil = (haze_strength * cone * (1 - np.exp(-0.3 * depth)))[..., None] * _linear(st.haze)
+    def lamp_and_water(self):
+        """Lamp cone (mostly pointed near the line: the pilot follows it), the passage's distance
+        map, and from them how much lamp light comes back from the walls and from the line."""
+        rng, w, h, low, cond = self.rng, self.w, self.h, self.low, self.condition
+        self.radius = rng.uniform(0.3, 0.6) * w
+        if cond == "outside_light":
+            self.radius = rng.uniform(0.16, 0.26) * w
+            cand = np.stack([rng.uniform(0, w, 24), rng.uniform(0, h, 24)], 1)
+            dist = np.min(np.linalg.norm(cand[:, None, :] - self.points[None, :, :], axis=2), axis=1)
+            lamp = cand[int(np.argmax(dist))]
+        elif cond == "over_saturation" or rng.random() < 0.7:
+            lamp = _point_along(self.points, rng.uniform(0.2, 0.8))[0] + rng.normal(0, 0.1 * w, 2)
+        else:
+            lamp = np.array([rng.uniform(0.1, 0.9) * w, rng.uniform(0.1, 0.9) * h])
+        self.lamp = lamp = np.asarray(lamp, np.float32)  # float64 anywhere would drag every field to float64
+        aspect = rng.uniform(0.75, 1.3)
+        d2 = ((low.x - lamp[0]) / (self.radius * aspect)) ** 2 + ((low.y - lamp[1]) / (self.radius / aspect)) ** 2
+        self.cone = np.exp(-2.2 * d2) + rng.uniform(0.2, 0.7) * np.exp(-9.0 * d2) + rng.uniform(0.01, 0.04)
 
-    # --- rock: blotches, ridges and speleothem bumps at coarse scales (quarter res), grain at fine
-    # scales (full res)
-    coarse = _fractal_noise(rng, lsize, (3, 7, 16, 40))
-    ridges = 1.0 - np.abs(_value_noise(rng, lsize, rng.uniform(5, 12)) * 2 - 1)
-    coarse += rng.uniform(0.3, 1.0) * ridges ** 4  # ledges and cracks
-    if st.flowstone:  # vertical streaks where water ran down the wall, in patches
-        streaks = cv2.resize(rng.random((3, max(4, int(lsize[0] / 2))), dtype=np.float32), lsize,
-                             interpolation=cv2.INTER_CUBIC)
-        coarse += st.flowstone * 4.0 * streaks * _value_noise(rng, lsize, 3)
-    crevices = coarse - cv2.GaussianBlur(coarse, (0, 0), 3)  # hollows collect no light
-    spel, front_columns = _speleothems(rng, w, h, st, scale)
-    spel_ys, spel_xs = _nonzero(spel)
-    if len(spel_ys):  # rounded shapes: their blurred outline is a bump in the relief
-        bump = cv2.resize(spel, lsize, interpolation=cv2.INTER_AREA).astype(np.float32) * (1 / 255)
-        coarse += 2.5 * cv2.GaussianBlur(bump, (0, 0), 1.2)
-    mix = np.clip(_value_noise(rng, lsize, rng.uniform(2, 6)) * 1.8 - 0.4, 0, 1)
-    light, dark = _linear(st.rock_light), _linear(st.rock_dark)
-    tint = rng.uniform(0.85, 1.15, 3).astype(np.float32)
-    rock_colour = (dark + (light - dark) * mix[..., None]) * tint
-    rock_colour *= np.clip(1 + 0.6 * crevices, 0.3, 1.4)[..., None]
+        # passage: walls near the frame edges, the cave going on into darkness somewhere
+        vp = np.array([rng.uniform(0.15, 0.85) * w, rng.uniform(0.15, 0.85) * h], np.float32)
+        sx = rng.uniform(0.12, 0.35) * w
+        sy = sx * rng.uniform(0.5, 1.1)
+        void = np.exp(-(((low.x - vp[0]) / sx) ** 2 + ((low.y - vp[1]) / sy) ** 2))
+        d_near = rng.uniform(0.7, 1.3)
+        depth = d_near * (0.8 + 0.5 * _value_noise(rng, self.lsize, 3)) + rng.uniform(3.0, 8.0) * void
+        self.beta = np.asarray(self.st.water_attenuation_per_m, np.float32) * rng.uniform(0.8, 1.25, 3).astype(np.float32)
+        self.gain = rng.uniform(1.0, 1.8)
+        haze_strength = rng.uniform(0.02, 0.07)
+        self.n_specks = int(rng.integers(10, 120) * (w * h) / (960 * 540)) + 2
+        self.blur_sigma_px = rng.uniform(0.3, 1.0) * max(self.scale, 0.4)
+        if cond == "over_saturation":
+            self.gain *= rng.uniform(5.0, 9.0)
+        elif cond == "scattering":
+            haze_strength = rng.uniform(0.25, 0.45)
+            self.beta = self.beta * 1.8
+            self.n_specks *= 10
+            self.blur_sigma_px *= 2.2
+        elif cond == "low_contrast":
+            self.gain *= rng.uniform(0.5, 0.8)
 
-    grain_a = _value_noise(rng, (w, h), 110 * tex) - 0.5
-    grain_b = _value_noise(rng, (w, h), 300 * tex) - 0.5
-    relief = low.full(coarse)
-    relief += 0.3 * grain_a
-    relief += 0.08 * grain_b
-    detail = 0.85 + 0.35 * grain_b - 0.3 * grain_a
+        # light goes out and back: 1/d^2 fall-off, and water absorbs red first
+        self.wall_light = self._lit(depth)
+        if cond == "low_contrast":  # the line lies on the wall, lit exactly like it
+            self.line_light = self.wall_light
+        else:  # the line hangs in the water in front of the walls, nearer at one end than the other
+            line_len = float(np.linalg.norm(np.diff(self.points, axis=0), axis=1).sum())
+            along = np.clip(((low.x - self.points[0, 0]) * self.axis[0] + (low.y - self.points[0, 1]) * self.axis[1])
+                            / max(line_len, 1), 0, 1)
+            d_a, d_b = d_near * rng.uniform(0.65, 1.1, 2)
+            self.line_light = self._lit(d_a + (d_b - d_a) * along)
+        if cond == "outside_light":  # the line in the dark, just visible as in the paper's Fig. 5d
+            self.line_light = self.line_light + 0.004
+        self.veil = (haze_strength * self.cone * (1 - np.exp(-0.3 * depth)))[..., None] * _linear(self.st.haze)
 
-    # relief shading: the lamp sits beside the camera, so slopes facing it light up
-    k = rng.uniform(2.0, 4.0) * tex
-    gx = cv2.Sobel(relief, cv2.CV_32F, 1, 0, ksize=3, scale=k)
-    gy = cv2.Sobel(relief, cv2.CV_32F, 0, 1, ksize=3, scale=k)
-    ldx, ldy = (lamp[0] / w - 0.5) * 0.8, (lamp[1] / h - 0.5) * 0.8
-    slope = cv2.magnitude(gx, gy)
-    slope *= slope
-    slope += 1
-    shade = cv2.divide(cv2.addWeighted(gx, 0.5 * ldx, gy, 0.5 * ldy, 1.0), cv2.sqrt(slope))
-    np.clip(shade, 0.05, 1.5, out=shade)
-    shade *= detail
-    image = low.full(rock_colour * wall_light)
-    cv2.multiply(image, cv2.merge([shade, shade, shade]), dst=image)
-    if len(spel_ys):
-        a = spel[spel_ys, spel_xs].astype(np.float32) * (1 / 255)
-        lit = low.at(wall_light, spel_ys, spel_xs, nearest=True) * 1.3  # nearer than the wall behind
-        _composite(image, spel_ys, spel_xs, a, _linear(st.speleothem_colour) * lit * shade[spel_ys, spel_xs, None])
+    def _lit(self, distance_m):
+        d = distance_m[..., None]
+        return (self.gain * self.cone)[..., None] / (d * d) * np.exp(-2.0 * d * self.beta)
 
-    # --- the line's shadow on the wall (the lamp is off-axis); in 'shadow' frames it is dark and
-    # close, so it reads as a second line - but it is not caveline
-    normal = np.array([-axis[1], axis[0]])
-    shadow_offset = None
-    if condition == "shadow" or rng.random() < 0.3:
-        strong = condition == "shadow"
-        off = (rng.uniform(3, 7) if strong else rng.uniform(2, 5)) * width_px + 4 * scale
-        shadow_offset = normal * off * (1 if rng.random() < 0.5 else -1)
+    def rock(self):
+        """Rock texture with relief shading: blotches, ledges, flowstone and speleothem bumps at
+        coarse scales (quarter res), grain at fine scales (full res)."""
+        rng, w, h, low, lsize, st = self.rng, self.w, self.h, self.low, self.lsize, self.st
+        coarse = _fractal_noise(rng, lsize, (3, 7, 16, 40))
+        ridges = 1.0 - np.abs(_value_noise(rng, lsize, rng.uniform(5, 12)) * 2 - 1)
+        coarse += rng.uniform(0.3, 1.0) * ridges ** 4  # ledges and cracks
+        if st.flowstone:  # vertical streaks where water ran down the wall, in patches
+            streaks = cv2.resize(rng.random((3, max(4, int(lsize[0] / 2))), dtype=np.float32), lsize,
+                                 interpolation=cv2.INTER_CUBIC)
+            coarse += st.flowstone * 4.0 * streaks * _value_noise(rng, lsize, 3)
+        crevices = coarse - cv2.GaussianBlur(coarse, (0, 0), 3)  # hollows collect no light
+        spel, self.front_columns = _speleothems(rng, w, h, st, self.scale)
+        spel_ys, spel_xs = _nonzero(spel)
+        if len(spel_ys):  # rounded shapes: their blurred outline is a bump in the relief
+            bump = cv2.resize(spel, lsize, interpolation=cv2.INTER_AREA).astype(np.float32) * (1 / 255)
+            coarse += 2.5 * cv2.GaussianBlur(bump, (0, 0), 1.2)
+        mix = np.clip(_value_noise(rng, lsize, rng.uniform(2, 6)) * 1.8 - 0.4, 0, 1)
+        self.rock_light, self.rock_dark = _linear(st.rock_light), _linear(st.rock_dark)
+        self.tint = rng.uniform(0.85, 1.15, 3).astype(np.float32)
+        rock_colour = (self.rock_dark + (self.rock_light - self.rock_dark) * mix[..., None]) * self.tint
+        rock_colour *= np.clip(1 + 0.6 * crevices, 0.3, 1.4)[..., None]
+
+        grain_a = _value_noise(rng, (w, h), 110 * self.tex) - 0.5
+        grain_b = _value_noise(rng, (w, h), 300 * self.tex) - 0.5
+        self.detail = cv2.addWeighted(grain_b, 0.35, grain_a, -0.3, 0.85)  # albedo speckle
+
+        # relief shading (at half resolution: it is smooth next to the albedo speckle): the lamp
+        # sits beside the camera, so slopes facing it light up
+        half = (max(8, w // 2), max(8, h // 2))
+        relief = cv2.resize(coarse, half, interpolation=cv2.INTER_LINEAR)
+        relief += 0.3 * cv2.resize(grain_a, half, interpolation=cv2.INTER_AREA)
+        k = rng.uniform(2.0, 4.0) * self.tex * half[0] / w * 1.4
+        gx = cv2.Sobel(relief, cv2.CV_32F, 1, 0, ksize=3, scale=k)
+        gy = cv2.Sobel(relief, cv2.CV_32F, 0, 1, ksize=3, scale=k)
+        ldx, ldy = (self.lamp[0] / w - 0.5) * 0.8, (self.lamp[1] / h - 0.5) * 0.8
+        slope = cv2.magnitude(gx, gy)
+        slope *= slope
+        slope += 1
+        shade = cv2.divide(cv2.addWeighted(gx, 0.5 * ldx, gy, 0.5 * ldy, 1.0), cv2.sqrt(slope))
+        np.clip(shade, 0.05, 1.5, out=shade)
+        shade = cv2.resize(shade, (w, h), interpolation=cv2.INTER_LINEAR)
+        shade *= self.detail
+        self.shade = shade
+        self.image = low.full(rock_colour * self.wall_light)
+        cv2.multiply(self.image, cv2.merge([shade, shade, shade]), dst=self.image)
+        if len(spel_ys):
+            a = spel[spel_ys, spel_xs].astype(np.float32) * (1 / 255)
+            lit = low.at(self.wall_light, spel_ys, spel_xs, nearest=True) * 1.3  # nearer than the wall behind
+            _composite(self.image, spel_ys, spel_xs, a,
+                       _linear(st.speleothem_colour) * lit * shade[spel_ys, spel_xs, None])
+
+    def line_shadow(self):
+        """The line's shadow on the wall (the lamp is off-axis). In 'shadow' frames it is dark and
+        close, so it reads as a second line - but it is not caveline."""
+        rng, w, h = self.rng, self.w, self.h
+        strong = self.condition == "shadow"
+        if not (strong or rng.random() < 0.3):
+            return
+        off = (rng.uniform(3, 7) if strong else rng.uniform(2, 5)) * self.width_px + 4 * self.scale
+        self.shadow_offset = self.normal * off * (1 if rng.random() < 0.5 else -1)
         shadow = np.zeros((h, w), np.uint8)
-        _draw_polyline(shadow, points + shadow_offset, width_px + (1 if strong else 2))
-        blur_px = 0.5 + (0.3 if strong else 1.2) * width_px
+        _draw_polyline(shadow, self.points + self.shadow_offset, self.width_px + (1 if strong else 2))
+        blur_px = 0.5 + (0.3 if strong else 1.2) * self.width_px
         shadow = cv2.stackBlur(shadow, (2 * int(2 * blur_px) + 1,) * 2)  # Gaussian-like, cost independent of size
         strength = rng.uniform(0.75, 0.95) if strong else rng.uniform(0.2, 0.45)
         ys, xs = _nonzero(shadow)
-        image[ys, xs] *= 1 - strength * (shadow[ys, xs].astype(np.float32)[:, None] * (1 / 255))
+        self.image[ys, xs] *= 1 - strength * (shadow[ys, xs].astype(np.float32)[:, None] * (1 / 255))
 
-    # --- the caveline: anti-aliased, lit by the lamp, a highlight along its round top
-    colour = np.asarray(st.line_colours[int(rng.integers(len(st.line_colours)))], np.float32)
-    colour = np.clip(colour * rng.uniform(*st.line_brightness) + rng.normal(0, 0.03, 3), 0, 1).astype(np.float32)
-    if condition == "low_contrast":  # a line the colour of the rock around it
-        colour = np.clip(np.sqrt((light + dark) / 2) * tint * rng.uniform(1.05, 1.25), 0, 1).astype(np.float32)
-        width_px = max(MIN_LINE_PX, int(round(rng.uniform(2, 5) * scale)))
-    line_cov = np.zeros((h, w), np.uint8)
-    _draw_polyline(line_cov, points, width_px)
-    ys, xs = _nonzero(line_cov)
-    glow = 0.8 + 0.3 * detail[ys, xs]
-    if width_px >= 4:  # a brighter core reads as a round cord
-        core = np.zeros((h, w), np.uint8)
-        _draw_polyline(core, points, max(1, width_px // 3))
-        glow *= 1 + 0.35 * core[ys, xs].astype(np.float32) * (1 / 255)
-    _composite(image, ys, xs, line_cov[ys, xs].astype(np.float32) * (1 / 255),
-               _linear(colour) * low.at(line_light, ys, xs) * glow[:, None])
-    mask = np.zeros((h, w), np.uint8)
-    _draw_polyline(mask, points, width_px, value=1, antialias=False)
+    def caveline(self):
+        """The line: anti-aliased, lit by the lamp, a brighter core along its round top. The mask is
+        the same polyline at the same thickness."""
+        rng, w, h, st = self.rng, self.w, self.h, self.st
+        colour = np.asarray(st.line_colours[int(rng.integers(len(st.line_colours)))], np.float32)
+        colour = np.clip(colour * rng.uniform(*st.line_brightness) + rng.normal(0, 0.03, 3), 0, 1)
+        if self.condition == "low_contrast":  # a line the colour of the rock around it
+            rock = np.sqrt((self.rock_light + self.rock_dark) / 2) * self.tint
+            colour = np.clip(rock * rng.uniform(1.05, 1.25), 0, 1)
+            self.width_px = max(MIN_LINE_PX, int(round(rng.uniform(2, 5) * self.scale)))
+        self.line_rgb = colour.astype(np.float32)
+        coverage = np.zeros((h, w), np.uint8)
+        _draw_polyline(coverage, self.points, self.width_px)
+        ys, xs = _nonzero(coverage)
+        glow = 0.8 + 0.3 * self.detail[ys, xs]
+        if self.width_px >= 4:
+            core = np.zeros((h, w), np.uint8)
+            _draw_polyline(core, self.points, max(1, self.width_px // 3))
+            glow *= 1 + 0.35 * core[ys, xs].astype(np.float32) * (1 / 255)
+        _composite(self.image, ys, xs, coverage[ys, xs].astype(np.float32) * (1 / 255),
+                   _linear(self.line_rgb) * self.low.at(self.line_light, ys, xs) * glow[:, None])
+        self.mask = np.zeros((h, w), np.uint8)
+        _draw_polyline(self.mask, self.points, self.width_px, value=1, antialias=False)
 
-    # --- navigation markers clipped onto the line: in front of it, never caveline
-    markers = []
-    marker_cov = np.zeros((h, w), np.uint8)
-    marker_rgb = np.zeros((h, w, 3), np.uint8)  # colour x coverage, so overlaps stay right
-    blocked = np.zeros((h, w), np.uint8)
-    for _ in range(int(rng.choice([0, 0, 1, 1, 1, 2, 3]))):
-        p, d = _point_along(points, rng.uniform(0.1, 0.9))
-        if rng.random() < 0.5:
-            d = -d
-        kind = "arrow" if rng.random() < 0.6 else "cookie"
-        mc = tuple(int(v * 255) for v in MARKER_COLOURS[int(rng.integers(len(MARKER_COLOURS)))])
-        if kind == "arrow":
-            size_px = max(6.0, rng.uniform(24, 40) * scale + 2 * width_px)
-            poly = _arrow_polygon(p + d * size_px * 0.5, d, size_px, size_px * rng.uniform(0.35, 0.5))
-            _fill_polygon(marker_cov, poly)
-            _fill_polygon(marker_rgb, poly, mc)
-            _fill_polygon(blocked, poly, 1, antialias=False)
-        else:
-            r = max(3.0, rng.uniform(9, 16) * scale + width_px)
-            centre = tuple(int(v) for v in np.round(p * _AA_ONE))
-            cv2.circle(marker_cov, centre, int(r * _AA_ONE), 255, -1, cv2.LINE_AA, _AA_SHIFT)
-            cv2.circle(marker_rgb, centre, int(r * _AA_ONE), mc, -1, cv2.LINE_AA, _AA_SHIFT)
-            cv2.circle(blocked, centre, int(r * _AA_ONE), 1, -1, cv2.LINE_8, _AA_SHIFT)
-            size_px = 2 * r
-        markers.append({"kind": kind, "x": round(float(p[0]), 1), "y": round(float(p[1]), 1),
-                        "size_px": round(float(size_px), 1),
-                        "angle_deg": round(math.degrees(math.atan2(d[1], d[0])), 1)})
-    if markers:
-        ys, xs = _nonzero(marker_cov)
-        a = marker_cov[ys, xs].astype(np.float32)
-        albedo = _linear(np.clip(marker_rgb[ys, xs] / np.maximum(a, 1)[:, None], 0, 1))
-        _composite(image, ys, xs, a * (1 / 255), albedo * low.at(line_light, ys, xs) * (0.8 + 0.3 * detail[ys, xs, None]))
-        mask[blocked > 0] = 0
+    def markers(self):
+        """Arrows and cookies clipped onto the line: in front of it, never caveline."""
+        rng, w, h, scale = self.rng, self.w, self.h, self.scale
+        coverage = np.zeros((h, w), np.uint8)
+        premultiplied = np.zeros((h, w, 3), np.uint8)  # colour x coverage, so overlaps stay right
+        blocked = np.zeros((h, w), np.uint8)
+        for _ in range(int(rng.choice([0, 0, 1, 1, 1, 2, 3]))):
+            p, d = _point_along(self.points, rng.uniform(0.1, 0.9))
+            if rng.random() < 0.5:
+                d = -d
+            kind = "arrow" if rng.random() < 0.6 else "cookie"
+            colour = tuple(int(v * 255) for v in MARKER_COLOURS[int(rng.integers(len(MARKER_COLOURS)))])
+            if kind == "arrow":
+                size_px = max(6.0, rng.uniform(24, 40) * scale + 2 * self.width_px)
+                poly = _arrow_polygon(p + d * size_px * 0.5, d, size_px, size_px * rng.uniform(0.35, 0.5))
+                _fill_polygon(coverage, poly)
+                _fill_polygon(premultiplied, poly, colour)
+                _fill_polygon(blocked, poly, 1, antialias=False)
+            else:
+                r = max(3.0, rng.uniform(9, 16) * scale + self.width_px)
+                centre = tuple(int(v) for v in np.round(p * _AA_ONE))
+                cv2.circle(coverage, centre, int(r * _AA_ONE), 255, -1, cv2.LINE_AA, _AA_SHIFT)
+                cv2.circle(premultiplied, centre, int(r * _AA_ONE), colour, -1, cv2.LINE_AA, _AA_SHIFT)
+                cv2.circle(blocked, centre, int(r * _AA_ONE), 1, -1, cv2.LINE_8, _AA_SHIFT)
+                size_px = 2 * r
+            self.markers_meta.append({"kind": kind, "x": round(float(p[0]), 1), "y": round(float(p[1]), 1),
+                                      "size_px": round(float(size_px), 1),
+                                      "angle_deg": round(math.degrees(math.atan2(d[1], d[0])), 1)})
+        if self.markers_meta:
+            ys, xs = _nonzero(coverage)
+            a = coverage[ys, xs].astype(np.float32)
+            albedo = _linear(np.clip(premultiplied[ys, xs] / np.maximum(a, 1)[:, None], 0, 1))
+            lit = self.low.at(self.line_light, ys, xs) * (0.8 + 0.3 * self.detail[ys, xs, None])
+            _composite(self.image, ys, xs, a * (1 / 255), albedo * lit)
+            self.mask[blocked > 0] = 0
 
-    # --- rock (or a column) in front of the line: hides part of it, so the mask loses that part
-    occluders = list(front_columns)
-    if rng.random() < 0.25:
-        p = _point_along(points, rng.uniform(0.15, 0.85))[0]
-        rad = rng.uniform(0.06, 0.16) * w
-        occluders.append(_rock_blob(rng, p + normal * rng.uniform(-0.6, 0.6) * rad, rad))
-    occluded = False
-    if occluders:
-        occ = np.zeros((h, w), np.uint8)
-        for poly in occluders:
-            _fill_polygon(occ, poly)
-        occ = cv2.GaussianBlur(occ, (0, 0), 0.8 + 1.5 * scale)  # near the camera: out of focus
-        before = int(mask.sum())
-        mask[occ >= 128] = 0
-        occluded = int(mask.sum()) < before
-        ys, xs = _nonzero(occ)
-        near = rng.uniform(0.4, 0.9)
-        lit = (gain * rng.uniform(0.05, 0.35) / (near * near)) * np.exp(-2 * near * beta)
+    def occluders(self):
+        """Rock (or a column) in front of the line hides part of it; the mask loses that part."""
+        rng, w, h, low = self.rng, self.w, self.h, self.low
+        shapes = list(self.front_columns)
+        if rng.random() < 0.25:
+            p = _point_along(self.points, rng.uniform(0.15, 0.85))[0]
+            radius = rng.uniform(0.06, 0.16) * w
+            shapes.append(_rock_blob(rng, p + self.normal * rng.uniform(-0.6, 0.6) * radius, radius))
+        if not shapes:
+            return
+        coverage = np.zeros((h, w), np.uint8)
+        for poly in shapes:
+            _fill_polygon(coverage, poly)
+        coverage = cv2.GaussianBlur(coverage, (0, 0), 0.8 + 1.5 * self.scale)  # near the camera: out of focus
+        hidden = (coverage >= 128) & (self.mask > 0)
+        visible_before = int(self.mask.sum())
+        if int(hidden.sum()) > 0.6 * visible_before:  # keep every frame a caveline frame
+            return
+        self.mask[hidden] = 0
+        self.occluded = bool(hidden.any())
+        ys, xs = _nonzero(coverage)
+        near_m = rng.uniform(0.4, 0.9)
+        lit = (self.gain * rng.uniform(0.05, 0.35) / (near_m * near_m)) * np.exp(-2 * near_m * self.beta)
         # round it off: darker towards its outline, like a boulder lit from the front
-        dome = cv2.GaussianBlur(cv2.resize(occ, lsize, interpolation=cv2.INTER_AREA).astype(np.float32),
+        dome = cv2.GaussianBlur(cv2.resize(coverage, self.lsize, interpolation=cv2.INTER_AREA).astype(np.float32),
                                 (0, 0), 0.02 * low.lw) * (1 / 255)
-        face = (_linear(st.speleothem_colour) * lit * shade[h - 1 - ys, w - 1 - xs, None]  # wall texture, flipped
-                * (low.at(cone, ys, xs, nearest=True) * np.sqrt(low.at(dome, ys, xs, nearest=True)))[:, None])
-        _composite(image, ys, xs, occ[ys, xs].astype(np.float32) * (1 / 255), face)
+        light = low.at(self.cone, ys, xs, nearest=True) * np.sqrt(low.at(dome, ys, xs, nearest=True))
+        face = _linear(self.st.speleothem_colour) * lit * self.shade[h - 1 - ys, w - 1 - xs, None]  # wall texture, flipped
+        _composite(self.image, ys, xs, coverage[ys, xs].astype(np.float32) * (1 / 255), face * light[:, None])
 
-    # --- water: haze in front of everything, backscatter specks lit by the lamp
-    image += low.full(veil)
-    n = n_specks
-    py, px = rng.integers(0, h, n), rng.integers(0, w, n)
-    _add_specks(image, py, px, rng.uniform(0.05, 0.6, n).astype(np.float32) * low.at(cone, py, px) * gain,
-                sigma_px=0.7 + 0.8 * scale)
-    flakes = np.zeros((h, w), np.uint8)
-    for _ in range(int(rng.integers(0, 30 if condition == "scattering" else 6))):  # out of focus
-        c = (int(rng.integers(0, w)), int(rng.integers(0, h)))
-        cv2.circle(flakes, c, max(1, int(rng.uniform(3, 14) * scale)), int(rng.integers(20, 90)), -1, cv2.LINE_AA)
-    ys, xs = _nonzero(flakes)
-    image[ys, xs] += (flakes[ys, xs].astype(np.float32) * (0.0006 * gain))[:, None] * _SPECK_RGB
+    def backscatter(self):
+        """Haze in front of everything, specks and out-of-focus flakes lit by the lamp."""
+        rng, w, h, n = self.rng, self.w, self.h, self.n_specks
+        self.image += self.low.full(self.veil)
+        py, px = rng.integers(0, h, n), rng.integers(0, w, n)
+        brightness = rng.uniform(0.05, 0.6, n).astype(np.float32) * self.low.at(self.cone, py, px) * self.gain
+        _add_specks(self.image, py, px, brightness, sigma_px=0.7 + 0.8 * self.scale)
+        flakes = np.zeros((h, w), np.uint8)
+        for _ in range(int(rng.integers(0, 30 if self.condition == "scattering" else 6))):
+            c = (int(rng.integers(0, w)), int(rng.integers(0, h)))
+            cv2.circle(flakes, c, max(1, int(rng.uniform(3, 14) * self.scale)), int(rng.integers(20, 90)), -1,
+                       cv2.LINE_AA)
+        ys, xs = _nonzero(flakes)
+        self.image[ys, xs] += (flakes[ys, xs].astype(np.float32) * (0.0006 * self.gain))[:, None] * _SPECK_RGB
 
-    # --- camera: defocus, motion blur now and then, tone curve, sensor noise, JPEG
-    image = cv2.GaussianBlur(image, (0, 0), blur_sigma_px)
-    if rng.random() < 0.12:
-        klen = max(3, int(rng.uniform(3, 9) * scale) | 1)
-        kernel = np.zeros((klen, klen), np.float32)
-        kernel[klen // 2, :] = 1.0
-        rot = cv2.getRotationMatrix2D(((klen - 1) / 2, (klen - 1) / 2), rng.uniform(0, 180), 1.0)
-        kernel = cv2.warpAffine(kernel, rot, (klen, klen))
-        image = cv2.filter2D(image, -1, kernel / max(float(kernel.sum()), 1e-6))
-    np.clip(image, 0.0, 1.0, out=image)
-    image = cv2.sqrt(image)
-    oy, ox = (int(v) for v in rng.integers(0, 65, size=2))
-    image = cv2.scaleAdd(_noise_bank(w, h)[oy:oy + h, ox:ox + w], float(rng.uniform(0.008, 0.03)), image)
-    bgr = cv2.cvtColor(cv2.convertScaleAbs(image, alpha=255.0), cv2.COLOR_RGB2BGR)  # |.|: noise below black folds up
-    quality = int(rng.integers(55, 93))
-    ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
-    if not ok:  # pragma: no cover - OpenCV always encodes a valid array
-        raise RuntimeError("JPEG encoding failed")
-    image8 = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    def camera(self):
+        """Defocus, motion blur now and then, tone curve, sensor noise, JPEG. Returns (JPEG bytes,
+        the decoded RGB uint8 image)."""
+        rng, w, h = self.rng, self.w, self.h
+        image = cv2.GaussianBlur(self.image, (0, 0), self.blur_sigma_px)
+        if rng.random() < 0.12:
+            klen = max(3, int(rng.uniform(3, 9) * self.scale) | 1)
+            kernel = np.zeros((klen, klen), np.float32)
+            kernel[klen // 2, :] = 1.0
+            rot = cv2.getRotationMatrix2D(((klen - 1) / 2, (klen - 1) / 2), rng.uniform(0, 180), 1.0)
+            kernel = cv2.warpAffine(kernel, rot, (klen, klen))
+            image = cv2.filter2D(image, -1, kernel / max(float(kernel.sum()), 1e-6))
+        np.clip(image, 0.0, 1.0, out=image)
+        image = cv2.sqrt(image)
+        oy = int(rng.integers(0, 257))  # whole rows: a contiguous slice of the bank, no copy
+        image = cv2.scaleAdd(_noise_bank(w, h)[oy:oy + h], float(rng.uniform(0.008, 0.03)), image)
+        bgr = cv2.cvtColor(cv2.convertScaleAbs(image, alpha=255.0), cv2.COLOR_RGB2BGR)  # |.|: noise below black folds up
+        self.jpeg_quality = int(rng.integers(55, 93))
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        if not ok:  # pragma: no cover - OpenCV always encodes a valid array
+            raise RuntimeError("JPEG encoding failed")
+        return buf.tobytes(), cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 
-    meta = {
-        "style": site,
-        "condition": condition,
-        "points": [[round(float(x), 1), round(float(y), 1)] for x, y in points],
-        "width_px": int(width_px),
-        "markers": markers,
-        "occluded": bool(occluded),
-        "line_rgb": [int(round(float(v) * 255)) for v in colour],
-        "lamp": {"x": round(float(lamp[0]), 1), "y": round(float(lamp[1]), 1), "radius_px": round(float(radius), 1)},
-        "shadow_offset_px": None if shadow_offset is None else [round(float(v), 1) for v in shadow_offset],
-        "jpeg_quality": quality,
-    }
-    return buf.tobytes(), image8, mask, meta
+    def meta(self) -> dict:
+        return {
+            "style": self.site,
+            "condition": self.condition,
+            "points": [[round(float(x), 1), round(float(y), 1)] for x, y in self.points],
+            "width_px": int(self.width_px),
+            "markers": self.markers_meta,
+            "occluded": bool(self.occluded),
+            "line_rgb": [int(round(float(v) * 255)) for v in self.line_rgb],
+            "lamp": {"x": round(float(self.lamp[0]), 1), "y": round(float(self.lamp[1]), 1),
+                     "radius_px": round(float(self.radius), 1)},
+            "shadow_offset_px": None if self.shadow_offset is None else [round(float(v), 1) for v in self.shadow_offset],
+            "jpeg_quality": self.jpeg_quality,
+        }
 
 
 # --------------------------------------------------------------------------------------------
