@@ -15,6 +15,7 @@ from __future__ import annotations
 import atexit
 import os
 from dataclasses import dataclass
+from datetime import timedelta
 
 import torch
 import torch.distributed as dist
@@ -105,11 +106,13 @@ def setup(device: str = "auto") -> Context:
     world, rank, local_rank, local_world = env_ranks()
     dev = resolve_device(device, local_rank, world)
     if world > 1 and not dist.is_initialized():
+        # Others wait while rank 0 validates and writes checkpoints: allow it half an hour.
+        timeout = timedelta(minutes=30)
         if dev.type == "cuda":
             torch.cuda.set_device(dev)
-            dist.init_process_group("cpu:gloo,cuda:nccl", device_id=dev)
+            dist.init_process_group("cpu:gloo,cuda:nccl", timeout=timeout, device_id=dev)
         else:
-            dist.init_process_group("gloo")
+            dist.init_process_group("gloo", timeout=timeout)
         atexit.register(cleanup)
     return Context(world, rank, local_rank, local_world, dev)
 

@@ -457,8 +457,10 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
         sampler.set_epoch(loop["epoch"], skip=loop["samples_in_epoch"])
         bar = tqdm(loader, desc=f"epoch {loop['epoch'] + 1}/{cfg.epochs}", disable=not (cfg.progress and rank0),
                    initial=steps_per_epoch - len(loader), total=steps_per_epoch, leave=False, unit="batch")
+        step_end = time.perf_counter()
         for batch in bar:
             t0 = time.perf_counter()
+            data_wait_s = t0 - step_end  # > 0 means the GPU waited for data: add --workers
             for group in optimizer.param_groups:
                 time_share = loop["seconds"] / (cfg.max_minutes * 60) if cfg.max_minutes else 0.0
                 group["lr"] = cfg.lr * lr_factor(loop["step"], total_steps, recipe["schedule"], time_share=time_share)
@@ -482,11 +484,14 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
             loop["samples_in_epoch"] = min(n, loop["samples_in_epoch"] + len(x) * ctx.world)
             loop["seconds"] = time.perf_counter() - start
             loss_value = loss.item()  # this process's batch; rank 0's is what gets logged
-            images_per_s = len(x) * ctx.world / (time.perf_counter() - t0)
+            step_end = time.perf_counter()
+            images_per_s = len(x) * ctx.world / (step_end - t0 + data_wait_s)  # all processes together
             if rank0:
                 tb.add_scalar("train/loss", loss_value, loop["step"])
                 tb.add_scalar("train/images_per_s", images_per_s, loop["step"])
-                bar.set_postfix(loss=f"{loss_value:.3f}", img_s=f"{images_per_s:.1f}")
+                tb.add_scalar("train/data_wait_ms", 1000 * data_wait_s, loop["step"])
+                bar.set_postfix(loss=f"{loss_value:.3f}", img_s=f"{images_per_s:.1f}",
+                                wait_ms=f"{1000 * data_wait_s:.0f}")
             # Rank 0's clock decides for all, so every process stops and saves at the same step.
             out_of_time = cfg.max_minutes is not None and loop["seconds"] > cfg.max_minutes * 60
             out_of_steps = cfg.max_steps is not None and loop["step"] >= cfg.max_steps
