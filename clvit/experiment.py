@@ -25,8 +25,9 @@ from .io import list_images, write_json, write_text
 CASES = [(("florida", "spain"), "mexico"), (("florida", "mexico"), "spain"), (("spain", "mexico"), "florida")]
 
 FULL = dict(size=(960, 540), epochs=20, frames_per_site=None, seed_frames_per_site=None)
-# A 2-core CPU finishes this within the hour for one model (measured in BENCHMARKS.md).
-REDUCED = dict(size=(128, 72), epochs=4, frames_per_site=60, seed_frames_per_site=60)
+# A 2-core CPU finishes this within the hour for one model (measured in BENCHMARKS.md):
+# 100 frames per site (so 200 seed frames and a pool of 100), 128x72, 8 epochs per phase.
+REDUCED = dict(size=(128, 72), epochs=8, frames_per_site=100, seed_frames_per_site=100)
 
 
 def table1(data: str | Path, models: list[str], phases: int = 3, out: str | Path = "runs/table1",
