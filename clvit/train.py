@@ -35,7 +35,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader, Sampler
 
-from . import __version__, distributed
+from . import distributed
 from .checkpoint import ModelMeta, load_weights, read_safetensors, save_checkpoint, tensors_to_bytes
 from .data.dataset import CavelineDataset, Sample, find_samples
 from .errors import ClvitError
