@@ -30,10 +30,10 @@ def test_bad_checkpoints_give_one_line_errors(tmp_path):
     with pytest.raises(ClvitError, match="no such weights file"):
         load_model(tmp_path / "missing.safetensors")
     # weights of one architecture under another's name: "checkpoint of another model"
-    small = create_model("clvit-light", **TINY_CLVIT)
-    save_checkpoint(tmp_path / "lie.safetensors", small, ModelMeta(model="clvit-light"))
+    odd = {"decoder_features": 64, "n_maps": 8}
+    save_checkpoint(tmp_path / "lie.safetensors", create_model("clvit-light", **odd), ModelMeta(model="clvit-light"))
     with pytest.raises(ClvitError, match="do not fit model"):
         load_model(tmp_path / "lie.safetensors")
-    save_checkpoint(tmp_path / "ok.safetensors", small, ModelMeta(model="clvit-light", model_kwargs=TINY_CLVIT))
+    save_checkpoint(tmp_path / "ok.safetensors", create_model("clvit-light", **odd), ModelMeta(model="clvit-light", model_kwargs=odd))
     with pytest.raises(ClvitError, match="not 'clvit-base'"):
         load_model(tmp_path / "ok.safetensors", expect_model="clvit-base")

@@ -56,10 +56,9 @@ def test_missing_data_folder_and_bad_flags(tmp_path):
 def test_eval_rejects_a_checkpoint_of_another_model(tmp_path, broken_data):
     from clvit.checkpoint import ModelMeta, save_checkpoint
     from clvit.models import create_model
-    from conftest import TINY_CLVIT
-
-    # weights of a small variant labelled as the default architecture
-    save_checkpoint(tmp_path / "w.safetensors", create_model("clvit-light", **TINY_CLVIT), ModelMeta(model="clvit-light"))
+    # weights of another variant labelled as the default architecture
+    odd = {"decoder_features": 64, "n_maps": 8}
+    save_checkpoint(tmp_path / "w.safetensors", create_model("clvit-light", **odd), ModelMeta(model="clvit-light"))
     assert_one_line_error(clvit("eval", "--weights", tmp_path / "w.safetensors", "--data", broken_data, "--sites", "good"),
                           "w.safetensors", "do not fit")
     (tmp_path / "model.pt").write_bytes(b"\x80\x04pickle")
