@@ -52,20 +52,23 @@ def tensors_to_bytes(tensors: dict[str, torch.Tensor], metadata: dict[str, str])
     return save({k: v.detach().cpu().contiguous().clone() for k, v in tensors.items()}, metadata=metadata)
 
 
-def read_safetensors(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
-    """Tensors and header metadata of a .safetensors file, with one-line errors for bad files."""
+def _header(path: Path):
+    """safe_open a checkpoint, turning a missing or damaged file into a one-line error."""
     from safetensors import SafetensorError, safe_open
 
-    path = Path(path)
     if not path.is_file():
         raise ClvitError(f"{path}: no such weights file")
     try:
-        with safe_open(str(path), framework="pt") as f:
-            metadata = f.metadata() or {}
-            tensors = {k: f.get_tensor(k) for k in f.keys()}
+        return safe_open(str(path), framework="pt")
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
         raise ClvitError(f"{path}: not a readable .safetensors checkpoint ({str(e).splitlines()[0]})") from None
-    return tensors, metadata
+
+
+def read_safetensors(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+    """Tensors and header metadata of a .safetensors file, with one-line errors for bad files."""
+    path = Path(path)
+    with _header(path) as f:
+        return {k: f.get_tensor(k) for k in f.keys()}, f.metadata() or {}
 
 
 def save_checkpoint(path: str | Path, model: nn.Module, meta: ModelMeta) -> Path:
@@ -77,20 +80,17 @@ def save_checkpoint(path: str | Path, model: nn.Module, meta: ModelMeta) -> Path
 
 
 def read_meta(path: str | Path) -> ModelMeta:
-    from safetensors import SafetensorError, safe_open
-
     path = Path(path)
-    if not path.is_file():
-        raise ClvitError(f"{path}: no such weights file")
+    with _header(path) as f:
+        return meta_from_header(f.metadata() or {}, path, "not a clvit checkpoint")
+
+
+def meta_from_header(header: dict[str, str], path: Path, missing: str) -> ModelMeta:
+    """The ModelMeta stored under META_KEY in a file's header (safetensors or ONNX metadata)."""
+    if META_KEY not in header:
+        raise ClvitError(f"{path}: {missing} (no '{META_KEY}' metadata)")
     try:
-        with safe_open(str(path), framework="pt") as f:
-            metadata = f.metadata() or {}
-    except (SafetensorError, OSError, ValueError, RuntimeError) as e:
-        raise ClvitError(f"{path}: not a readable .safetensors checkpoint ({str(e).splitlines()[0]})") from None
-    if META_KEY not in metadata:
-        raise ClvitError(f"{path}: not a clvit checkpoint (no '{META_KEY}' metadata in its header)")
-    try:
-        return ModelMeta.from_json(metadata[META_KEY])
+        return ModelMeta.from_json(header[META_KEY])
     except (ValueError, TypeError, KeyError) as e:
         raise ClvitError(f"{path}: damaged clvit metadata ({e})") from None
 

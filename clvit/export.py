@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .checkpoint import META_KEY, ModelMeta
+from .checkpoint import META_KEY, ModelMeta, meta_from_header
 from .errors import ClvitError
 from .io import write_bytes
 
@@ -131,12 +131,7 @@ def read_onnx_meta(path: str | os.PathLike) -> ModelMeta:
     except Exception as e:
         raise ClvitError(f"{path}: not a readable ONNX model ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
     props = {p.key: p.value for p in proto.metadata_props}
-    if META_KEY not in props:
-        raise ClvitError(f"{path}: not exported by 'clvit export' (no '{META_KEY}' metadata)")
-    try:
-        return ModelMeta.from_json(props[META_KEY])
-    except (ValueError, TypeError, KeyError) as e:
-        raise ClvitError(f"{path}: damaged clvit metadata ({e})") from None
+    return meta_from_header(props, path, "not exported by 'clvit export'")
 
 
 def load_onnx(path: str | os.PathLike, threads: int | None = None) -> OnnxRunner:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from ..errors import ClvitError
@@ -65,7 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         status = args.handler(args)
     except ClvitError as e:
-        sys.stderr.write(f"error: {e}\n")
+        if os.environ.get("RANK", "0") == "0":  # under torchrun every process fails alike; say it once
+            sys.stderr.write(f"error: {e}\n")
         return 2
     except KeyboardInterrupt:
         sys.stderr.write("error: interrupted\n")
