@@ -130,7 +130,7 @@ def _fractal_noise(rng, size, cells: tuple[float, ...], persistence: float = 0.5
     return (total - mean) * (1.0 / (0.25 * math.sqrt(norm)))
 
 
-@functools.lru_cache(maxsize=4)
+@functools.lru_cache(maxsize=2)
 def _noise_bank(width: int, height: int) -> np.ndarray:
     """Gaussian sensor noise for frames of this size plus 256 spare rows, made once: drawing 1.5 M normal
     numbers per frame would cost more than the rest of the renderer."""
@@ -465,14 +465,13 @@ class _Frame:
         np.clip(shade, 0.05, 1.5, out=shade)
         shade = cv2.resize(shade, (w, h), interpolation=cv2.INTER_LINEAR)
         shade *= self.detail
+        if len(spel_ys):  # speleothems: paler than the wall and nearer the lamp, so brighter
+            rock_mean = float((self.rock_light + self.rock_dark).mean() / 2)
+            boost = np.clip(1.6 * float(_linear(st.speleothem_colour).mean()) / rock_mean, 1.5, 2.5)
+            shade[spel_ys, spel_xs] *= 1 + (boost - 1) * spel[spel_ys, spel_xs].astype(np.float32) * (1 / 255)
         self.shade = shade
         self.image = low.full(rock_colour * self.wall_light)
         cv2.multiply(self.image, cv2.merge([shade, shade, shade]), dst=self.image)
-        if len(spel_ys):
-            a = spel[spel_ys, spel_xs].astype(np.float32) * (1 / 255)
-            lit = low.at(self.wall_light, spel_ys, spel_xs, nearest=True) * 1.3  # nearer than the wall behind
-            _composite(self.image, spel_ys, spel_xs, a,
-                       _linear(st.speleothem_colour) * lit * shade[spel_ys, spel_xs, None])
 
     def line_shadow(self):
         """The line's shadow on the wall (the lamp is off-axis). In 'shadow' frames it is dark and
