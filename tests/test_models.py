@@ -6,19 +6,36 @@ from clvit.models import create_model, list_models
 from conftest import TINY_CLVIT
 
 
-@pytest.mark.parametrize("name, expected_m", [("clvit-light", 12.67), ("clvit-base", 78.4)])
+@pytest.mark.parametrize("name, expected_m", [("clvit-light-paper", 12.67), ("clvit-base", 78.4)])
 def test_parameter_counts_match_the_paper(name, expected_m):
     params = sum(p.numel() for p in create_model(name).parameters())
     assert abs(params / 1e6 - expected_m) / expected_m < 0.03
 
 
-@pytest.mark.parametrize("hw", [(64, 64), (67, 131), (72, 128), (540, 960)])
-def test_light_output_size_equals_input_size(hw):
-    model = create_model("clvit-light").eval()
+def test_fast_light_parameter_count():
+    # docs/speed.md: encoder 2.97 M + light decoder 0.18 M + refiner 3.51 M (2.10 M of it the
+    # 32x32 patch embedding) + head; the paper build has 12.77 M.
+    model = create_model("clvit-light")
+    params = sum(p.numel() for p in model.parameters())
+    assert params == 6_656_081
+    assert sum(p.numel() for p in model.encoder.parameters()) == 2_971_952  # MobileNetV3-Large, as in the paper
+
+
+@pytest.mark.parametrize("name", ["clvit-light", "clvit-light-paper"])
+@pytest.mark.parametrize("hw", [(64, 64), (67, 131), (72, 128)])
+def test_light_output_size_equals_input_size(name, hw):
+    model = create_model(name).eval()
     with torch.inference_mode():
         out = model(torch.randn(1, 3, *hw))
     assert out.shape == (1, 1, *hw)
     assert torch.isfinite(out).all()
+
+
+def test_fast_light_at_the_paper_size():
+    model = create_model("clvit-light").eval()
+    with torch.inference_mode():
+        out = model(torch.randn(1, 3, 540, 960))
+    assert out.shape == (1, 1, 540, 960) and torch.isfinite(out).all()
 
 
 def test_base_on_an_odd_size():
@@ -27,11 +44,13 @@ def test_base_on_an_odd_size():
         assert model(torch.randn(1, 3, 67, 131)).shape == (1, 1, 67, 131)
 
 
-def test_fewer_patch_tokens_than_output_embeddings():
-    # 64x64 input -> 32x32 decoder maps -> a 2x2 patch grid: 4 tokens for 48 embeddings.
-    model = create_model("clvit-light").eval()
-    tokens = model.refiner.patch_embed(torch.zeros(1, 48, 32, 32)).flatten(2).shape[-1]
-    assert tokens < model.refiner.queries.shape[1]
+@pytest.mark.parametrize("name, maps, tokens", [("clvit-light-paper", 48, 4), ("clvit-light", 16, 1)])
+def test_fewer_patch_tokens_than_output_embeddings(name, maps, tokens):
+    # 64x64 input -> 32x32 decoder maps -> a 2x2 grid of 16 px patches (paper) or one 32 px
+    # patch (fast build): fewer tokens than the 48 output embeddings.
+    model = create_model(name).eval()
+    assert model.refiner.patch_embed(torch.zeros(1, maps, 32, 32)).flatten(2).shape[-1] == tokens
+    assert tokens < model.refiner.queries.shape[1] == 48
     with torch.inference_mode():
         assert model(torch.randn(2, 3, 64, 64)).shape == (2, 1, 64, 64)
 
@@ -56,6 +75,6 @@ def test_pretrained_backbone_from_local_safetensors(tmp_path):
 
 
 def test_registry():
-    assert {"clvit-light", "clvit-base"} <= set(list_models())
+    assert {"clvit-light", "clvit-light-paper", "clvit-base"} <= set(list_models())
     with pytest.raises(ClvitError, match="unknown model"):
         create_model("no-such-model")

@@ -6,7 +6,18 @@
     >>> model(torch.zeros(1, 3, 135, 240)).shape
     torch.Size([1, 1, 135, 240])
 
-The file reads top to bottom: decoder blocks, the refiner, the model, registered constructors.
+Two builds of the light model:
+
+- `clvit-light-paper`: the architecture as the paper describes it (AdaBins decoder with 3x3
+  convs up to half resolution, 48 maps at 480x270, 12.7 M parameters). Kept so that the
+  quality comparison stays runnable; at 960x540 on a CPU it is slow (docs/speed.md).
+- `clvit-light`: the same CL-ViT (MobileNetV3-Large encoder, skip-connected decoder to half
+  resolution, the same ViT refiner, full-resolution mask), made fast where a profiler found the
+  time: a decoder of 1x1 + depthwise 3x3 convs with few channels at high resolution, and the
+  refiner's 3x3 conv, dot product and 1x1 head computed as the single conv they are together
+  (see `ViTRefiner.logits`). Channels-last in PyTorch.
+
+The file reads top to bottom: decoder blocks, the refiner, the models, registered constructors.
 """
 
 from __future__ import annotations
@@ -58,6 +69,63 @@ class MirroredDecoder(nn.Module):
         return self.head(x)
 
 
+class SeparableConvBN(nn.Sequential):
+    """Depthwise 3x3 conv-BN-LeakyReLU, then pointwise 1x1 conv-BN-LeakyReLU (MobileNet's block):
+    a 3x3 receptive field for 9 + C instead of 9 C multiply-adds per output channel and pixel."""
+
+    def __init__(self, channels: int, out_channels: int):
+        super().__init__(
+            nn.Conv2d(channels, channels, 3, padding=1, groups=channels, bias=False),
+            nn.BatchNorm2d(channels), nn.LeakyReLU(),
+            nn.Conv2d(channels, out_channels, 1, bias=False),
+            nn.BatchNorm2d(out_channels), nn.LeakyReLU(),
+        )
+
+
+class LightUpBlock(nn.Module):
+    """UpSampleBN made cheap: 1x1 conv of [upsampled x, skip] -> separable 3x3 conv.
+
+    The 1x1 conv of a concatenation is the sum of 1x1 convs of its parts, and a 1x1 conv (and a
+    batch norm) commutes with bilinear upsampling, so x is mixed at its own (4x smaller)
+    resolution before it is upsampled. Each part has its own batch norm, which folds into its
+    conv for inference. The skip must be exactly twice x's size (FastCLViT pads its input to a
+    multiple of 32 px): a fixed 2x upsampling is what ONNX Runtime runs in its blocked layout.
+    """
+
+    def __init__(self, in_channels: int, skip_channels: int, out_channels: int):
+        super().__init__()
+        self.top = nn.Sequential(nn.Conv2d(in_channels, out_channels, 1, bias=False), nn.BatchNorm2d(out_channels))
+        self.lateral = nn.Sequential(nn.Conv2d(skip_channels, out_channels, 1, bias=False), nn.BatchNorm2d(out_channels))
+        self.act = nn.LeakyReLU()
+        self.conv = SeparableConvBN(out_channels, out_channels)
+
+    def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+        x = F.interpolate(self.top(x), scale_factor=2.0, mode="bilinear", align_corners=False)
+        return self.conv(self.act(x + self.lateral(skip)))
+
+
+class LightDecoder(nn.Module):
+    """The mirrored decoder's shape (four skip-connected up blocks, stride 32 -> 2) with channels
+    `features` at stride 16 halving at each step and `out_channels` maps at half resolution."""
+
+    def __init__(self, encoder_channels: list[int], features: int, out_channels: int):
+        super().__init__()
+        c0, c1, c2, c3, c4 = encoder_channels  # strides 2, 4, 8, 16, 32
+        widths = [features, features // 2, features // 4]
+        self.up = nn.ModuleList([
+            LightUpBlock(c4, c3, widths[0]),
+            LightUpBlock(widths[0], c2, widths[1]),
+            LightUpBlock(widths[1], c1, widths[2]),
+            LightUpBlock(widths[2], c0, out_channels),
+        ])
+
+    def forward(self, feats: list[torch.Tensor]) -> torch.Tensor:
+        x = feats[4]
+        for block, skip in zip(self.up, reversed(feats[:4])):
+            x = block(x, skip)
+        return x
+
+
 class ViTRefiner(nn.Module):
     """AdaBins' mini-ViT without its bin head (paper Sec. III-C.2).
 
@@ -81,15 +149,57 @@ class ViTRefiner(nn.Module):
         self.transformer = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
         self.conv3x3 = nn.Conv2d(in_channels, embed_dim, 3, padding=1)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        patches = self.patch_embed(x)  # B,E,h,w
+    def patches(self, x: torch.Tensor) -> torch.Tensor:
+        """Patch embeddings (B,E,h,w) of feature maps x (B,C,H,W)."""
+        return self.patch_embed(x)
+
+    def embeddings(self, x: torch.Tensor) -> torch.Tensor:
+        """The N output embeddings (B,N,E) of the transformer for feature maps x (B,C,H,W)."""
+        patches = self.patches(x)  # B,E,h,w
         pos = F.interpolate(self.pos_embed, size=patches.shape[-2:], mode="bilinear", align_corners=False)
         tokens = (patches + pos).flatten(2).transpose(1, 2)  # B,h*w,E
         queries = self.queries.expand(x.shape[0], -1, -1)
         out = self.transformer(torch.cat([tokens, queries], dim=1))
-        embeddings = out[:, -queries.shape[1]:]  # B,N,E
+        return out[:, -queries.shape[1]:]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """N attention maps (B,N,H,W): the 3x3 conv's features dotted with each embedding."""
         features = self.conv3x3(x)  # B,E,H,W
-        return torch.einsum("behw,bne->bnhw", features, embeddings)
+        return torch.einsum("behw,bne->bnhw", features, self.embeddings(x))
+
+
+class FastViTRefiner(ViTRefiner):
+    """The same refiner (same parameters), computed the way a CPU runtime runs fastest."""
+
+    def patches(self, x: torch.Tensor) -> torch.Tensor:
+        """The 16x16 stride-16 patch conv as what it is, one matrix product over flattened
+        patches: a conv with so large a kernel runs several times slower in ONNX Runtime."""
+        batch, channels, height, width = x.shape
+        p = self.patch_embed.stride[0]
+        h, w = height // p, width // p
+        flat = (x[..., :h * p, :w * p].reshape(batch, channels, h, p, w, p)
+                .permute(0, 2, 4, 1, 3, 5).reshape(batch, h * w, channels * p * p))
+        tokens = F.linear(flat, self.patch_embed.weight.flatten(1), self.patch_embed.bias)  # B,h*w,E
+        return tokens.transpose(1, 2).reshape(batch, -1, h, w)
+
+    def logits(self, x: torch.Tensor, head: nn.Conv2d) -> torch.Tensor:
+        """head(self(x)) for a 1x1 conv `head` with one output, computed as one 3x3 conv.
+
+        The 3x3 conv, the dot product with the embeddings and the head are all linear in the
+        features, so together they are one 3x3 conv C -> 1 whose kernel depends on the image:
+        kernel[c] = sum_e (sum_n head[n] emb[n, e]) conv3x3[e, c]. Per pixel that is 9 C
+        multiply-adds instead of 9 C E + E N. Same function, same parameters, same gradients.
+        The conv itself is a matrix product to 9 tap maps (one per kernel position) summed
+        shifted: runtimes prepack constant conv weights only, and this kernel is not constant.
+        """
+        batch, channels, height, width = x.shape
+        mix = torch.einsum("bne,n->be", self.embeddings(x), head.weight.flatten())  # B,E
+        kernel = torch.einsum("be,eckl->bklc", mix, self.conv3x3.weight).reshape(batch, 9, channels)
+        bias = mix @ self.conv3x3.bias + head.bias  # B
+        taps = torch.matmul(kernel, x.reshape(batch, channels, height * width)).reshape(batch, 9, height, width)
+        taps = F.pad(taps, (1, 1, 1, 1))  # the 3x3 conv's zero padding
+        out = sum(taps[:, 3 * dy + dx, dy:dy + height, dx:dx + width] for dy in range(3) for dx in range(3))
+        return (out + bias.view(batch, 1, 1)).unsqueeze(1)
 
 
 class CLViT(nn.Module):
@@ -111,9 +221,48 @@ class CLViT(nn.Module):
         return F.interpolate(logits, size=x.shape[-2:], mode="bilinear", align_corners=False)
 
 
+class FastCLViT(nn.Module):
+    """CL-ViT made fast for CPUs: encoder (timm, features_only) -> LightDecoder (`n_maps` maps at
+    1/2 res) -> ViT refiner with `n_queries` output embeddings -> 1x1 conv, computed together as
+    one image-dependent 3x3 conv -> bilinear upsampling to the input size."""
+
+    stride = 32  # the encoder's output stride: inputs are padded to a multiple of it
+
+    def __init__(self, encoder: str, n_maps: int, decoder_features: int, n_queries: int = 48,
+                 pretrained: str | bool | None = None, embed_dim: int = 128, patch_px: int = 16,
+                 channels_last: bool = True):
+        super().__init__()
+        self.encoder = timm_backbone(encoder, pretrained, features_only=True)
+        channels = self.encoder.feature_info.channels()
+        self.decoder = LightDecoder(channels, decoder_features, n_maps)
+        self.refiner = FastViTRefiner(n_maps, n_queries, embed_dim=embed_dim, patch_px=patch_px)
+        self.head = nn.Conv2d(n_queries, 1, 1)
+        # oneDNN runs depthwise and 1x1 convs several times faster on NHWC tensors
+        self.channels_last = channels_last
+        self.pad_mode = "replicate"
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        height, width = x.shape[-2:]
+        # pad bottom/right to a multiple of 32 px so that every upsampling is exactly 2x
+        x = F.pad(x, (0, -width % self.stride, 0, -height % self.stride), mode=self.pad_mode)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        logits = self.refiner.logits(self.decoder(self.encoder(x)), self.head)
+        logits = F.interpolate(logits, scale_factor=2.0, mode="bilinear", align_corners=False)
+        return logits[..., :height, :width].contiguous()
+
+
 @register_model
-def clvit_light(pretrained=None, **kwargs) -> CLViT:
-    """CL-ViT light: MobileNetV3-Large encoder, 48 maps at half resolution (paper: 12.67 M parameters)."""
+def clvit_light(pretrained=None, **kwargs) -> FastCLViT:
+    """CL-ViT light, fast build: MobileNetV3-Large encoder, light decoder (128 channels at 1/16,
+    halving to 32 at 1/4, 16 maps at half resolution), the paper's ViT refiner (48 embeddings)."""
+    kwargs = {"n_maps": 16, "decoder_features": 128, "patch_px": 32, **kwargs}
+    return FastCLViT("mobilenetv3_large_100", pretrained=pretrained, **kwargs)
+
+
+@register_model
+def clvit_light_paper(pretrained=None, **kwargs) -> CLViT:
+    """CL-ViT light as in the paper: 48 maps at half resolution (paper: 12.67 M parameters)."""
     kwargs = {"n_maps": 48, "decoder_features": 784, **kwargs}
     return CLViT("mobilenetv3_large_100", pretrained=pretrained, **kwargs)
 

@@ -1,0 +1,64 @@
+"""Inference-only rewrites of a trained model that compute the same function, faster on a CPU.
+
+    >>> import torch
+    >>> from clvit.models import create_model
+    >>> from clvit.optimize import optimize_for_cpu
+    >>> model = optimize_for_cpu(create_model("clvit-light"))
+    >>> model(torch.zeros(1, 3, 72, 128)).shape
+    torch.Size([1, 1, 72, 128])
+
+- `fuse_batchnorm`: folds every eval-mode batch norm into the conv before it (w' = w g / s,
+  b' = (b - mean) g / s + beta), one memory pass less per conv. ONNX Runtime does this by
+  itself when it loads an exported model; eager PyTorch does not.
+- `optimize_for_cpu`: eval mode, fused batch norms, channels-last weights (oneDNN's fast layout
+  for depthwise and 1x1 convs).
+
+tests/test_speed_equivalence.py checks each against the unchanged model. What each is worth, and
+the int8/bf16 measurements that were not adopted, are in docs/speed.md.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+import torch.nn as nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+
+def fuse_batchnorm(model: nn.Module, inplace: bool = False) -> nn.Module:
+    """Fold each BatchNorm2d into the Conv2d registered just before it in the same parent.
+
+    That pairing is how timm's blocks, smp's and ours are written (conv, then its norm, run in
+    that order). A timm BatchNormAct2d keeps its activation (and dropout): only the norm goes.
+    The model must be in eval mode: training batch norm uses batch statistics, not a fixed
+    affine map.
+    """
+    if model.training:
+        raise ValueError("fuse_batchnorm needs an eval-mode model (call .eval() first)")
+    model = model if inplace else copy.deepcopy(model)
+    for parent in list(model.modules()):
+        children = list(parent.named_children())
+        for (conv_name, conv), (bn_name, bn) in zip(children, children[1:]):
+            if not (type(conv) is nn.Conv2d and isinstance(bn, nn.BatchNorm2d) and bn.track_running_stats
+                    and conv.out_channels == bn.num_features):
+                continue
+            setattr(parent, conv_name, fuse_conv_bn_eval(conv, bn))
+            setattr(parent, bn_name, _what_follows_the_norm(bn))
+    return model
+
+
+def _what_follows_the_norm(bn: nn.BatchNorm2d) -> nn.Module:
+    """What is left of a norm layer once its affine map lives in the conv: timm's BatchNormAct2d
+    applies dropout and an activation after the norm; a plain BatchNorm2d leaves nothing."""
+    rest = [m for m in (getattr(bn, "drop", None), getattr(bn, "act", None)) if m is not None]
+    rest = [m for m in rest if not isinstance(m, nn.Identity)]
+    if not rest:
+        return nn.Identity()
+    return rest[0] if len(rest) == 1 else nn.Sequential(*rest)
+
+
+def optimize_for_cpu(model: nn.Module) -> nn.Module:
+    """A copy of `model` for CPU inference: eval mode, batch norms fused, channels-last weights."""
+    model = fuse_batchnorm(model.eval())
+    return model.to(memory_format=torch.channels_last)
