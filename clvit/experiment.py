@@ -152,15 +152,16 @@ def table1_markdown(result: dict) -> str:
             lines.append(f"| {case['test_site'].capitalize()} | {m} | {entry['frames']} | all | "
                          f"{100 * entry['weak_labels'] / max(entry['frames'], 1):.1f} | {entry['hand_labels']} | 0 |")
     lines += ["", "## Confidence instead of a look (beyond the paper)", "",
-              "From phase 2 on, thresholds fitted to the expert's verdicts of the earlier phases decide the "
-              "clear cases; measured on the expert's actual verdicts (score-IoU Spearman per phase in "
+              "The expert spot-checks a random quarter of each phase's predictions; thresholds fitted to those "
+              "verdicts (95 % bound on the wrong share <= target) decide the clear cases among the rest. Measured "
+              "on the expert's actual verdicts, mean of 20 random spot checks (score-IoU Spearman per phase in "
               "table1.json).", "",
-              "| Test set | Model | Target error | Verdicts (phase >= 2) | Spared | Spared % | Wrong % |",
+              "| Test set | Model | Target error | Verdicts | Spared | Spared % | Wrong % |",
               "|---|---|---|---|---|---|---|"]
     for case in result["cases"]:
         for m, entry in case["models"].items():
             for t in entry.get("confidence_tradeoff", []):
                 lines.append(f"| {case['test_site'].capitalize()} | {m} | {100 * t['max_error']:.0f} % | "
-                             f"{t['judged']} | {t['spared']} | {100 * t['spared_share']:.1f} | "
+                             f"{t['judged']} | {t['spared']:.1f} | {100 * t['spared_share']:.1f} | "
                              f"{100 * t['error']:.1f} |")
     return "\n".join(lines) + "\n"

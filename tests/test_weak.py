@@ -34,7 +34,7 @@ W, H = 96, 64
 
 def _pool(folder, n):
     for i in range(n):
-        write_image(folder / f"f{i:02d}.png", np.full((H, W, 3), 10 * i, np.uint8))
+        write_image(folder / f"f{i:02d}.png", np.full((H, W, 3), i % 256, np.uint8))
     return folder
 
 
@@ -205,42 +205,86 @@ def test_two_processes_write_at_once(project):
         assert read_mask(project.label_mask_path(f)).sum() == 64
 
 
-def test_calibrated_thresholds_keep_the_error_share():
-    verdicts = [(0.9, True)] * 10 + [(0.8, True)] * 5 + [(0.7, False)] + [(0.6, True)] * 2 + \
-               [(0.3, False)] * 6 + [(0.2, True)] + [(0.0, False)] * 8
-    # >= 0.8: 15 right, 0 wrong; adding 0.7 would make 1/16 > 5 % wrong. < 0.1: 8 empty predictions.
-    assert oracle.calibrate_thresholds(verdicts, 0.05) == (0.8, 0.1)
-    assert oracle.calibrate_thresholds(verdicts[:4], 0.05) == (None, None)  # too few to trust
+def test_wilson_bound_and_calibrated_thresholds():
+    # 0 wrong of n: the bound is z^2 / (n + z^2); it passes 5 % from n = 52 on
+    assert oracle.wilson_upper(0, 52) <= 0.05 < oracle.wilson_upper(0, 51)
+    assert oracle.wilson_upper(3, 10) == pytest.approx(0.5583, abs=1e-4)
+    verdicts = [(0.9, True)] * 60 + [(0.5, True)] * 5 + [(0.5, False)] * 5 + [(0.1, False)] * 60
+    # >= 0.9: 60 right; adding the 0.5s brings 5 wrong of 70. < (0.1 + 0.5) / 2: 60 right.
+    assert oracle.calibrate_thresholds(verdicts, 0.05) == (0.9, 0.3)
+    few = [(0.9, True)] * 20 + [(0.1, False)] * 20
+    assert oracle.calibrate_thresholds(few, 0.05) == (None, None)  # 20 lucky verdicts prove little
+    assert oracle.calibrate_thresholds(few, 0.15) == (0.9, 0.5)
 
 
-def test_confidence_tradeoff_by_hand(project):
-    frames = project.frames()
-    for f in frames[:5]:  # phase 1: sure and right, sure and wrong
-        project.record_prediction(f, 1, "m", _line_mask(5), 0.9)
-        project.decide(f.id, "accept", by="ann")
-    for f in frames[5:]:
-        project.record_prediction(f, 1, "m", _line_mask(5), 0.1)
-        project.decide(f.id, "reject", by="ann")
-    # fitted on phase 1: accept at >= 0.9, reject below 0.5
-    for f, score, verdict in zip(frames[5:], [0.95, 0.92, 0.6, 0.2, 0.3],
-                                 ["accept", "reject", "accept", "reject", "accept"]):
-        project.record_prediction(f, 2, "m", _line_mask(5), score)
-        project.decide(f.id, verdict, by="ann")
-    (t,) = oracle.confidence_tradeoff(project, max_errors=[0.05])
-    # spared: 0.95, 0.92 (accepted) and 0.2, 0.3 (rejected); wrong: 0.92 and 0.3
-    assert (t["judged"], t["spared"], t["wrong"], t["error"]) == (5, 4, 2, 0.5)
-    assert (t["phases"][0]["auto_accept"], t["phases"][0]["auto_reject"]) == (0.9, 0.5)
+def _scored_pool(tmp_path, groups):
+    """A project with one phase-1 prediction per frame and a ground-truth folder: per group
+    (count, score, right) - right predictions equal the truth, wrong ones miss it."""
+    n = sum(g[0] for g in groups)
+    project = Project.create(tmp_path / "proj", _pool(tmp_path / "pool", n), size=(W, H))
+    gt = tmp_path / "gt"
+    frames = iter(project.frames())
+    for count, score, right in groups:
+        for _ in range(count):
+            f = next(frames)
+            write_image(gt / f"{f.name}.png", _line_mask(20) * 255)
+            project.record_prediction(f, 1, "m", _line_mask(20 if right else 40), score)
+    return project, gt
 
 
-def test_score_prefers_crisp_straight_lines():
+def test_sort_with_auto_error_spot_checks_then_decides_clear_cases(tmp_path):
+    project, gt = _scored_pool(tmp_path, [(80, 0.9, True), (20, 0.5, True), (20, 0.5, False), (80, 0.1, False)])
+    result = oracle.sort_predictions(project, gt, auto_error=0.15, check_share=0.5)
+    assert result["spot_checked"] == 100 and result["judged"] == 200
+    assert (result["auto_accept"], result["auto_reject"]) == (0.9, 0.3)
+    # every 0.9 and 0.1 frame outside the spot check is decided without a look, none wrongly
+    auto = result["auto_accepted"] + result["auto_rejected"]
+    assert result["auto_wrong"] == 0 and result["expert_decisions"] == 200 - auto
+    automatic = [f for f in project.frames() if f.decided_by == "auto:confidence"]
+    assert len(automatic) == auto and all(f.score in (0.9, 0.1) for f in automatic)
+    assert result["accepted"] == 100 and result["label_iou_accepted"] == 1.0
+    assert project.status_counts()["predicted"] == 0
+
+
+def test_confidence_tradeoff_on_expert_verdicts(tmp_path):
+    project, gt = _scored_pool(tmp_path, [(100, 0.9, True), (10, 0.5, True), (10, 0.5, False), (100, 0.1, False)])
+    oracle.sort_predictions(project, gt)  # the expert judges all 220
+    (t,) = oracle.confidence_tradeoff(project, max_errors=[0.15])
+    # a spot check of 55 fixes both thresholds; of the other 165, the ~150 clear ones are spared
+    # (165 minus the ~15 mid-band frames not in the check); a check that happens to hold few
+    # wrong mid-band frames lets some of them through, so a little error remains
+    assert t["judged"] == 220 and t["phases"][0]["phase"] == 1
+    assert 145 <= t["spared"] <= 165 and t["error"] < 0.05, t
+
+
+def _line(x1, y1, x2, y2, votes):
+    return {"x1": x1, "y1": y1, "x2": x2, "y2": y2, "votes": votes}
+
+
+def test_line_coverage_by_hand():
+    # pixel centres run 0..95 across a 96 px frame: a horizontal line's chord is 95 px long
+    assert loop.line_coverage(_line(0, 30, 47.5, 30, 1), W, H) == pytest.approx(0.5)
+    assert loop.line_coverage(_line(20, 30, 30, 30, 1), W, H) == pytest.approx(10 / 95)
+    # the diagonal corner to corner: the whole chord
+    assert loop.line_coverage(_line(0, 0, W - 1, H - 1, 1), W, H) == pytest.approx(1.0)
+    assert loop.line_coverage(_line(5, 5, 5, 5, 1), W, H) == 0.0
+
+
+def test_score_prefers_crisp_straight_whole_lines():
     crisp = np.zeros((H, W), np.float32)
     crisp[30:33] = 0.95
+    mass = crisp[crisp > 0.5].sum()
+    whole = _line(0, 31, W - 1, 31, mass)
+    assert loop.prediction_score(crisp, whole) == pytest.approx(1.0)
+    # only half its way across the frame found: coverage 0.5 -> score 0.5 ** (1/3)
+    assert loop.prediction_score(crisp, _line(0, 31, 47.5, 31, mass)) == pytest.approx(0.5 ** (1 / 3))
+    # half the mass off the line: support 0.5
+    assert loop.prediction_score(crisp, _line(0, 31, W - 1, 31, mass / 2)) == pytest.approx(0.5 ** (1 / 3))
     smear = np.zeros((H, W), np.float32)
     smear[20:44] = 0.55
-    assert loop.prediction_score(crisp, line_votes=crisp[crisp > 0.5].sum()) > 0.9
-    assert loop.prediction_score(smear, line_votes=smear[smear > 0.5].sum()) == 0.0  # nothing >= 0.75
-    assert loop.prediction_score(crisp, line_votes=0.0) == 0.0  # no line explains it
-    assert loop.prediction_score(np.zeros((H, W))) == 0.0
+    assert loop.prediction_score(smear, whole) == 0.0  # nothing >= 0.75: no stability
+    assert loop.prediction_score(crisp, None) == 0.0  # no line explains it
+    assert loop.prediction_score(np.zeros((H, W)), whole) == 0.0
 
 
 def test_spearman_by_hand():

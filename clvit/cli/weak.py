@@ -126,7 +126,7 @@ def add_commands(sub) -> None:
     p.add_argument("--cases", default=None, help="subset of test sites, e.g. mexico,spain")
     p.add_argument("--accept-iou", type=float, default=0.5, help="simulated expert's IoU to accept (default 0.5)")
     p.add_argument("--auto-error", type=float, default=None, metavar="SHARE",
-                   help="also let the confidence score decide clear cases from phase 2 on (see 'weak run')")
+                   help="also let the confidence score decide clear cases after a spot check (see 'weak run')")
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--reduced", action="store_true",
@@ -168,8 +168,10 @@ def _sort_flags(p) -> None:
     p.add_argument("--auto-reject", type=float, default=None, metavar="SCORE",
                    help="reject without asking when the confidence score is < SCORE")
     p.add_argument("--auto-error", type=float, default=None, metavar="SHARE",
-                   help="fit --auto-accept/--auto-reject to the expert's verdicts of earlier phases so that "
-                   "about SHARE (e.g. 0.05) of the automatic verdicts are wrong")
+                   help="the expert spot-checks --check-share of the predictions; thresholds fitted to those "
+                   "verdicts (95%% bound on wrong automatic verdicts <= SHARE, e.g. 0.05) decide the clear cases")
+    p.add_argument("--check-share", type=float, default=0.25, metavar="SHARE",
+                   help="share of each phase's predictions the expert spot-checks with --auto-error (default 0.25)")
     p.add_argument("--expert", default="oracle", help="name recorded for the simulated expert's decisions")
 
 
@@ -238,7 +240,7 @@ def _sort(args) -> int:
 
     result = oracle.sort_predictions(Project.open(args.project), args.oracle, accept_iou=args.accept_iou,
                                      auto_accept=args.auto_accept, auto_reject=args.auto_reject, by=args.expert,
-                                     auto_error=args.auto_error)
+                                     auto_error=args.auto_error, check_share=args.check_share)
     _print(args, result, oracle.format_sort(result))
     return 0
 
@@ -261,7 +263,8 @@ def _run(args) -> int:
         result = loop.run_loop(Project.open(args.project), args.oracle, phases=args.phases,
                                budget_per_phase=args.budget_per_phase, accept_iou=args.accept_iou,
                                auto_accept=args.auto_accept, auto_reject=args.auto_reject, by=args.expert,
-                               auto_error=args.auto_error, threads=args.threads, **_train_overrides(args))
+                               auto_error=args.auto_error, check_share=args.check_share, threads=args.threads,
+                               **_train_overrides(args))
     _print(args, result, loop.format_status(result["status"]))
     return 0
 

@@ -13,13 +13,16 @@ phase, `train_phase` resumes an unfinished run from its last saved state, the or
 frames still waiting, and `run_loop` starts again at the phase the project is in.
 
 Confidence score (`prediction_score`), in [0, 1], for sorting the review grid and for deciding
-the clear cases without a look:
+the clear cases without a look; the geometric mean of three shares:
     stability = |p >= 0.75| / |p >= 0.25|   share of the loosely-caveline pixels the model is
                                             sure of (a crisp line: ~1; a smear: small)
     support   = votes of the dominant line / probability mass of the mask (clvit.lines):
                 how much of the prediction one straight caveline explains (splotches and
-                scattered false positives lower it; no line at all gives 0)
-    score     = sqrt(stability * support); an empty prediction scores 0.
+                scattered false positives lower it)
+    coverage  = length of the dominant line / length of its chord across the frame: how much
+                of the line's way through the picture was found (a caveline rarely stops
+                mid-frame; a short piece means missed parts)
+An empty prediction, or one without a dominant line, scores 0.
 docs/weak.md records how well it ranks predictions by their true IoU on synthetic data.
 """
 
@@ -41,22 +44,34 @@ BATCH = 4  # frames per forward pass when predicting
 
 
 # -------------------------------------------------------------------- confidence
-def prediction_score(probability: np.ndarray, line_votes: float | None = None, threshold: float = 0.5) -> float:
+def prediction_score(probability: np.ndarray, line: dict | None, threshold: float = 0.5) -> float:
     """Confidence in [0, 1] that a probability map is a correct caveline (see module docstring).
-
-    `line_votes` is the dominant line's support from clvit.lines (None: not measured, the
-    score is the stability alone; 0: no line found).
-    """
+    `line` is the map's dominant line as `dominant_line` gives it (None: no line found)."""
     p = np.asarray(probability, dtype=np.float32)
     positive = p >= threshold
-    if not positive.any():
+    if line is None or not positive.any():
         return 0.0
-    loose = int((p >= 0.25).sum())
-    stability = int((p >= 0.75).sum()) / loose if loose else 0.0
-    if line_votes is None:
-        return float(stability)
-    support = min(1.0, float(line_votes) / float(p[positive].sum()))
-    return float(math.sqrt(stability * support))
+    stability = int((p >= 0.75).sum()) / int((p >= 0.25).sum())
+    support = min(1.0, float(line["votes"]) / float(p[positive].sum()))
+    coverage = line_coverage(line, p.shape[1], p.shape[0])
+    return float((stability * support * coverage) ** (1 / 3))
+
+
+def line_coverage(line: dict, width: int, height: int) -> float:
+    """Length of the segment (x1, y1)-(x2, y2) / length of its line's chord across the
+    width x height frame, in [0, 1]."""
+    import cv2
+
+    dx, dy = line["x2"] - line["x1"], line["y2"] - line["y1"]
+    length = math.hypot(dx, dy)
+    if length == 0:
+        return 0.0
+    reach = 2 * math.hypot(width, height) / length  # far beyond the frame on both sides
+    inside, a, b = cv2.clipLine((0, 0, width, height),
+                                (round(line["x1"] - reach * dx), round(line["y1"] - reach * dy)),
+                                (round(line["x2"] + reach * dx), round(line["y2"] + reach * dy)))
+    chord = math.hypot(b[0] - a[0], b[1] - a[1]) if inside else length
+    return min(1.0, length / max(chord, 1.0))
 
 
 def dominant_line(probability: np.ndarray) -> dict | None:
@@ -95,7 +110,7 @@ def predict_phase(project: Project, phase: int | None = None, threads: int | Non
             images = [read_image(project.image_path(f)) for f in chunk]
             for frame, prob in zip(chunk, predictor.probabilities(images)):
                 line = dominant_line(prob)
-                score = prediction_score(prob, line["votes"] if line else 0.0, threshold)
+                score = prediction_score(prob, line, threshold)
                 project.record_prediction(frame, phase, model_name, prob > threshold, score, line)
                 scores.append(score)
     return {"phase": phase, "predicted": len(todo), "skipped": len(waiting) - len(todo),
@@ -184,7 +199,7 @@ def evaluate_phase(project: Project, gt, phase: int | None = None, threads: int 
             pred = prob > predictor.meta.threshold
             ious.append(scores.update(pred, true_mask(gt_dir, frame, pred.shape)))
             line = dominant_line(prob)
-            confidence.append(prediction_score(prob, line["votes"] if line else 0.0, predictor.meta.threshold))
+            confidence.append(prediction_score(prob, line, predictor.meta.threshold))
     result = scores.result()
     result.update(phase=phase, score_iou_spearman=spearman(confidence, ious),
                   score_iou_pearson=_pearson(np.asarray(confidence), np.asarray(ious)))
@@ -216,15 +231,15 @@ def _pearson(a: np.ndarray, b: np.ndarray) -> float | None:
 # -------------------------------------------------------------------- the whole loop
 def run_loop(project: Project, gt, phases: int = 3, budget_per_phase: int | None = None, accept_iou: float = 0.5,
              auto_accept: float | None = None, auto_reject: float | None = None, by: str = "oracle",
-             auto_error: float | None = None, evaluate: bool = True, threads: int | None = None, progress: bool = True, **train_options) -> dict:
+             auto_error: float | None = None, check_share: float = 0.25, evaluate: bool = True, threads: int | None = None, progress: bool = True, **train_options) -> dict:
     """train -> predict -> sort -> annotate for phases 1..`phases` with the simulated expert.
 
     Before the last phase the expert hand-labels `budget_per_phase` rejected frames per phase
     (default 8 % of the frames); in the last phase every frame still rejected, so every frame
     ends labelled. With `evaluate`, each phase's model is also scored on all frames (ground
-    truth) and the numbers kept in the project. With `auto_error`, phases after the first let
-    the confidence score decide the clear cases, with thresholds fitted to the expert's
-    earlier verdicts (see oracle.sort_predictions). Re-running continues a killed run.
+    truth) and the numbers kept in the project. With `auto_error`, the expert spot-checks
+    `check_share` of each phase's predictions and the confidence score decides the clear cases
+    among the rest (see oracle.sort_predictions). Re-running continues a killed run.
     """
     from . import oracle
 
@@ -242,7 +257,7 @@ def run_loop(project: Project, gt, phases: int = 3, budget_per_phase: int | None
             step["train"] = train_phase(project, progress=progress, **train_options)
         step["predict"] = predict_phase(project, k, threads=threads, progress=progress)
         step["sort"] = oracle.sort_predictions(project, gt, accept_iou, auto_accept, auto_reject, by=by,
-                                               auto_error=auto_error)
+                                               auto_error=auto_error, check_share=check_share)
         already = len(project.frames(status="hand_labelled", phase=k))
         last = k == phases
         step["annotate"] = oracle.annotate(project, gt, None if last else max(0, budget - already), by=by)
@@ -317,8 +332,9 @@ def format_status(status: dict) -> str:
                  f"{status['hand_share']:.1%} of labels drawn by hand")
     tradeoff = [t for t in status.get("confidence_tradeoff", []) if t["judged"]]
     if tradeoff:
-        lines.append("confidence alone could have decided (of the expert's verdicts from phase 2 on): " + "; ".join(
-            f"{t['spared']}/{t['judged']} at {t['error']:.1%} wrong (target {t['max_error']:.0%})" for t in tradeoff))
+        lines.append(f"after a {tradeoff[0]['check_share']:.0%} spot check per phase, confidence could have decided: "
+                     + "; ".join(f"{t['spared']:.0f} of {t['judged']} verdicts at {t['error']:.1%} wrong "
+                                 f"(target {t['max_error']:.0%})" for t in tradeoff))
     d = status["decisions"]
     if d["automatic"]:
         error = f", {d['automatic_error']:.1%} wrong" if d["automatic_error"] is not None else ""

@@ -7,13 +7,15 @@ the lowest IoU first, their true mask standing in for the drawing.
 
 Beyond the paper, `sort_predictions` can let the model's confidence decide the clear cases:
 a prediction scoring >= `auto_accept` is accepted and one scoring < `auto_reject` rejected
-without a look; only the band in between goes to the expert. Since the oracle knows the truth
-it also records how often those automatic verdicts disagree with what the expert would have
-said: the price of every look spared.
+without a look; only the band in between goes to the expert. With `auto_error` the thresholds
+are fitted to a spot check of the phase's own predictions. Since the oracle knows the truth it
+also records how often those automatic verdicts disagree with what the expert would have said:
+the price of every look spared (`confidence_tradeoff` measures it for any finished project).
 """
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Iterable
@@ -26,6 +28,7 @@ from ..metrics import mask_iou
 from .project import Frame, Project
 
 AUTO_BY = "auto:confidence"
+CHECK_SHARE = 0.25  # share of a phase's predictions the expert spot-checks to fit the thresholds
 
 
 def resolve_ground_truth(gt: str | os.PathLike) -> Path:
@@ -57,23 +60,33 @@ def prediction_iou(project: Project, frame: Frame, gt_dir: Path, phase: int | No
     return mask_iou(pred, true_mask(gt_dir, frame, pred.shape))
 
 
-def calibrate_thresholds(verdicts: list[tuple[float, bool]], max_error: float,
-                         min_support: int = 5) -> tuple[float | None, float | None]:
-    """Confidence thresholds fitted to earlier verdicts [(score, accepted), ...].
+def wilson_upper(wrong: int, n: int, z: float = 1.645) -> float:
+    """One-sided 95 % upper bound of an error rate seen as `wrong` of `n` (Wilson score)."""
+    if n == 0:
+        return 1.0
+    p = wrong / n
+    centre = p + z * z / (2 * n)
+    spread = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return min(1.0, (centre + spread) / (1 + z * z / n))
 
-    auto_accept: the lowest score such that of the predictions scoring >= it at most
-    `max_error` were rejected; auto_reject: the highest threshold such that of those scoring
-    below it at most `max_error` were accepted. Each must cover `min_support` verdicts, else
-    None (no automatic verdicts on that side).
+
+def calibrate_thresholds(verdicts: list[tuple[float, bool]], max_error: float) -> tuple[float | None, float | None]:
+    """Confidence thresholds fitted to expert verdicts [(score, accepted), ...].
+
+    auto_accept: the lowest score such that, of the verdicts on predictions scoring >= it, the
+    95 % upper bound of the share rejected is <= `max_error`; auto_reject: the highest
+    threshold such that the same bound on the share accepted below it is <= `max_error`.
+    The bound, not the share seen, so a handful of lucky verdicts sets no threshold (0 wrong
+    of n passes 5 % from n = 52 on, 10 % from n = 25 on). None: no automatic verdicts that side.
     """
-    if not 0.0 <= max_error < 0.5:
-        raise ClvitError(f"--auto-error {max_error}: expected a share in [0, 0.5)")
+    if not 0.0 < max_error < 0.5:
+        raise ClvitError(f"--auto-error {max_error}: expected a share in (0, 0.5)")
     ranked = sorted(verdicts, key=lambda v: -v[0])
     auto_accept, wrong = None, 0
     for n, (score, good) in enumerate(ranked, 1):
         wrong += not good
         tie_follows = n < len(ranked) and ranked[n][0] == score  # cut only between distinct scores
-        if not tie_follows and n >= min_support and wrong / n <= max_error:
+        if not tie_follows and wilson_upper(wrong, n) <= max_error:
             auto_accept = score
     rising = ranked[::-1]
     auto_reject, wrong = None, 0
@@ -81,7 +94,7 @@ def calibrate_thresholds(verdicts: list[tuple[float, bool]], max_error: float,
         wrong += good
         if n == len(rising) or rising[n][0] == score:
             continue
-        if n >= min_support and wrong / n <= max_error:
+        if wilson_upper(wrong, n) <= max_error:
             auto_reject = (score + rising[n][0]) / 2  # "score < auto_reject" covers exactly these n
     if auto_accept is not None and auto_reject is not None and auto_reject > auto_accept:
         auto_reject = auto_accept
@@ -104,15 +117,17 @@ def expert_verdicts(project: Project, phases: Iterable[int]) -> list[tuple[float
     return out
 
 
-def confidence_tradeoff(project: Project, max_errors: Iterable[float] = (0.02, 0.05, 0.1)) -> list[dict]:
+def confidence_tradeoff(project: Project, max_errors: Iterable[float] = (0.05, 0.1),
+                        check_share: float = CHECK_SHARE, repeats: int = 20) -> list[dict]:
     """How many looks the confidence score would have spared, and at what error, measured on the
-    expert's own verdicts: for each phase k >= 2, thresholds fitted to the verdicts of phases
-    < k (as `sort_predictions(auto_error=...)` would) are applied to phase k's verdicts.
+    expert's own verdicts: per phase, a random `check_share` of its verdicts stands in for the
+    spot check, thresholds fitted to it (`calibrate_thresholds`) decide the rest where they
+    can; averaged over `repeats` random spot checks (seeded, so the numbers are reproducible).
 
-    Per target error: judged (phase >= 2 verdicts), spared (those the thresholds would have
-    decided), wrong (of the spared, decided against the expert), spared_share, error, and the
-    same per phase with its thresholds. Later phases' models would have trained on the
-    automatic labels; that knock-on effect is not in these numbers.
+    Per target error: judged (verdicts), spared (mean number the thresholds would have decided),
+    wrong (mean number of those against the expert), spared_share, error (wrong / spared), and
+    per phase. Later models would have trained on the automatic labels; that knock-on effect is
+    not in these numbers (`weak run --auto-error` measures it).
     """
     phases = sorted({d.phase for d in project.decisions(include_undone=False)
                      if d.action in ("accept", "reject") and d.phase is not None})
@@ -120,31 +135,46 @@ def confidence_tradeoff(project: Project, max_errors: Iterable[float] = (0.02, 0
     out = []
     for target in max_errors:
         rows = []
-        for k in phases[1:]:
-            earlier = [v for j in phases if j < k for v in verdicts[j]]
-            accept_at, reject_below = calibrate_thresholds(earlier, target)
+        for k in phases:
+            v = verdicts[k]
+            rng = np.random.default_rng(k)
             spared = wrong = 0
-            for score, good in verdicts[k]:
-                if accept_at is not None and score >= accept_at:
-                    spared, wrong = spared + 1, wrong + (not good)
-                elif reject_below is not None and score < reject_below:
-                    spared, wrong = spared + 1, wrong + good
-            rows.append({"phase": k, "judged": len(verdicts[k]), "spared": spared, "wrong": wrong,
-                         "auto_accept": accept_at, "auto_reject": reject_below})
+            for _ in range(repeats):
+                order = rng.permutation(len(v))
+                n_check = math.ceil(check_share * len(v))
+                accept_at, reject_below = calibrate_thresholds([v[i] for i in order[:n_check]], target)
+                for i in order[n_check:]:
+                    verdict = _auto_verdict(v[i][0], accept_at, reject_below)
+                    if verdict is not None:
+                        spared, wrong = spared + 1, wrong + (verdict != v[i][1])
+            rows.append({"phase": k, "judged": len(v), "spared": spared / repeats, "wrong": wrong / repeats})
         judged, spared, wrong = (sum(r[key] for r in rows) for key in ("judged", "spared", "wrong"))
-        out.append({"max_error": target, "judged": judged, "spared": spared, "wrong": wrong,
-                    "spared_share": spared / judged if judged else 0.0,
+        out.append({"max_error": target, "check_share": check_share, "judged": judged, "spared": spared,
+                    "wrong": wrong, "spared_share": spared / judged if judged else 0.0,
                     "error": wrong / spared if spared else 0.0, "phases": rows})
     return out
 
 
+def _auto_verdict(score: float, auto_accept: float | None, auto_reject: float | None) -> bool | None:
+    """True (accept) / False (reject) when the thresholds decide the score, else None."""
+    if auto_accept is not None and score >= auto_accept:
+        return True
+    if auto_reject is not None and score < auto_reject:
+        return False
+    return None
+
+
 def sort_predictions(project: Project, gt: str | os.PathLike, accept_iou: float = 0.5,
                      auto_accept: float | None = None, auto_reject: float | None = None,
-                     by: str = "oracle", auto_error: float | None = None) -> dict:
+                     by: str = "oracle", auto_error: float | None = None,
+                     check_share: float = CHECK_SHARE) -> dict:
     """Decide every frame whose prediction awaits a decision (status "predicted").
 
-    With `auto_error`, thresholds not given are fitted (`calibrate_thresholds`) to the
-    expert's verdicts of the earlier phases, aiming at that share of wrong automatic verdicts.
+    With `auto_error`, the expert first spot-checks a random `check_share` of this phase's
+    predictions; thresholds fitted to those verdicts (`calibrate_thresholds`, aiming at
+    `auto_error` wrong automatic verdicts) decide the clear cases among the rest, and the
+    expert judges the band in between. Fitted on this phase's model, not an earlier one: a
+    better model shifts what a score means.
 
     Returns counts: judged, accepted, rejected, expert_decisions, auto_accepted, auto_rejected,
     auto_wrong (automatic verdicts the expert would have reversed), auto_error (auto_wrong /
@@ -155,40 +185,47 @@ def sort_predictions(project: Project, gt: str | os.PathLike, accept_iou: float 
         raise ClvitError(f"--accept-iou {accept_iou}: expected a number in [0, 1]")
     if auto_accept is not None and auto_reject is not None and auto_reject > auto_accept:
         raise ClvitError(f"--auto-reject {auto_reject} is above --auto-accept {auto_accept}")
+    if not 0.0 < check_share <= 1.0:
+        raise ClvitError(f"--check-share {check_share}: expected a share in (0, 1]")
     gt_dir = resolve_ground_truth(gt)
     frames = project.frames(status="predicted", order="score_desc")
     phase = max((f.phase or 0 for f in frames), default=project.current_phase)
-    calibrated_on = 0
-    if auto_error is not None:
-        verdicts = expert_verdicts(project, range(1, phase))
-        calibrated_on = len(verdicts)
-        fitted_accept, fitted_reject = calibrate_thresholds(verdicts, auto_error)
-        auto_accept = fitted_accept if auto_accept is None else auto_accept
-        auto_reject = fitted_reject if auto_reject is None else auto_reject
     counts = dict(judged=0, accepted=0, rejected=0, expert_decisions=0, auto_accepted=0, auto_rejected=0,
                   auto_wrong=0)
     accepted_ious = []
-    for frame in frames:
+
+    def judge(frame: Frame, auto: bool | None) -> None:
         iou = prediction_iou(project, frame, gt_dir)
-        expert_says = "accept" if iou >= accept_iou else "reject"
-        score = frame.score if frame.score is not None else 0.0
-        if auto_accept is not None and score >= auto_accept:
-            verdict, who = "accept", AUTO_BY
-        elif auto_reject is not None and score < auto_reject:
-            verdict, who = "reject", AUTO_BY
-        else:
-            verdict, who = expert_says, by
-        project.decide(frame.id, verdict, by=who,
-                       detail={"iou": round(iou, 4), "expert_verdict": expert_says, "score": score})
+        expert_says = iou >= accept_iou
+        verdict, who = (expert_says, by) if auto is None else (auto, AUTO_BY)
+        project.decide(frame.id, "accept" if verdict else "reject", by=who,
+                       detail={"iou": round(iou, 4), "expert_verdict": "accept" if expert_says else "reject",
+                               "score": frame.score})
         counts["judged"] += 1
-        counts["accepted" if verdict == "accept" else "rejected"] += 1
+        counts["accepted" if verdict else "rejected"] += 1
         if who == AUTO_BY:
-            counts["auto_accepted" if verdict == "accept" else "auto_rejected"] += 1
+            counts["auto_accepted" if verdict else "auto_rejected"] += 1
             counts["auto_wrong"] += verdict != expert_says
         else:
             counts["expert_decisions"] += 1
-        if verdict == "accept":
+        if verdict:
             accepted_ious.append(iou)
+
+    checked = 0
+    if auto_error is not None and auto_accept is None and auto_reject is None:
+        # The spot check: a seeded random share, counting verdicts given before a resume.
+        done = expert_verdicts(project, [phase])
+        n_check = max(0, math.ceil(check_share * (len(frames) + len(done))) - len(done))
+        order = np.random.default_rng(phase).permutation(len(frames))
+        spot = [frames[i] for i in sorted(order[:n_check])]
+        for frame in spot:
+            judge(frame, None)
+        checked = len(done) + len(spot)
+        auto_accept, auto_reject = calibrate_thresholds(expert_verdicts(project, [phase]), auto_error)
+        spot_ids = {f.id for f in spot}
+        frames = [f for f in frames if f.id not in spot_ids]
+    for frame in frames:
+        judge(frame, _auto_verdict(frame.score or 0.0, auto_accept, auto_reject))
     auto = counts["auto_accepted"] + counts["auto_rejected"]
     return {
         "phase": phase,
@@ -197,7 +234,7 @@ def sort_predictions(project: Project, gt: str | os.PathLike, accept_iou: float 
         "spared_share": auto / counts["judged"] if counts["judged"] else 0.0,
         "label_iou_accepted": float(np.mean(accepted_ious)) if accepted_ious else None,
         "accept_iou": accept_iou, "auto_accept": auto_accept, "auto_reject": auto_reject,
-        "auto_error_target": auto_error, "calibrated_on": calibrated_on,
+        "auto_error_target": auto_error, "spot_checked": checked,
     }
 
 
