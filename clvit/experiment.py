@@ -137,7 +137,7 @@ def table1_markdown(result: dict) -> str:
                     cells.append(_pct(entry[metric]) if entry else "-")
                 first = k == 1 and metric == "iou"
                 lines.append(f"| {train if first else ''} | {case['test_site'].capitalize() if first else ''} | "
-                             f"{k if metric == 'iou' else ''} | {metric.upper() if metric == 'iou' else 'F1'} | "
+                             f"{k if metric == 'iou' else ''} | {'IoU' if metric == 'iou' else 'F1'} | "
                              + " | ".join(cells) + " |")
     lines += ["", "## Labels per case", "",
               "Good predictions: accepted by the simulated expert in that phase, as a share of all frames; "

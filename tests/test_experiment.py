@@ -24,7 +24,7 @@ def _result():
 
 def test_markdown_rows_by_hand():
     text = experiment.table1_markdown(_result())
-    assert "| Florida + Spain | Mexico | 1 | IOU | 25.00 | - |" in text
+    assert "| Florida + Spain | Mexico | 1 | IoU | 25.00 | - |" in text
     assert "|  |  |  | F1 | 66.67 | - |" in text  # phase 2's F1 row; unet did not run
     assert "| Mexico | clvit-light | 20 | 2 | 40.0 | 5 | 0 |" in text
     assert "| Mexico | clvit-light | 20 | all | 55.0 | 9 | 0 |" in text  # 11 of 20 weak
@@ -51,4 +51,4 @@ def test_one_tiny_case_end_to_end(synthetic_root, tmp_path, capsys):
     assert entry["frames"] == 8 and entry["hand_labels"] + entry["weak_labels"] == 8  # all labelled in 1 phase
     (phase,) = entry["phases"]
     assert 0.0 <= phase["iou"] <= 1.0 and phase["remaining"] == 0
-    assert "| Florida + Mexico | Spain | 1 | IOU |" in (out / "table1.md").read_text()
+    assert "| Florida + Mexico | Spain | 1 | IoU |" in (out / "table1.md").read_text()
