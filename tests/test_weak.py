@@ -246,6 +246,25 @@ def test_sort_with_auto_error_spot_checks_then_decides_clear_cases(tmp_path):
     assert project.status_counts()["predicted"] == 0
 
 
+def test_cli_sort_annotate_export(tmp_path, capsys):
+    project, gt = _scored_pool(tmp_path, [(3, 0.9, True), (3, 0.2, False)])
+    root = str(project.root)
+
+    def run(*args):
+        assert main(["weak", *args, "--json"]) == 0
+        return json.loads(capsys.readouterr().out)
+
+    sort = run("sort", root, "--oracle", str(gt))
+    assert (sort["judged"], sort["accepted"], sort["rejected"], sort["expert_decisions"]) == (6, 3, 3, 6)
+    annotate = run("annotate", root, "--oracle", str(gt), "--budget", "2")
+    assert (annotate["hand_labelled"], annotate["rejected_left"]) == (2, 1)
+    assert project.frame(annotate["frames"][0]).label_source == "oracle"
+    exported = run("export", root, str(tmp_path / "out"))
+    assert (exported["frames"], exported["weak"], exported["hand"], exported["unlabelled"]) == (5, 3, 2, 1)
+    assert main(["weak", "sort", root, "--oracle", str(gt), "--auto-error", "0.7"]) == 2
+    assert "--auto-error 0.7" in capsys.readouterr().err
+
+
 def test_confidence_tradeoff_on_expert_verdicts(tmp_path):
     project, gt = _scored_pool(tmp_path, [(100, 0.9, True), (10, 0.5, True), (10, 0.5, False), (100, 0.1, False)])
     oracle.sort_predictions(project, gt)  # the expert judges all 220

@@ -187,6 +187,8 @@ def sort_predictions(project: Project, gt: str | os.PathLike, accept_iou: float 
         raise ClvitError(f"--auto-reject {auto_reject} is above --auto-accept {auto_accept}")
     if not 0.0 < check_share <= 1.0:
         raise ClvitError(f"--check-share {check_share}: expected a share in (0, 1]")
+    if auto_error is not None and not 0.0 < auto_error < 0.5:  # before any decision is made
+        raise ClvitError(f"--auto-error {auto_error}: expected a share in (0, 0.5)")
     gt_dir = resolve_ground_truth(gt)
     frames = project.frames(status="predicted", order="score_desc")
     phase = max((f.phase or 0 for f in frames), default=project.current_phase)
