@@ -1,0 +1,49 @@
+"""`clvit bench`: the paper's Table II on this machine (speed, size, FLOPs, memory)."""
+
+from __future__ import annotations
+
+import json
+
+
+def add_commands(sub) -> None:
+    from ..bench import DEFAULT_MODELS
+
+    p = sub.add_parser(
+        "bench",
+        help="measure parameters, size, GFLOPs, latency, FPS and memory of models side by side",
+        description="Time each model at batch 1 in this one process, like the paper's Table II. "
+        "deeplabv3plus is always measured too: every FPS is also given as a ratio to it, since "
+        "absolute figures on a shared machine drift and ratios do not. Weights are random "
+        "(speed does not depend on them).",
+        epilog="Example: clvit bench --models clvit-light,unet --size 960x540 --threads 2 --json",
+    )
+    p.add_argument("--models", default=",".join(DEFAULT_MODELS),
+                   help="comma-separated registry names (see 'clvit models'); default: %(default)s")
+    p.add_argument("--size", default="960x540", help="input WIDTHxHEIGHT in px (default: %(default)s, the paper's)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads for torch / onnxruntime (default: torch's default, all cores)")
+    p.add_argument("--runtime", choices=("torch", "onnx"), default="torch",
+                   help="torch (eager, inference mode) or onnx (export to a temporary file, onnxruntime CPU)")
+    p.add_argument("--warmup", type=int, default=2, help="untimed forwards per model first (default: %(default)s)")
+    p.add_argument("--runs", type=int, default=20, help="timed forwards per model (default: %(default)s)")
+    p.add_argument("--max-seconds", type=float, default=None,
+                   help="stop a model's timed runs after this many seconds (at least 3 runs); "
+                   "keeps slow models (dpt, emanet) affordable")
+    p.add_argument("--json", action="store_true", help="print a JSON list (one object per model) instead of the table")
+    p.set_defaults(handler=run_bench_command)
+
+
+def run_bench_command(args) -> int:
+    from ..bench import BenchConfig, format_table, run_bench
+    from ..errors import ClvitError
+    from ..io import parse_size
+
+    width, height = parse_size(args.size)
+    models = [m.strip() for m in args.models.split(",") if m.strip()]
+    if not models:
+        raise ClvitError("--models: give at least one model name")
+    cfg = BenchConfig(models=models, width=width, height=height, threads=args.threads, runtime=args.runtime,
+                      warmup=args.warmup, runs=args.runs, max_seconds=args.max_seconds)
+    rows = run_bench(cfg)
+    print(json.dumps(rows, indent=2) if args.json else format_table(rows))
+    return 0

@@ -1,0 +1,91 @@
+"""`clvit bench`: well-formed JSON and table, the reference model, FLOP convention, bad input."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+import torch.nn as nn
+
+from clvit.bench import PAPER_CPU_FPS, count_flops, format_table
+from clvit.cli import main
+from clvit.models import create_model
+
+FIELDS = {"model", "params", "size_mb", "gflops", "fps", "latency_ms_median", "latency_ms_p90", "peak_mem_mb",
+          "fps_ratio_vs_deeplabv3plus", "paper_cpu_fps", "paper_fps_ratio_vs_deeplabv3plus",
+          "width", "height", "threads", "runtime", "runs"}
+
+
+@pytest.fixture(scope="module")
+def bench_rows():
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run(
+        [sys.executable, "-m", "clvit", "bench", "--models", "unet,clvit-light", "--size", "64x64",
+         "--runs", "2", "--warmup", "1", "--threads", "1", "--json"],
+        capture_output=True, text=True, env=env, timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "bench: unet" in done.stderr  # progress goes to stderr, stdout is pure JSON
+    return json.loads(done.stdout)
+
+
+def test_bench_json_is_well_formed(bench_rows):
+    # the reference is measured first although not asked for
+    assert [r["model"] for r in bench_rows] == ["deeplabv3plus", "unet", "clvit-light"]
+    assert [r["requested"] for r in bench_rows] == [False, True, True]
+    for row in bench_rows:
+        assert FIELDS <= set(row)
+        assert (row["width"], row["height"], row["threads"], row["runtime"], row["runs"]) == (64, 64, 1, "torch", 2)
+        if row["model"] != "clvit-light":  # the lead's model; its size is its own test's business
+            assert row["params"] == sum(p.numel() for p in create_model(row["model"]).parameters())
+        assert row["size_mb"] == round(row["params"] * 4 / 1e6, 1)
+        assert row["latency_ms_p90"] >= row["latency_ms_median"] > 0
+        assert row["fps"] == pytest.approx(1000 / row["latency_ms_median"], rel=1e-2)
+        assert row["gflops"] > 0 and row["peak_mem_mb"] is not None and row["peak_mem_mb"] >= 0
+        assert row["paper_cpu_fps"] == PAPER_CPU_FPS.get(row["model"])
+    reference = bench_rows[0]
+    assert reference["fps_ratio_vs_deeplabv3plus"] == 1.0
+    unet = bench_rows[1]
+    assert unet["fps_ratio_vs_deeplabv3plus"] == pytest.approx(unet["fps"] / reference["fps"], rel=1e-2)
+    assert unet["paper_fps_ratio_vs_deeplabv3plus"] == pytest.approx(2.34 / 2.41, abs=1e-3)
+
+
+def test_bench_table_lists_every_model(bench_rows):
+    table = format_table(bench_rows)
+    lines = table.splitlines()
+    assert lines[0].split()[:2] == ["model", "params"]
+    assert lines[2].startswith("deeplabv3plus*")  # marked: added as the reference
+    assert lines[3].startswith("unet ") and lines[4].startswith("clvit-light ")
+    assert "2.34" in lines[3] and "20.21" in lines[4]  # paper column
+
+
+def test_flops_are_twice_the_multiply_adds():
+    conv = nn.Conv2d(3, 8, 3, padding=1, bias=False)  # 8*3*9 MACs per output pixel, 10x10 pixels
+    assert count_flops(conv, torch.zeros(1, 3, 10, 10)) == 2 * 8 * 3 * 9 * 100
+    linear = nn.Sequential(nn.Flatten(), nn.Linear(300, 5))
+    assert count_flops(linear, torch.zeros(2, 3, 10, 10)) == 2 * 2 * 300 * 5
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--models", "unet,nosuch"], "unknown model 'nosuch'"),
+    (["--size", "64"], "expected WIDTHxHEIGHT"),
+    (["--threads", "0"], "threads 0"),
+    (["--runs", "0"], "runs 0"),
+    (["--models", ","], "at least one model"),
+])
+def test_bad_input_is_one_error_line(capsys, argv, message):
+    assert main(["bench", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:") and message in err[0], err
+
+
+def test_onnx_runtime_keeps_stdout_clean(capfd):
+    from clvit.bench import BenchConfig, bench_model
+
+    cfg = BenchConfig(models=["deeplabv3plus"], width=64, height=64, runtime="onnx", warmup=0, runs=1)
+    row = bench_model("deeplabv3plus", cfg, threads=1, progress=False)
+    assert row["runtime"] == "onnx" and row["runs"] == 1 and row["fps"] > 0
+    assert row["params"] == 26677585 and row["gflops"] > 0  # counted on the torch model it came from
+    assert capfd.readouterr().out == ""  # exporter chatter must not spoil `--json` output
