@@ -13,6 +13,8 @@ Conventions:
 - GFLOPs: torch.utils.flop_counter.FlopCounterMode over one forward, i.e. 2 x multiply-adds of
   the convolutions and matrix products (element-wise ops, norms and activations not counted).
 - size_mb: parameters x 4 bytes / 1e6 (the paper's "MB" column).
+- cpu_ms_median: process CPU time per forward, all threads together. On a shared machine the
+  wall clock also counts waiting for other people's work; CPU time mostly does not.
 - peak_mem_mb: growth of the process's peak resident memory (VmHWM, reset through
   /proc/self/clear_refs) from just before the model is loaded into the runtime until its last
   timed run, in 1e6 bytes: weights + activations + runtime workspace. Linux only (else None).
@@ -130,7 +132,7 @@ def bench_model(name: str, cfg: BenchConfig, threads: int, progress: bool = True
             def forward():
                 session.run(None, {input_name: x_np})
 
-        latencies_ms = _time_runs(forward, cfg, name, progress)
+        latencies_ms, cpu_ms = _time_runs(forward, cfg, name, progress)
         peak_mb = _proc_status_mb("VmHWM")
     if cfg.runtime == "torch":
         log(f"{name}: counting FLOPs")
@@ -145,6 +147,7 @@ def bench_model(name: str, cfg: BenchConfig, threads: int, progress: bool = True
         "latency_ms_median": round(median_ms, 2),
         "latency_ms_p90": round(float(np.percentile(latencies_ms, 90)), 2),
         "fps": round(1000.0 / median_ms, 3),
+        "cpu_ms_median": round(statistics.median(cpu_ms), 2),
         "peak_mem_mb": round(max(peak_mb - baseline_mb, 0.0), 1) if peak_mb and baseline_mb else None,
         "peak_mem_exact": peak_exact,
         "width": cfg.width,
@@ -182,22 +185,24 @@ def count_flops(model: torch.nn.Module, x: torch.Tensor) -> int:
     return counter.get_total_flops()
 
 
-def _time_runs(forward, cfg: BenchConfig, name: str, progress: bool) -> list[float]:
+def _time_runs(forward, cfg: BenchConfig, name: str, progress: bool) -> tuple[list[float], list[float]]:
+    """Wall-clock and process-CPU milliseconds of each timed forward (CPU time: all threads)."""
     from tqdm import tqdm
 
     bar = {"file": sys.stderr, "leave": False, "disable": None if progress else True}  # None: off unless a tty
     for _ in tqdm(range(cfg.warmup), desc=f"{name} warm-up", **bar):
         forward()
-    latencies_ms = []
+    latencies_ms, cpu_ms = [], []
     started = time.perf_counter()
     min_runs = min(cfg.runs, 3)
     for i in tqdm(range(cfg.runs), desc=f"{name} timed", **bar):
         if cfg.max_seconds is not None and i >= min_runs and time.perf_counter() - started > cfg.max_seconds:
             break
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         forward()
         latencies_ms.append((time.perf_counter() - t0) * 1000.0)
-    return latencies_ms
+        cpu_ms.append((time.process_time() - c0) * 1000.0)
+    return latencies_ms, cpu_ms
 
 
 def _export_onnx(model: torch.nn.Module, x: torch.Tensor, path: Path, log) -> Path:
@@ -242,7 +247,7 @@ def _quiet_stdout():
 
 def format_table(rows: list[dict]) -> str:
     """A plain-text table like the paper's Table II, one line per model, plus the conventions."""
-    head = (f"{'model':<16}{'params M':>9}{'MB':>8}{'GFLOPs':>9}{'median ms':>11}{'p90 ms':>10}"
+    head = (f"{'model':<16}{'params M':>9}{'MB':>8}{'GFLOPs':>9}{'median ms':>11}{'p90 ms':>10}{'CPU ms':>10}"
             f"{'FPS':>8}{'x DLv3+':>9}{'peak MB':>9}{'paper FPS':>11}{'paper x':>9}")
     lines = [head, "-" * len(head)]
     for r in rows:
@@ -252,7 +257,7 @@ def format_table(rows: list[dict]) -> str:
         peak = f"{r['peak_mem_mb']:.0f}" if r.get("peak_mem_mb") is not None else "-"
         lines.append(
             f"{name:<16}{r['params'] / 1e6:>9.2f}{r['size_mb']:>8.1f}{r['gflops']:>9.1f}"
-            f"{r['latency_ms_median']:>11.1f}{r['latency_ms_p90']:>10.1f}{r['fps']:>8.2f}"
+            f"{r['latency_ms_median']:>11.1f}{r['latency_ms_p90']:>10.1f}{r['cpu_ms_median']:>10.0f}{r['fps']:>8.2f}"
             f"{r['fps_ratio_vs_deeplabv3plus']:>9.2f}{peak:>9}{paper:>11}{paper_ratio:>9}"
         )
     r0 = rows[0]
@@ -263,7 +268,8 @@ def format_table(rows: list[dict]) -> str:
         f"{r0['warmup']} warm-up runs per model; CPU: {r0['cpu']} ({r0['cpu_count']} logical cores).",
         f"Timed runs: {runs}.",
         "x DLv3+: FPS / deeplabv3plus FPS in this run. paper: Table II, Core i9-12900 CPU.",
-        "GFLOPs = 2 x multiply-adds (convs, matmuls). MB = fp32 parameters. peak MB = peak RSS growth.",
+        "GFLOPs = 2 x multiply-adds (convs, matmuls). MB = fp32 parameters. CPU ms = process CPU time",
+        "per frame, all threads. peak MB = peak RSS growth while the model is loaded and run.",
     ]
     if any(not r.get("requested", True) for r in rows):
         lines.append("* added as the ratio reference.")

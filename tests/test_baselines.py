@@ -173,7 +173,7 @@ def test_emau_bases_follow_a_moving_average_only_in_training():
     assert emau.conv_in.weight.grad is not None and emau.conv_in.weight.grad.abs().sum() > 0
 
 
-@pytest.mark.parametrize("name", BASELINES)
+@pytest.mark.parametrize("name", ["deeplabv3plus", "pan"])  # the two with image-pooling branches
 def test_trains_on_a_batch_of_one(models, name):
     # The training loop keeps a last batch of one frame; pooled BatchNorms must not fail on it.
     model = models[name].train()

@@ -13,7 +13,7 @@ from clvit.bench import PAPER_CPU_FPS, count_flops, format_table
 from clvit.cli import main
 from clvit.models import create_model
 
-FIELDS = {"model", "params", "size_mb", "gflops", "fps", "latency_ms_median", "latency_ms_p90", "peak_mem_mb",
+FIELDS = {"model", "params", "size_mb", "gflops", "fps", "latency_ms_median", "latency_ms_p90", "cpu_ms_median", "peak_mem_mb",
           "fps_ratio_vs_deeplabv3plus", "paper_cpu_fps", "paper_fps_ratio_vs_deeplabv3plus",
           "width", "height", "threads", "runtime", "runs"}
 
@@ -43,6 +43,7 @@ def test_bench_json_is_well_formed(bench_rows):
         assert row["size_mb"] == round(row["params"] * 4 / 1e6, 1)
         assert row["latency_ms_p90"] >= row["latency_ms_median"] > 0
         assert row["fps"] == pytest.approx(1000 / row["latency_ms_median"], rel=1e-2)
+        assert row["cpu_ms_median"] > 0
         assert row["gflops"] > 0 and row["peak_mem_mb"] is not None and row["peak_mem_mb"] >= 0
         assert row["paper_cpu_fps"] == PAPER_CPU_FPS.get(row["model"])
     reference = bench_rows[0]

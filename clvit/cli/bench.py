@@ -30,13 +30,15 @@ def add_commands(sub) -> None:
                    help="stop a model's timed runs after this many seconds (at least 3 runs); "
                    "keeps slow models (dpt, emanet) affordable")
     p.add_argument("--json", action="store_true", help="print a JSON list (one object per model) instead of the table")
+    p.add_argument("--save", metavar="FILE.json", default=None,
+                   help="also write the JSON list to this file (e.g. to keep next to BENCHMARKS.md)")
     p.set_defaults(handler=run_bench_command)
 
 
 def run_bench_command(args) -> int:
     from ..bench import BenchConfig, format_table, run_bench
     from ..errors import ClvitError
-    from ..io import parse_size
+    from ..io import parse_size, write_json
 
     width, height = parse_size(args.size)
     models = [m.strip() for m in args.models.split(",") if m.strip()]
@@ -45,5 +47,7 @@ def run_bench_command(args) -> int:
     cfg = BenchConfig(models=models, width=width, height=height, threads=args.threads, runtime=args.runtime,
                       warmup=args.warmup, runs=args.runs, max_seconds=args.max_seconds)
     rows = run_bench(cfg)
+    if args.save:
+        write_json(args.save, rows)
     print(json.dumps(rows, indent=2) if args.json else format_table(rows))
     return 0
