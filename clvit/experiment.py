@@ -92,7 +92,7 @@ def table1(data: str | Path, models: list[str], phases: int = 3, out: str | Path
                                         for t in status["confidence_tradeoff"]],
                 "phases": [{k: p[k] for k in ("phase", "iou", "f1", "good_share", "accepted", "rejected",
                                               "hand_labelled", "labelled", "remaining", "decided_automatically",
-                                              "score_iou_spearman")}
+                                              "score_iou_spearman", "score_auc")}
                            for p in status["phases"]],
             }
             project.close()
@@ -154,8 +154,8 @@ def table1_markdown(result: dict) -> str:
     lines += ["", "## Confidence instead of a look (beyond the paper)", "",
               "The expert spot-checks a random quarter of each phase's predictions; thresholds fitted to those "
               "verdicts (95 % bound on the wrong share <= target) decide the clear cases among the rest. Measured "
-              "on the expert's actual verdicts, mean of 20 random spot checks (score-IoU Spearman per phase in "
-              "table1.json).", "",
+              "on the expert's actual verdicts, mean of 20 random spot checks (per phase in table1.json: the "
+              "score's Spearman correlation with IoU and its AUC for accepted vs rejected).", "",
               "| Test set | Model | Target error | Verdicts | Spared | Spared % | Wrong % |",
               "|---|---|---|---|---|---|---|"]
     for case in result["cases"]:

@@ -306,6 +306,12 @@ def test_score_prefers_crisp_straight_whole_lines():
     assert loop.prediction_score(np.zeros((H, W)), whole) == 0.0
 
 
+def test_verdict_auc_by_hand():
+    # accepted 0.9, 0.5; rejected 0.5, 0.1: pairs (0.9>0.5, 0.9>0.1, 0.5=0.5, 0.5>0.1) -> 3.5 / 4
+    assert oracle.verdict_auc([(0.9, True), (0.5, True), (0.5, False), (0.1, False)]) == 0.875
+    assert oracle.verdict_auc([(0.9, True)]) is None
+
+
 def test_spearman_by_hand():
     assert loop.spearman([1, 2, 3, 4], [10, 20, 40, 30]) == pytest.approx(0.8)
     assert loop.spearman([1, 1, 1], [1, 2, 3]) is None

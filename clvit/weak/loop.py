@@ -280,8 +280,10 @@ def project_status(project: Project) -> dict:
         evaluation = config.get(f"evaluation_phase{entry['phase']}")
         for key in ("iou", "f1", "score_iou_spearman"):
             entry[key] = evaluation.get(key) if evaluation else None
-    from .oracle import confidence_tradeoff
+    from .oracle import confidence_tradeoff, expert_verdicts, verdict_auc
 
+    for entry in phases:
+        entry["score_auc"] = verdict_auc(expert_verdicts(project, [entry["phase"]]))
     decisions = project.decisions(include_undone=False)
     verdicts = [d for d in decisions if d.action in ("accept", "reject")]
     automatic = [d for d in verdicts if d.by.startswith("auto")]

@@ -117,7 +117,19 @@ def expert_verdicts(project: Project, phases: Iterable[int]) -> list[tuple[float
     return out
 
 
-def confidence_tradeoff(project: Project, max_errors: Iterable[float] = (0.05, 0.1),
+def verdict_auc(verdicts: list[tuple[float, bool]]) -> float | None:
+    """Chance that an accepted prediction scores above a rejected one (ties count half): how
+    well the score separates the expert's verdicts. None without both kinds."""
+    scores = np.array([s for s, _ in verdicts], dtype=np.float64)
+    good = np.array([g for _, g in verdicts], dtype=bool)
+    pos, neg = scores[good], scores[~good]
+    if not len(pos) or not len(neg):
+        return None
+    above = (pos[:, None] > neg[None, :]).sum() + 0.5 * (pos[:, None] == neg[None, :]).sum()
+    return float(above / (len(pos) * len(neg)))
+
+
+def confidence_tradeoff(project: Project, max_errors: Iterable[float] = (0.05, 0.1, 0.2),
                         check_share: float = CHECK_SHARE, repeats: int = 20) -> list[dict]:
     """How many looks the confidence score would have spared, and at what error, measured on the
     expert's own verdicts: per phase, a random `check_share` of its verdicts stands in for the
