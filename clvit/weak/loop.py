@@ -129,7 +129,7 @@ def training_samples(project: Project, weak_weight: float | None = None) -> tupl
     seed = find_samples(config["seed_data"], config["seed_sites"]) if config["seed_sites"] else []
     seed = seed[::config.get("seed_every", 1)]  # a reduced experiment keeps every k-th seed frame
     weak, hand = [], []
-    for frame, mask, origin in project.labelled_frames():
+    for frame, mask, _origin in project.labelled_frames():
         is_hand = frame.status == "hand_labelled"
         sample = Sample(image=project.image_path(frame), mask=mask, site=config["site"], name=frame.name,
                         weight=1.0 if is_hand else float(weak_weight))
@@ -160,9 +160,9 @@ def train_phase(project: Project, weak_weight: float | None = None, warm_start: 
     out = project.model_dir(phase)
     config = project.config
     init = str(project.checkpoint(phase - 1)) if warm_start and phase > 1 else None
-    cfg = TrainConfig(model=config["model"], out=str(out), size=project.size, train_samples=samples,
-                      val_samples=[], init_weights=init, model_kwargs=config.get("model_kwargs", {}), progress=progress,
-                      **{k: v for k, v in options.items() if v is not None})
+    cfg = TrainConfig(model=config["model"], model_kwargs=config.get("model_kwargs", {}), out=str(out),
+                      size=project.size, train_samples=samples, val_samples=[], init_weights=init,
+                      progress=progress, **{k: v for k, v in options.items() if v is not None})
     # A killed run left its state behind: carry on from it instead of starting over.
     result = train(cfg, resume=(out / "state.safetensors").is_file())
     info = {"phase": phase, "samples": len(samples), "seed_samples": len(seed), "weak_samples": len(weak),
