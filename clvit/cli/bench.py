@@ -6,8 +6,6 @@ import json
 
 
 def add_commands(sub) -> None:
-    from ..bench import DEFAULT_MODELS
-
     p = sub.add_parser(
         "bench",
         help="measure parameters, size, GFLOPs, latency, FPS and memory of models side by side",
@@ -17,8 +15,9 @@ def add_commands(sub) -> None:
         "(speed does not depend on them).",
         epilog="Example: clvit bench --models clvit-light,unet --size 960x540 --threads 2 --json",
     )
-    p.add_argument("--models", default=",".join(DEFAULT_MODELS),
-                   help="comma-separated registry names (see 'clvit models'); default: %(default)s")
+    p.add_argument("--models", default=None,  # resolved in the handler: importing clvit.bench pulls in torch
+                   help="comma-separated registry names (see 'clvit models'); default: the paper's "
+                   "Table II models clvit-light,clvit-base,unet,dpt,deeplabv3plus,pan,emanet")
     p.add_argument("--size", default="960x540", help="input WIDTHxHEIGHT in px (default: %(default)s, the paper's)")
     p.add_argument("--threads", type=int, default=None,
                    help="CPU threads for torch / onnxruntime (default: torch's default, all cores)")
@@ -36,12 +35,12 @@ def add_commands(sub) -> None:
 
 
 def run_bench_command(args) -> int:
-    from ..bench import BenchConfig, format_table, run_bench
+    from ..bench import DEFAULT_MODELS, BenchConfig, format_table, run_bench
     from ..errors import ClvitError
     from ..io import parse_size, write_json
 
     width, height = parse_size(args.size)
-    models = [m.strip() for m in args.models.split(",") if m.strip()]
+    models = [m.strip() for m in (args.models or ",".join(DEFAULT_MODELS)).split(",") if m.strip()]
     if not models:
         raise ClvitError("--models: give at least one model name")
     cfg = BenchConfig(models=models, width=width, height=height, threads=args.threads, runtime=args.runtime,
