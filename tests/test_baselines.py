@@ -98,9 +98,8 @@ def _encoder(model: nn.Module, name: str) -> nn.Module:
 
 
 @pytest.mark.parametrize("name", ["unet", "deeplabv3plus", "dpt", "emanet"])
-def test_pretrained_path_loads_the_encoder(tmp_path, name):
-    torch.manual_seed(1)
-    donor = _encoder(create_model(name), name)
+def test_pretrained_path_loads_the_encoder(models, tmp_path, name):
+    donor = _encoder(models[name], name)
     # ImageNet-style file: a wrapper prefix and a classifier head the encoder lacks.
     state = {f"module.{k}": v.clone() for k, v in donor.state_dict().items()}
     state["fc.weight"] = torch.zeros(1000, 8)
