@@ -452,7 +452,8 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
     steps_per_epoch = math.ceil(math.ceil(n / ctx.world) / cfg.batch)
     total_steps = loop["step"] + _steps_left(loop, n, cfg, ctx.world)
     start, last_save = time.perf_counter() - loop["seconds"], time.perf_counter()
-    stopped = False
+    # Checked before a step too: a resumed run that already reached its limit takes no step.
+    stopped = distributed.broadcast_flags(_out_of_budget(loop, cfg))[0]
     while loop["epoch"] < cfg.epochs and not stopped:
         sampler.set_epoch(loop["epoch"], skip=loop["samples_in_epoch"])
         bar = tqdm(loader, desc=f"epoch {loop['epoch'] + 1}/{cfg.epochs}", disable=not (cfg.progress and rank0),
@@ -493,10 +494,8 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
                 bar.set_postfix(loss=f"{loss_value:.3f}", img_s=f"{images_per_s:.1f}",
                                 wait_ms=f"{1000 * data_wait_s:.0f}")
             # Rank 0's clock decides for all, so every process stops and saves at the same step.
-            out_of_time = cfg.max_minutes is not None and loop["seconds"] > cfg.max_minutes * 60
-            out_of_steps = cfg.max_steps is not None and loop["step"] >= cfg.max_steps
             save_due = time.perf_counter() - last_save > cfg.save_every_s
-            stop, save_now = distributed.broadcast_flags(out_of_time or out_of_steps, save_due)
+            stop, save_now = distributed.broadcast_flags(_out_of_budget(loop, cfg), save_due)
             if stop:
                 stopped = True
                 break
@@ -538,6 +537,12 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
     distributed.broadcast_buffers(net)  # every process returns rank 0's model, the one saved
     distributed.barrier()  # the files exist for every process once train() returns
     return TrainResult(out / "best.safetensors", out / "last.safetensors", loop["history"], model=net)
+
+
+def _out_of_budget(loop: dict, cfg: TrainConfig) -> bool:
+    """True once the run has used its --max-minutes or --max-steps."""
+    out_of_time = cfg.max_minutes is not None and loop["seconds"] > cfg.max_minutes * 60
+    return out_of_time or (cfg.max_steps is not None and loop["step"] >= cfg.max_steps)
 
 
 def _meta_with(meta: ModelMeta, loop: dict, record: dict | None = None) -> ModelMeta:

@@ -59,7 +59,10 @@ def test_training_lowers_the_loss_and_beats_an_untrained_model(synthetic_root, t
 def test_interrupted_run_resumes_to_the_same_weights(synthetic_root, tmp_path):
     full = train(tiny_config(synthetic_root, tmp_path / "full", epochs=2, val_site=None))
     # The same run stopped after 5 of its 8 steps (mid-epoch), then resumed.
-    train(tiny_config(synthetic_root, tmp_path / "cut", epochs=2, val_site=None, max_steps=5, save_every_s=0))
+    cut = train(tiny_config(synthetic_root, tmp_path / "cut", epochs=2, val_site=None, max_steps=5, save_every_s=0))
+    # Resumed with the same limit, the run is already done: not one step more.
+    again = train(tiny_config(synthetic_root, tmp_path / "cut", epochs=2, val_site=None, max_steps=5), resume=True)
+    assert again.history == cut.history and read_meta(again.last).extra["step"] == 5
     resumed = train(tiny_config(synthetic_root, tmp_path / "cut", epochs=2, val_site=None), resume=True)
     a, _ = load_model(full.last)
     b, _ = load_model(resumed.last)
