@@ -35,9 +35,12 @@ def table1(data: str | Path, models: list[str], phases: int = 3, out: str | Path
            reduced: bool = False, cases: list[str] | None = None, accept_iou: float = 0.5,
            auto_error: float | None = None, batch: int = 8, seed: int = 0, progress: bool = True) -> dict:
     """Run the Table I experiment; writes OUT/table1.json and OUT/table1.md and returns the JSON."""
+    from . import distributed
     from .models import list_models
     from .weak import loop
     from .weak.project import Project
+
+    distributed.setup()  # under torchrun: every process trains, rank 0 alone writes and decides
 
     data, out = Path(data), Path(out)
     setting = dict(REDUCED if reduced else FULL)
@@ -65,22 +68,15 @@ def table1(data: str | Path, models: list[str], phases: int = 3, out: str | Path
         for model in models:
             start = time.perf_counter()
             project_dir = out / "projects" / model / test_site
-            if (project_dir / "project.db").is_file():
-                project = Project.open(project_dir)
-            else:
-                pool = data / test_site / "images"
-                project = Project.create(project_dir, pool, every=_every(pool, setting["frames_per_site"]),
-                                         seed_data=data, seed_sites=list(train_sites), model=model,
-                                         size=setting["size"], site=test_site)
-                seed_limit = setting["seed_frames_per_site"]
-                if seed_limit:
-                    project.set_config(seed_every=max(_every(data / s / "images", seed_limit) for s in train_sites))
+            if not (project_dir / "project.db").is_file():
+                loop.on_rank0(_create_project, project_dir, data, train_sites, test_site, model, setting)
+            project = Project.open(project_dir)
             run = loop.run_loop(project, data / test_site, phases=phases, budget_per_phase=budget_per_phase,
                                 accept_iou=accept_iou, auto_error=auto_error, progress=progress,
                                 epochs=setting["epochs"], batch=batch, seed=seed)
             status = run["status"]
             seconds = project.config.get("experiment_seconds", 0.0) + time.perf_counter() - start
-            project.set_config(experiment_seconds=seconds)
+            loop.on_rank0(project.set_config, experiment_seconds=seconds)
             case["models"][model] = {
                 "frames": status["frames"],
                 "hand_labels": status["hand_labels"],
@@ -96,8 +92,20 @@ def table1(data: str | Path, models: list[str], phases: int = 3, out: str | Path
                            for p in status["phases"]],
             }
             project.close()
-            _write(out, result)  # after every model, so a long run shows its progress
+            loop.on_rank0(_write, out, result)  # after every model, so a long run shows its progress
     return result
+
+
+def _create_project(project_dir: Path, data: Path, train_sites, test_site: str, model: str, setting: dict) -> None:
+    from .weak.project import Project
+
+    pool = data / test_site / "images"
+    project = Project.create(project_dir, pool, every=_every(pool, setting["frames_per_site"]), seed_data=data,
+                             seed_sites=list(train_sites), model=model, size=setting["size"], site=test_site)
+    seed_limit = setting["seed_frames_per_site"]
+    if seed_limit:
+        project.set_config(seed_every=max(_every(data / s / "images", seed_limit) for s in train_sites))
+    project.close()
 
 
 def _every(folder: Path, limit: int | None) -> int:

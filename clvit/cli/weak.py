@@ -188,7 +188,18 @@ def _work_output(args):
     return contextlib.redirect_stdout(sys.stderr) if getattr(args, "json", False) else contextlib.nullcontext()
 
 
+def _is_rank0() -> bool:
+    """False in the other processes of a torchrun run: only rank 0 prints (once, not N times)."""
+    if "torch" not in sys.modules:  # no torch yet: no process group either
+        return True
+    from ..distributed import is_rank0
+
+    return is_rank0()
+
+
 def _print(args, obj, text: str) -> None:
+    if not _is_rank0():
+        return
     if getattr(args, "json", False):
         sys.stdout.write(json.dumps(obj, indent=2) + "\n")
     else:
@@ -299,6 +310,8 @@ def _table1(args) -> int:
             budget_per_phase=args.budget_per_phase, reduced=args.reduced, accept_iou=args.accept_iou,
             auto_error=args.auto_error, batch=args.batch, seed=args.seed,
             cases=[c.strip() for c in args.cases.split(",")] if args.cases else None)
+    if not _is_rank0():
+        return 0
     if args.json:
         sys.stdout.write(json.dumps(result, indent=2) + "\n")
     else:

@@ -43,6 +43,28 @@ from .project import Frame, Project
 BATCH = 4  # frames per forward pass when predicting
 
 
+def on_rank0(work, *args, **kwargs):
+    """`work(*args, **kwargs)` in rank 0 alone, its result on every rank. Under torchrun only one
+    process may predict, write the project or print; the others wait here, so every rank sees the
+    same project state afterwards. A ClvitError there is raised on every rank. Without torchrun:
+    just the call."""
+    from .. import distributed  # imports torch: not at module level (clvit weak status stays quick)
+
+    if not distributed.active():
+        return work(*args, **kwargs)
+    result, error = None, None
+    if distributed.is_rank0():
+        try:
+            result = work(*args, **kwargs)
+        except ClvitError as e:
+            error = str(e)
+    result, error = distributed.broadcast((result, error))
+    distributed.barrier()
+    if error:
+        raise ClvitError(error)
+    return result
+
+
 # -------------------------------------------------------------------- confidence
 def prediction_score(probability: np.ndarray, line: dict | None, threshold: float = 0.5) -> float:
     """Confidence in [0, 1] that a probability map is a correct caveline (see module docstring).
@@ -164,13 +186,14 @@ def train_phase(project: Project, weak_weight: float | None = None, warm_start: 
                       size=project.size, train_samples=samples, val_samples=[], init_weights=init,
                       progress=progress, **{k: v for k, v in options.items() if v is not None})
     # A killed run left its state behind: carry on from it instead of starting over.
+    # (Under torchrun every process trains; only rank 0 writes, in train() and below.)
     result = train(cfg, resume=(out / "state.safetensors").is_file())
     info = {"phase": phase, "samples": len(samples), "seed_samples": len(seed), "weak_samples": len(weak),
             "hand_samples": len(hand), "weak_weight": config["weak_weight"] if weak_weight is None else weak_weight,
             "init_weights": _relative(project, Path(init)) if init else None, "history": result.history}
     # The last checkpoint, not "best": without a validation site, best would mean lowest
     # training loss of one batch, which says little.
-    project.record_phase(phase, result.last, info)
+    on_rank0(project.record_phase, phase, result.last, info)
     return {**{k: v for k, v in info.items() if k != "history"}, "checkpoint": str(result.last),
             "final": result.history[-1] if result.history else None}
 
@@ -241,8 +264,10 @@ def run_loop(project: Project, gt, phases: int = 3, budget_per_phase: int | None
     `check_share` of each phase's predictions and the confidence score decides the clear cases
     among the rest (see oracle.sort_predictions). Re-running continues a killed run.
     """
+    from .. import distributed
     from . import oracle
 
+    distributed.setup()  # under torchrun: join the processes now, before any rank-0-only step
     if phases < 1:
         raise ClvitError(f"--phases {phases}: must be at least 1")
     total = project.status_counts()["total"]
@@ -255,19 +280,29 @@ def run_loop(project: Project, gt, phases: int = 3, budget_per_phase: int | None
         step: dict = {"phase": k}
         if project.current_phase < k:
             step["train"] = train_phase(project, progress=progress, **train_options)
-        step["predict"] = predict_phase(project, k, threads=threads, progress=progress)
-        step["sort"] = oracle.sort_predictions(project, gt, accept_iou, auto_accept, auto_reject, by=by,
-                                               auto_error=auto_error, check_share=check_share)
-        already = len(project.frames(status="hand_labelled", phase=k))
-        last = k == phases
-        step["annotate"] = oracle.annotate(project, gt, None if last else max(0, budget - already), by=by)
-        if evaluate:
-            key = f"evaluation_phase{k}"
-            if key not in project.config:
-                project.set_config(**{key: evaluate_phase(project, gt, k, threads=threads, progress=progress)})
-            step["evaluation"] = project.config[key]
+        # Training needs every process; the rest is one process's work (it writes the project).
+        step.update(on_rank0(_decide_phase, project, gt, k, k == phases, budget, accept_iou, auto_accept,
+                             auto_reject, by, auto_error, check_share, evaluate, threads, progress))
         steps.append(step)
-    return {"steps": steps, "status": project_status(project)}
+    return {"steps": steps, "status": on_rank0(project_status, project)}
+
+
+def _decide_phase(project: Project, gt, k: int, last: bool, budget: int, accept_iou, auto_accept, auto_reject,
+                  by, auto_error, check_share, evaluate, threads, progress) -> dict:
+    """Phase k's predict -> sort -> annotate (-> evaluate) with the simulated expert."""
+    from . import oracle
+
+    step = {"predict": predict_phase(project, k, threads=threads, progress=progress)}
+    step["sort"] = oracle.sort_predictions(project, gt, accept_iou, auto_accept, auto_reject, by=by,
+                                           auto_error=auto_error, check_share=check_share)
+    already = len(project.frames(status="hand_labelled", phase=k))
+    step["annotate"] = oracle.annotate(project, gt, None if last else max(0, budget - already), by=by)
+    if evaluate:
+        key = f"evaluation_phase{k}"
+        if key not in project.config:
+            project.set_config(**{key: evaluate_phase(project, gt, k, threads=threads, progress=progress)})
+        step["evaluation"] = project.config[key]
+    return step
 
 
 # -------------------------------------------------------------------- status
