@@ -40,12 +40,14 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1, help="torch threads (1 is steadier on a shared machine)")
     ap.add_argument("--models", default=",".join(MODELS))
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--data", help="an already rendered dataset root (default: OUT/data, rendered if missing)")
+    ap.add_argument("--model-kwargs", default="{}", help="JSON constructor arguments for every model (a variant)")
     args = ap.parse_args()
 
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     size = (320, 180)
-    data = out / "data"
+    data = Path(args.data) if args.data else out / "data"
     if not (data / "mexico" / "lines.jsonl").exists():
         write_dataset(data, ["florida", "spain", "mexico"], per_site=args.per_site, size=size, seed=args.seed,
                       progress=False)
@@ -54,7 +56,7 @@ def main() -> None:
         t0 = time.perf_counter()
         cfg = TrainConfig(model=name, data=str(data), train_sites=["florida", "spain"], val_site="mexico",
                           out=str(out / name), size=size, epochs=args.epochs, batch=args.batch, seed=args.seed,
-                          progress=False)
+                          model_kwargs=json.loads(args.model_kwargs), progress=False)
         result = train(cfg)
         row = {"model": name, "steps": result.history[-1]["step"], "train_minutes": round(result.history[-1]["seconds"] / 60, 1),
                "wall_minutes": round((time.perf_counter() - t0) / 60, 1)}

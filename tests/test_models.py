@@ -13,11 +13,11 @@ def test_parameter_counts_match_the_paper(name, expected_m):
 
 
 def test_fast_light_parameter_count():
-    # docs/speed.md: encoder 2.97 M + light decoder 0.18 M + refiner 3.51 M (2.10 M of it the
-    # 32x32 patch embedding) + head; the paper build has 12.77 M.
+    # docs/speed.md: encoder 2.97 M + light decoder 0.42 M + refiner 5.62 M (4.19 M of it the
+    # 32x32 patch embedding of 32 maps) + head; the paper build has 12.77 M.
     model = create_model("clvit-light")
     params = sum(p.numel() for p in model.parameters())
-    assert params == 6_656_081
+    assert params == 9_014_081
     assert sum(p.numel() for p in model.encoder.parameters()) == 2_971_952  # MobileNetV3-Large, as in the paper
 
 
@@ -44,7 +44,7 @@ def test_base_on_an_odd_size():
         assert model(torch.randn(1, 3, 67, 131)).shape == (1, 1, 67, 131)
 
 
-@pytest.mark.parametrize("name, maps, tokens", [("clvit-light-paper", 48, 4), ("clvit-light", 16, 1)])
+@pytest.mark.parametrize("name, maps, tokens", [("clvit-light-paper", 48, 4), ("clvit-light", 32, 1)])
 def test_fewer_patch_tokens_than_output_embeddings(name, maps, tokens):
     # 64x64 input -> 32x32 decoder maps -> a 2x2 grid of 16 px patches (paper) or one 32 px
     # patch (fast build): fewer tokens than the 48 output embeddings.

@@ -172,8 +172,9 @@ class FastViTRefiner(ViTRefiner):
     """The same refiner (same parameters), computed the way a CPU runtime runs fastest."""
 
     def patches(self, x: torch.Tensor) -> torch.Tensor:
-        """The 16x16 stride-16 patch conv as what it is, one matrix product over flattened
-        patches: a conv with so large a kernel runs several times slower in ONNX Runtime."""
+        """The patch conv (kernel = stride = patch size) as what it is, one matrix product over
+        flattened patches: ONNX Runtime runs a conv with so large a kernel about 2x slower
+        (32 px patches of 16 maps at 480x272: 22 ms as a conv, 12 ms as a product, 1 thread)."""
         batch, channels, height, width = x.shape
         p = self.patch_embed.stride[0]
         h, w = height // p, width // p
@@ -239,12 +240,11 @@ class FastCLViT(nn.Module):
         self.head = nn.Conv2d(n_queries, 1, 1)
         # oneDNN runs depthwise and 1x1 convs several times faster on NHWC tensors
         self.channels_last = channels_last
-        self.pad_mode = "replicate"
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         height, width = x.shape[-2:]
         # pad bottom/right to a multiple of 32 px so that every upsampling is exactly 2x
-        x = F.pad(x, (0, -width % self.stride, 0, -height % self.stride), mode=self.pad_mode)
+        x = F.pad(x, (0, -width % self.stride, 0, -height % self.stride), mode="replicate")
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         logits = self.refiner.logits(self.decoder(self.encoder(x)), self.head)
@@ -254,9 +254,11 @@ class FastCLViT(nn.Module):
 
 @register_model
 def clvit_light(pretrained=None, **kwargs) -> FastCLViT:
-    """CL-ViT light, fast build: MobileNetV3-Large encoder, light decoder (128 channels at 1/16,
-    halving to 32 at 1/4, 16 maps at half resolution), the paper's ViT refiner (48 embeddings)."""
-    kwargs = {"n_maps": 16, "decoder_features": 128, "patch_px": 32, **kwargs}
+    """CL-ViT light, fast build: MobileNetV3-Large encoder, light decoder (256 channels at 1/16,
+    halving to 64 at 1/4, 32 maps at half resolution), the paper's ViT refiner with 48 output
+    embeddings on 32 px patches of those maps (64 px of input per token, the paper's 32 px: a
+    quarter of the tokens). 9.01 M parameters; docs/speed.md has its speed and quality."""
+    kwargs = {"n_maps": 32, "decoder_features": 256, "patch_px": 32, **kwargs}
     return FastCLViT("mobilenetv3_large_100", pretrained=pretrained, **kwargs)
 
 
