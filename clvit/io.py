@@ -71,24 +71,22 @@ def write_image(path: str | os.PathLike, image: np.ndarray, jpeg_quality: int = 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """Read an image file as RGB uint8 HxWx3, or raise ClvitError naming the file."""
-    path = Path(path)
-    data = _read_file(path)
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if image is None:
-        raise ClvitError(f"{path}: not a readable image (corrupt, truncated or unknown format)")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    return cv2.cvtColor(_decode(Path(path), cv2.IMREAD_COLOR, "image"), cv2.COLOR_BGR2RGB)
 
 
 def read_mask(path: str | os.PathLike) -> np.ndarray:
     """Read a caveline mask as uint8 HxW with values {0, 1} (any non-zero pixel is caveline)."""
-    path = Path(path)
-    data = _read_file(path)
-    mask = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if mask is None:
-        raise ClvitError(f"{path}: not a readable mask image (corrupt, truncated or unknown format)")
+    mask = _decode(Path(path), cv2.IMREAD_UNCHANGED, "mask image")
     if mask.ndim == 3:
         mask = mask.max(axis=2)
     return (mask > 0).astype(np.uint8)
+
+
+def _decode(path: Path, flags: int, what: str) -> np.ndarray:
+    image = cv2.imdecode(np.frombuffer(_read_file(path), np.uint8), flags)
+    if image is None:
+        raise ClvitError(f"{path}: not a readable {what} (corrupt, truncated or unknown format)")
+    return image
 
 
 def _read_file(path: Path) -> bytes:
