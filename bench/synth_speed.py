@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -18,17 +17,8 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from clvit.data.synth import CHALLENGE_SITE, SITES, frame_rng, render_frame  # noqa: E402
+from clvit.bench import cpu_model  # noqa: E402,F401 - lines_speed.py imports it from here too
 from clvit.io import parse_size  # noqa: E402
-
-
-def cpu_model() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def main() -> None:

@@ -156,7 +156,7 @@ def bench_model(name: str, cfg: BenchConfig, threads: int, progress: bool = True
         "runtime": cfg.runtime,
         "warmup": cfg.warmup,
         "runs": len(latencies_ms),
-        "cpu": _cpu_model(),
+        "cpu": cpu_model(),
         "cpu_count": os.cpu_count(),
     }
 
@@ -307,7 +307,7 @@ def _release_memory() -> None:
         ctypes.CDLL("libc.so.6").malloc_trim(0)
 
 
-def _cpu_model() -> str:
+def cpu_model() -> str:
     """The CPU's name as /proc/cpuinfo gives it (platform.processor() elsewhere)."""
     import platform
 
