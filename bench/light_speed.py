@@ -27,11 +27,11 @@ REFERENCE = "deeplabv3plus"
 
 
 def build_runners(models: list[str], runtimes: list[str], size: tuple[int, int], threads: int, tmp: Path,
-                  ort_spinning: bool = True) -> dict:
+                  ort_spinning: bool = False) -> dict:
     """(model, runtime) -> a function running one forward on a fixed random frame."""
     import onnxruntime as ort
 
-    from clvit.export import export_onnx
+    from clvit.export import export_onnx, session_options
     from clvit.models import create_model
 
     width, height = size
@@ -47,11 +47,9 @@ def build_runners(models: list[str], runtimes: list[str], size: tuple[int, int],
         if "onnx" in runtimes:
             path = tmp / f"{name}.onnx"
             export_onnx(model, path, size=size)  # the export `clvit bench --runtime onnx` times
-            options = ort.SessionOptions()
-            options.intra_op_num_threads = threads
-            options.inter_op_num_threads = 1
-            # idle worker threads spin by default: fastest on a quiet machine, not on a busy one
-            options.add_session_config_entry("session.intra_op.allow_spinning", "1" if ort_spinning else "0")
+            # sleeping workers by default: here several sessions take turns, and a spinning one
+            # keeps its threads busy after its run, slowing the next model's
+            options = session_options(threads, spin=ort_spinning)
             session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
             feed = {session.get_inputs()[0].name: x.numpy()}
             runners[(name, "onnx")] = lambda session=session, feed=feed: session.run(None, feed)
@@ -90,8 +88,9 @@ def main() -> None:
     ap.add_argument("--size", default="960x540", help="WIDTHxHEIGHT px")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--no-spin", action="store_true",
-                    help="ONNX Runtime worker threads sleep instead of spinning while idle")
+    ap.add_argument("--spin", action="store_true",
+                    help="ONNX Runtime worker threads spin while idle (its default and clvit's; off here "
+                    "because the sessions take turns)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
@@ -101,12 +100,12 @@ def main() -> None:
         models.append(REFERENCE)
     with tempfile.TemporaryDirectory(prefix="clvit-light-speed-") as tmp:
         runners = build_runners(models, args.runtimes.split(","), parse_size(args.size), args.threads, Path(tmp),
-                                ort_spinning=not args.no_spin)
+                                ort_spinning=args.spin)
         rows = measure(runners, args.rounds)
     if args.json:
         print(json.dumps(rows, indent=2))
         return
-    spin = "ORT threads sleep when idle" if args.no_spin else "ORT threads spin when idle (default)"
+    spin = "ORT threads spin when idle" if args.spin else "ORT threads sleep when idle (default)"
     print(f"{args.size}, batch 1, {args.threads} threads, {args.rounds} rounds round robin, {spin}")
     print(f"{'model':<20}{'runtime':<8}{'min ms':>9}{'median ms':>11}{'CPU ms':>9}{'FPS':>8}{'x DLv3+':>9}")
     for r in rows:

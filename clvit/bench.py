@@ -55,6 +55,7 @@ class BenchConfig:
     warmup: int = 2                 # untimed forwards first (allocator, caches, lazy init)
     runs: int = 20                  # timed forwards
     max_seconds: float | None = None  # stop a model's timed runs after this long (at least 3 runs)
+    spin: bool = True               # onnx: idle worker threads spin (clvit.export.session_options)
 
 
 def run_bench(cfg: BenchConfig, progress: bool = True) -> list[dict]:
@@ -126,7 +127,7 @@ def bench_model(name: str, cfg: BenchConfig, threads: int, progress: bool = True
                 with torch.inference_mode():
                     model(x)
         else:
-            session = _onnx_session(onnx_path, threads)
+            session = _onnx_session(onnx_path, threads, cfg.spin)
             input_name, x_np = session.get_inputs()[0].name, x.numpy()
 
             def forward():
@@ -155,6 +156,7 @@ def bench_model(name: str, cfg: BenchConfig, threads: int, progress: bool = True
         "threads": threads,
         "runtime": cfg.runtime,
         "warmup": cfg.warmup,
+        "spin": cfg.spin if cfg.runtime == "onnx" else None,
         "runs": len(latencies_ms),
         "cpu": cpu_model(),
         "cpu_count": os.cpu_count(),
@@ -221,13 +223,13 @@ def _export_onnx(model: torch.nn.Module, x: torch.Tensor, path: Path, log) -> Pa
             return path
 
 
-def _onnx_session(path: Path, threads: int):
+def _onnx_session(path: Path, threads: int, spin: bool):
+    """The session `clvit detect --runtime onnx` runs (clvit.export.session_options)."""
     import onnxruntime as ort
 
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = threads
-    options.inter_op_num_threads = 1
-    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    from .export import session_options
+
+    return ort.InferenceSession(str(path), session_options(threads, spin), providers=["CPUExecutionProvider"])
 
 
 @contextlib.contextmanager

@@ -32,6 +32,7 @@ import numpy as np
 from .checkpoint import META_KEY, ModelMeta, meta_from_header
 from .errors import ClvitError
 from .io import write_bytes
+from .optimize import for_onnx_runtime
 
 INPUT_NAME, OUTPUT_NAME = "image", "logits"
 DEFAULT_OPSET = 17
@@ -57,6 +58,7 @@ def export_onnx(model, path: str | os.PathLike, size: tuple[int, int] = (960, 54
         raise ClvitError(f"opset {opset}: choose 14..20 (attention needs 14)")
     model = getattr(model, "module", model).cpu().eval()
     meta = meta or ModelMeta(model=type(model).__name__)
+    model = for_onnx_runtime(model)  # the same function, in ops ONNX Runtime runs faster
 
     with tempfile.TemporaryDirectory(prefix="clvit-export-") as tmp:
         tmp_path = Path(tmp) / "model.onnx"
@@ -134,18 +136,32 @@ def read_onnx_meta(path: str | os.PathLike) -> ModelMeta:
     return meta_from_header(props, path, "not exported by 'clvit export'")
 
 
-def load_onnx(path: str | os.PathLike, threads: int | None = None) -> OnnxRunner:
-    """An ONNX Runtime (CPU) runner for a file written by `export_onnx`."""
+def session_options(threads: int | None = None, spin: bool = True):
+    """ONNX Runtime session options for CPU inference, shared by `load_onnx` and `clvit bench`.
+
+    `spin`: between ops, idle worker threads spin (ONNX Runtime's default) instead of sleeping.
+    Spinning is fastest when the model has the cores to itself (clvit-light, 2 threads: 50 vs
+    57 ms per frame) and slowest when other processes want them (196 vs 122 ms, loaded)."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    if threads:
+        options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
+    options.log_severity_level = 3  # warnings about unused initialisers are noise to a user
+    return options
+
+
+def load_onnx(path: str | os.PathLike, threads: int | None = None, spin: bool = True) -> OnnxRunner:
+    """An ONNX Runtime (CPU) runner for a file written by `export_onnx` (see `session_options`)."""
     import onnxruntime as ort
 
     path = Path(path)
     if not path.is_file():
         raise ClvitError(f"{path}: no such ONNX file")
     meta = read_onnx_meta(path)
-    options = ort.SessionOptions()
-    if threads:
-        options.intra_op_num_threads = threads
-    options.log_severity_level = 3  # warnings about unused initialisers are noise to a user
+    options = session_options(threads, spin)
     try:
         session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
     except Exception as e:

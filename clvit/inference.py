@@ -45,15 +45,16 @@ class Predictor:
 
     @classmethod
     def from_weights(cls, path: str | Path, runtime: str = "torch", threads: int | None = None,
-                     device: str = "cpu") -> "Predictor":
-        """A .safetensors checkpoint (runtime torch) or an exported .onnx file (runtime onnx)."""
+                     device: str = "cpu", spin: bool = True) -> "Predictor":
+        """A .safetensors checkpoint (runtime torch) or an exported .onnx file (runtime onnx;
+        `spin`: see clvit.export.session_options)."""
         if runtime not in RUNTIMES:
             raise ClvitError(f"runtime {runtime!r}: choose one of {', '.join(RUNTIMES)}")
         path = Path(path)
         if runtime == "onnx" or path.suffix == ".onnx":
             from .export import load_onnx  # ONNX Runtime session with the checkpoint's metadata
 
-            runner = load_onnx(path, threads=threads)
+            runner = load_onnx(path, threads=threads, spin=spin)
             return cls(lambda batch: torch.from_numpy(runner.run(batch.numpy())), runner.meta, "onnx")
         if threads:
             torch.set_num_threads(threads)

@@ -12,9 +12,11 @@
   itself when it loads an exported model; eager PyTorch does not.
 - `optimize_for_cpu`: eval mode, fused batch norms, channels-last weights (oneDNN's fast layout
   for depthwise and 1x1 convs).
+- `for_onnx_runtime`: squeeze-excite gates written as ops that ONNX Runtime keeps in its blocked
+  (NCHWc) layout; `export_onnx` applies it to every export.
 
 tests/test_speed_equivalence.py checks each against the unchanged model. What each is worth, and
-the int8/bf16 measurements that were not adopted, are in docs/speed.md.
+the int8/bf16 measurements that were not adopted, are in the README's speed section.
 """
 
 from __future__ import annotations
@@ -62,3 +64,31 @@ def optimize_for_cpu(model: nn.Module) -> nn.Module:
     """A copy of `model` for CPU inference: eval mode, batch norms fused, channels-last weights."""
     model = fuse_batchnorm(model.eval())
     return model.to(memory_format=torch.channels_last)
+
+
+class _BlockedLayoutSqueezeExcite(nn.Module):
+    """timm's SqueezeExcite (MobileNetV3, EfficientNet) with the same parameters and outputs.
+
+    timm writes mean -> 1x1 convs -> x * gate. Exported as is, ONNX Runtime leaves its blocked
+    layout twice per block (ReduceMean and the broadcast Mul run in plain NCHW), reordering the
+    whole feature map out and back. As a global average pool and a multiply by the gate upsampled
+    (nearest, so copied) to x's size, every op has a blocked-layout kernel and no reorder is left
+    (where the channel count is a multiple of the CPU's block, 16 with AVX-512).
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        gate = self.gate(self.conv_expand(self.act1(self.conv_reduce(nn.functional.adaptive_avg_pool2d(x, 1)))))
+        return x * nn.functional.interpolate(gate, size=x.shape[-2:], mode="nearest")
+
+
+def for_onnx_runtime(model: nn.Module) -> nn.Module:
+    """A copy of `model` computing the same function with ops that ONNX Runtime's CPU provider
+    runs in its blocked layout (see _BlockedLayoutSqueezeExcite). Meant for export only: eager
+    PyTorch broadcasts the gate for free and would pay for the upsampling."""
+    from timm.models._efficientnet_blocks import SqueezeExcite
+
+    model = copy.deepcopy(model)
+    for module in model.modules():
+        if type(module) is SqueezeExcite:
+            module.__class__ = type("SqueezeExcite", (_BlockedLayoutSqueezeExcite, SqueezeExcite), {})
+    return model

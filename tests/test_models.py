@@ -13,11 +13,13 @@ def test_parameter_counts_match_the_paper(name, expected_m):
 
 
 def test_fast_light_parameter_count():
-    # docs/speed.md: encoder 2.97 M + light decoder 0.42 M + refiner 5.62 M (4.19 M of it the
-    # 32x32 patch embedding of 32 maps) + head; the paper build has 12.77 M.
+    # README speed section: encoder 2.97 M + light decoder 0.42 M + refiner 2.48 M (1.05 M of it
+    # the 16x16 patch embedding of 32 pooled maps) + head; the paper build has 12.77 M.
     model = create_model("clvit-light")
     params = sum(p.numel() for p in model.parameters())
-    assert params == 9_014_081
+    assert params == 5_866_913
+    assert sum(p.numel() for p in model.decoder.parameters()) == 418_368
+    assert model.refiner.patch_embed.weight.shape == (128, 32, 16, 16)
     assert sum(p.numel() for p in model.encoder.parameters()) == 2_971_952  # MobileNetV3-Large, as in the paper
 
 
@@ -46,10 +48,10 @@ def test_base_on_an_odd_size():
 
 @pytest.mark.parametrize("name, maps, tokens", [("clvit-light-paper", 48, 4), ("clvit-light", 32, 1)])
 def test_fewer_patch_tokens_than_output_embeddings(name, maps, tokens):
-    # 64x64 input -> 32x32 decoder maps -> a 2x2 grid of 16 px patches (paper) or one 32 px
-    # patch (fast build): fewer tokens than the 48 output embeddings.
+    # 64x64 input -> 32x32 decoder maps -> a 2x2 grid of 16 px patches (paper) or, pooled to
+    # 16x16, one 16 px patch (fast build): fewer tokens than the 48 output embeddings.
     model = create_model(name).eval()
-    assert model.refiner.patch_embed(torch.zeros(1, maps, 32, 32)).flatten(2).shape[-1] == tokens
+    assert model.refiner.patches(torch.zeros(1, maps, 32, 32)).flatten(2).shape[-1] == tokens
     assert tokens < model.refiner.queries.shape[1] == 48
     with torch.inference_mode():
         assert model(torch.randn(2, 3, 64, 64)).shape == (2, 1, 64, 64)

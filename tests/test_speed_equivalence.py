@@ -1,6 +1,7 @@
 """Every speed rewrite that claims to compute the same function does, within float tolerance:
-the fast refiner (collapsed 3x3 conv + dot product + head, patch conv as a matrix product),
-the light decoder's upsample-after-1x1 order, fused batch norm, channels-last, ONNX Runtime."""
+the fast refiner (collapsed 3x3 conv + dot product + head, last layer for the queries alone),
+the light decoder's upsample-after-1x1 order, fused batch norm, channels-last, the squeeze-excite
+gate for ONNX Runtime's blocked layout, ONNX Runtime."""
 
 import copy
 
@@ -12,7 +13,7 @@ import torch.nn.functional as F
 
 from clvit.models import create_model
 from clvit.models.clvit import FastViTRefiner, ViTRefiner
-from clvit.optimize import fuse_batchnorm, optimize_for_cpu
+from clvit.optimize import for_onnx_runtime, fuse_batchnorm, optimize_for_cpu
 from conftest import TINY_CLVIT
 
 # The paper build with small widths: the same blocks, cheap enough for a test.
@@ -30,9 +31,9 @@ def with_batchnorm_statistics(model: nn.Module, size=(72, 128), channels=3) -> n
     return model.eval()
 
 
-def fast_refiner(patch_px=16) -> FastViTRefiner:
+def fast_refiner(patch_px=16, token_pool=1) -> FastViTRefiner:
     torch.manual_seed(0)
-    refiner = FastViTRefiner(12, 10, embed_dim=32, patch_px=patch_px, ff_dim=64)
+    refiner = FastViTRefiner(12, 10, token_pool=token_pool, embed_dim=32, patch_px=patch_px, ff_dim=64)
     with torch.no_grad():  # non-zero biases, so that the collapsed bias term is checked too
         refiner.conv3x3.bias.normal_()
         refiner.patch_embed.bias.normal_()
@@ -66,13 +67,41 @@ def test_collapsed_refiner_has_the_same_gradients():
         torch.testing.assert_close(grads[1][name], grads[0][name], rtol=1e-3, atol=1e-5, msg=name)
 
 
-@pytest.mark.parametrize("hw", [(64, 96), (70, 101)])  # the second leaves a remainder the conv drops
-def test_patch_embedding_as_matrix_product_equals_the_patch_conv(hw):
-    refiner = fast_refiner(patch_px=16)
+@pytest.mark.parametrize("hw", [(64, 96), (70, 101)])
+def test_last_layer_for_the_queries_alone_gives_the_same_embeddings(hw):
+    refiner = fast_refiner(patch_px=8)
     x = torch.randn(2, 12, *hw)
     with torch.no_grad():
-        torch.testing.assert_close(refiner.patches(x), refiner.patch_embed(x), rtol=1e-4, atol=1e-4)
-        torch.testing.assert_close(refiner.embeddings(x), ViTRefiner.embeddings(refiner, x), rtol=1e-4, atol=1e-4)
+        fast, full = refiner.embeddings(x), ViTRefiner.embeddings(refiner, x)  # full: every token, every layer
+    assert fast.shape == (2, 10, 32)
+    torch.testing.assert_close(fast, full, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("hw", [(64, 96), (70, 101)])  # the second leaves a remainder the convs drop
+def test_pooled_tokens_are_a_patch_conv_twice_as_large_with_weights_shared_over_2x2_blocks(hw):
+    # what a token sees: 2x2 average pooling + 8 px patches = 16 px patches of the maps, weighted
+    # by a kernel constant over each 2x2 block (a quarter of the parameters of a free 16 px kernel)
+    refiner = fast_refiner(patch_px=8, token_pool=2)
+    x = torch.randn(2, 12, *hw)
+    big = refiner.patch_embed.weight.repeat_interleave(2, dim=2).repeat_interleave(2, dim=3) / 4
+    with torch.no_grad():
+        expected = F.conv2d(x, big, refiner.patch_embed.bias, stride=16)
+        assert refiner.patches(x).shape == expected.shape == (2, 32, hw[0] // 16, hw[1] // 16)
+        torch.testing.assert_close(refiner.patches(x), expected, rtol=1e-4, atol=1e-5)
+
+
+def test_blocked_layout_squeeze_excite_computes_the_same_function():
+    model = with_batchnorm_statistics(create_model("clvit-light", **TINY_CLVIT))
+    rewritten = for_onnx_runtime(model)
+    from timm.models._efficientnet_blocks import SqueezeExcite
+    se = [m for m in rewritten.modules() if isinstance(m, SqueezeExcite)]
+    assert len(se) == 8 and all(type(m) is not SqueezeExcite for m in se)  # every gate rewritten
+    assert all(type(m) is SqueezeExcite for m in model.modules() if isinstance(m, SqueezeExcite))  # a copy
+    x = torch.randn(2, 3, 67, 131)
+    with torch.inference_mode():
+        expected = model(x)
+        torch.testing.assert_close(rewritten(x), expected, rtol=1e-5, atol=1e-5)
+    assert rewritten.state_dict().keys() == model.state_dict().keys()
 
 
 def test_one_by_one_conv_and_batchnorm_commute_with_2x_bilinear_upsampling():

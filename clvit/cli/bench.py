@@ -23,6 +23,8 @@ def add_commands(sub) -> None:
                    help="CPU threads for torch / onnxruntime (default: torch's default, all cores)")
     p.add_argument("--runtime", choices=("torch", "onnx"), default="torch",
                    help="torch (eager, inference mode) or onnx (export to a temporary file, onnxruntime CPU)")
+    p.add_argument("--no-spin", action="store_true",
+                   help="onnx runtime: idle worker threads sleep instead of spinning (use on a busy machine)")
     p.add_argument("--warmup", type=int, default=2, help="untimed forwards per model first (default: %(default)s)")
     p.add_argument("--runs", type=int, default=20, help="timed forwards per model (default: %(default)s)")
     p.add_argument("--max-seconds", type=float, default=None,
@@ -44,7 +46,7 @@ def run_bench_command(args) -> int:
     if not models:
         raise ClvitError("--models: give at least one model name")
     cfg = BenchConfig(models=models, width=width, height=height, threads=args.threads, runtime=args.runtime,
-                      warmup=args.warmup, runs=args.runs, max_seconds=args.max_seconds)
+                      warmup=args.warmup, runs=args.runs, max_seconds=args.max_seconds, spin=not args.no_spin)
     rows = run_bench(cfg)
     if args.save:
         write_json(args.save, rows)

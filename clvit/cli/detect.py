@@ -47,6 +47,9 @@ def add_commands(sub) -> None:
     d.add_argument("--every", type=_positive_int, default=1, metavar="K", help="process every K-th frame (default 1)")
     d.add_argument("--max-frames", type=_positive_int, metavar="N", help="stop after N processed frames (e.g. for a camera)")
     d.add_argument("--threads", type=_positive_int, help="CPU threads for the model")
+    d.add_argument("--no-spin", action="store_true",
+                   help="onnx runtime: idle worker threads sleep instead of spinning (faster when other "
+                   "processes share the CPU, slower when the model has it to itself)")
     d.add_argument("--no-frame-images", action="store_true",
                    help="skip masks/ and overlays/ (lines.jsonl, the video and the bag are still written)")
     d.add_argument("--json", action="store_true", help="print a JSON summary on stdout when done")
@@ -178,7 +181,7 @@ def run_detect(args) -> int:
 
             model, meta = load_model(weights)
             weights = export_onnx(model, Path(tmp) / "model.onnx", size=(meta.width, meta.height), meta=meta)
-        predictor = Predictor.from_weights(weights, runtime=runtime, threads=args.threads)
+        predictor = Predictor.from_weights(weights, runtime=runtime, threads=args.threads, spin=not args.no_spin)
     summary = run_detection(args.input, predictor, args.out, topic=args.topic, every=args.every,
                             max_frames=args.max_frames, line_params=line_params_from_args(args.param),
                             save_images=not args.no_frame_images, progress=True)

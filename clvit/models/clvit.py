@@ -83,21 +83,24 @@ class SeparableConvBN(nn.Sequential):
 
 
 class LightUpBlock(nn.Module):
-    """UpSampleBN made cheap: 1x1 conv of [upsampled x, skip] -> separable 3x3 conv.
+    """UpSampleBN made cheap: ReLU(1x1 conv of [upsampled x, skip]) -> separable 3x3 conv.
 
     The 1x1 conv of a concatenation is the sum of 1x1 convs of its parts, and a 1x1 conv (and a
     batch norm) commutes with bilinear upsampling, so x is mixed at its own (4x smaller)
     resolution before it is upsampled. Each part has its own batch norm, which folds into its
-    conv for inference. The skip must be exactly twice x's size (FastCLViT pads its input to a
-    multiple of 32 px): a fixed 2x upsampling is what ONNX Runtime runs in its blocked layout.
+    conv for inference. ReLU, not LeakyReLU, after the sum: ONNX Runtime fuses conv + add + ReLU
+    into one kernel in its blocked layout, while a LeakyReLU there costs two layout reorders and
+    a pass over the tensor. The skip must be exactly twice x's size (FastCLViT pads its input to
+    a multiple of 32 px): a fixed 2x upsampling is what ONNX Runtime runs in its blocked layout.
+    `conv=False` drops the separable conv (the sum is the block's output).
     """
 
-    def __init__(self, in_channels: int, skip_channels: int, out_channels: int):
+    def __init__(self, in_channels: int, skip_channels: int, out_channels: int, conv: bool = True):
         super().__init__()
         self.top = nn.Sequential(nn.Conv2d(in_channels, out_channels, 1, bias=False), nn.BatchNorm2d(out_channels))
         self.lateral = nn.Sequential(nn.Conv2d(skip_channels, out_channels, 1, bias=False), nn.BatchNorm2d(out_channels))
-        self.act = nn.LeakyReLU()
-        self.conv = SeparableConvBN(out_channels, out_channels)
+        self.act = nn.ReLU()
+        self.conv = SeparableConvBN(out_channels, out_channels) if conv else nn.Identity()
 
     def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         x = F.interpolate(self.top(x), scale_factor=2.0, mode="bilinear", align_corners=False)
@@ -108,7 +111,7 @@ class LightDecoder(nn.Module):
     """The mirrored decoder's shape (four skip-connected up blocks, stride 32 -> 2) with channels
     `features` at stride 16 halving at each step and `out_channels` maps at half resolution."""
 
-    def __init__(self, encoder_channels: list[int], features: int, out_channels: int):
+    def __init__(self, encoder_channels: list[int], features: int, out_channels: int, half_res_conv: bool = True):
         super().__init__()
         c0, c1, c2, c3, c4 = encoder_channels  # strides 2, 4, 8, 16, 32
         widths = [features, features // 2, features // 4]
@@ -116,7 +119,7 @@ class LightDecoder(nn.Module):
             LightUpBlock(c4, c3, widths[0]),
             LightUpBlock(widths[0], c2, widths[1]),
             LightUpBlock(widths[1], c1, widths[2]),
-            LightUpBlock(widths[2], c0, out_channels),
+            LightUpBlock(widths[2], c0, out_channels, conv=half_res_conv),
         ])
 
     def forward(self, feats: list[torch.Tensor]) -> torch.Tensor:
@@ -153,14 +156,16 @@ class ViTRefiner(nn.Module):
         """Patch embeddings (B,E,h,w) of feature maps x (B,C,H,W)."""
         return self.patch_embed(x)
 
-    def embeddings(self, x: torch.Tensor) -> torch.Tensor:
-        """The N output embeddings (B,N,E) of the transformer for feature maps x (B,C,H,W)."""
+    def sequence(self, x: torch.Tensor) -> torch.Tensor:
+        """The transformer's input (B, h*w + N, E): patch tokens + positions, then the N queries."""
         patches = self.patches(x)  # B,E,h,w
         pos = F.interpolate(self.pos_embed, size=patches.shape[-2:], mode="bilinear", align_corners=False)
         tokens = (patches + pos).flatten(2).transpose(1, 2)  # B,h*w,E
-        queries = self.queries.expand(x.shape[0], -1, -1)
-        out = self.transformer(torch.cat([tokens, queries], dim=1))
-        return out[:, -queries.shape[1]:]
+        return torch.cat([tokens, self.queries.expand(x.shape[0], -1, -1)], dim=1)
+
+    def embeddings(self, x: torch.Tensor) -> torch.Tensor:
+        """The N output embeddings (B,N,E) of the transformer for feature maps x (B,C,H,W)."""
+        return self.transformer(self.sequence(x))[:, -self.queries.shape[1]:]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """N attention maps (B,N,H,W): the 3x3 conv's features dotted with each embedding."""
@@ -169,19 +174,34 @@ class ViTRefiner(nn.Module):
 
 
 class FastViTRefiner(ViTRefiner):
-    """The same refiner (same parameters), computed the way a CPU runtime runs fastest."""
+    """The paper's refiner computed the way a CPU runtime runs fastest (same parameters).
+
+    `token_pool` > 1 average-pools the maps by that factor before the patch embedding, so a
+    token sees patch_px x token_pool px of the maps through a patch conv token_pool^2 times
+    smaller: the tokens carry global context (what the per-image kernel of `logits` is made
+    from), for which a coarse look at the maps suffices.
+    """
+
+    def __init__(self, in_channels: int, n_queries: int, token_pool: int = 1, **kwargs):
+        super().__init__(in_channels, n_queries, **kwargs)
+        self.token_pool = token_pool
 
     def patches(self, x: torch.Tensor) -> torch.Tensor:
-        """The patch conv (kernel = stride = patch size) as what it is, one matrix product over
-        flattened patches: ONNX Runtime runs a conv with so large a kernel about 2x slower
-        (32 px patches of 16 maps at 480x272: 22 ms as a conv, 12 ms as a product, 1 thread)."""
-        batch, channels, height, width = x.shape
-        p = self.patch_embed.stride[0]
-        h, w = height // p, width // p
-        flat = (x[..., :h * p, :w * p].reshape(batch, channels, h, p, w, p)
-                .permute(0, 2, 4, 1, 3, 5).reshape(batch, h * w, channels * p * p))
-        tokens = F.linear(flat, self.patch_embed.weight.flatten(1), self.patch_embed.bias)  # B,h*w,E
-        return tokens.transpose(1, 2).reshape(batch, -1, h, w)
+        if self.token_pool > 1:
+            x = F.avg_pool2d(x, self.token_pool)
+        return self.patch_embed(x)
+
+    def embeddings(self, x: torch.Tensor) -> torch.Tensor:
+        """ViTRefiner.embeddings without the work whose result is thrown away: only the N query
+        outputs are kept, so the last layer runs its attention and feed-forward for the queries
+        alone (keys and values still come from the whole sequence). Same function."""
+        sequence = self.sequence(x)
+        *layers, last = self.transformer.layers
+        for layer in layers:
+            sequence = layer(sequence)
+        q = sequence[:, -self.queries.shape[1]:]
+        q = last.norm1(q + last.dropout1(last.self_attn(q, sequence, sequence, need_weights=False)[0]))
+        return last.norm2(q + last.dropout2(last.linear2(last.dropout(last.activation(last.linear1(q))))))
 
     def logits(self, x: torch.Tensor, head: nn.Conv2d) -> torch.Tensor:
         """head(self(x)) for a 1x1 conv `head` with one output, computed as one 3x3 conv.
@@ -231,20 +251,21 @@ class FastCLViT(nn.Module):
 
     def __init__(self, encoder: str, n_maps: int, decoder_features: int, n_queries: int = 48,
                  pretrained: str | bool | None = None, embed_dim: int = 128, patch_px: int = 16,
-                 channels_last: bool = True):
+                 token_pool: int = 1, half_res_conv: bool = True, channels_last: bool = True):
         super().__init__()
         self.encoder = timm_backbone(encoder, pretrained, features_only=True)
         channels = self.encoder.feature_info.channels()
-        self.decoder = LightDecoder(channels, decoder_features, n_maps)
-        self.refiner = FastViTRefiner(n_maps, n_queries, embed_dim=embed_dim, patch_px=patch_px)
+        self.decoder = LightDecoder(channels, decoder_features, n_maps, half_res_conv=half_res_conv)
+        self.refiner = FastViTRefiner(n_maps, n_queries, token_pool=token_pool, embed_dim=embed_dim, patch_px=patch_px)
         self.head = nn.Conv2d(n_queries, 1, 1)
         # oneDNN runs depthwise and 1x1 convs several times faster on NHWC tensors
         self.channels_last = channels_last
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         height, width = x.shape[-2:]
-        # pad bottom/right to a multiple of 32 px so that every upsampling is exactly 2x
-        x = F.pad(x, (0, -width % self.stride, 0, -height % self.stride), mode="replicate")
+        # pad bottom/right to a multiple of 32 px so that every upsampling is exactly 2x; with
+        # zeros, which ONNX Runtime folds into the first conv's own padding (no copy of the frame)
+        x = F.pad(x, (0, -width % self.stride, 0, -height % self.stride))
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         logits = self.refiner.logits(self.decoder(self.encoder(x)), self.head)
@@ -258,7 +279,7 @@ def clvit_light(pretrained=None, **kwargs) -> FastCLViT:
     halving to 64 at 1/4, 32 maps at half resolution), the paper's ViT refiner with 48 output
     embeddings on 32 px patches of those maps (64 px of input per token, the paper's 32 px: a
     quarter of the tokens). 9.01 M parameters; docs/speed.md has its speed and quality."""
-    kwargs = {"n_maps": 32, "decoder_features": 256, "patch_px": 32, **kwargs}
+    kwargs = {"n_maps": 32, "decoder_features": 256, "patch_px": 16, "token_pool": 2, "half_res_conv": False, **kwargs}
     return FastCLViT("mobilenetv3_large_100", pretrained=pretrained, **kwargs)
 
 
