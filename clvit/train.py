@@ -7,7 +7,7 @@
 The same call runs in one process or in several started by torchrun (one per GPU, on one or many
 machines): DistributedDataParallel averages the gradients, each process trains on its share of
 every epoch (`batch` is per process), batch norm is synchronised across GPUs, and only rank 0
-validates and writes files. See docs/training.md.
+validates and writes files. See the README, 'clvit train'.
 
 A run folder holds: best.safetensors and last.safetensors (weights + metadata, what every other
 command takes as --weights), state.safetensors (weights, optimiser, RNG and loop position: what

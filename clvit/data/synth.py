@@ -661,7 +661,7 @@ def write_dataset(out, sites=SITES, per_site: int = 100, challenge: int = 0, siz
 
         OUT/<site>/images/<site>_<index>.jpg   the frame (the camera's own JPEG, stored as is)
         OUT/<site>/masks/<site>_<index>.png    0 background, 255 caveline
-        OUT/<site>/lines.jsonl                 one JSON object per frame (see docs/synth.md)
+        OUT/<site>/lines.jsonl                 one JSON object per frame (README, 'clvit synth')
 
     plus OUT/preview.png (a contact sheet) with `preview`. Returns a summary dict (the CLI's --json).
     Frames listed in an earlier lines.jsonl but not rendered now are removed, so images, masks and

@@ -10,12 +10,12 @@ Two builds of the light model:
 
 - `clvit-light-paper`: the architecture as the paper describes it (AdaBins decoder with 3x3
   convs up to half resolution, 48 maps at 480x270, 12.7 M parameters). Kept so that the
-  quality comparison stays runnable; at 960x540 on a CPU it is slow (docs/speed.md).
+  quality comparison stays runnable; at 960x540 on a CPU it is slow (README, speed section).
 - `clvit-light`: the same CL-ViT (MobileNetV3-Large encoder, skip-connected decoder to half
   resolution, the same ViT refiner, full-resolution mask), made fast where a profiler found the
-  time: a decoder of 1x1 + depthwise 3x3 convs with few channels at high resolution, and the
-  refiner's 3x3 conv, dot product and 1x1 head computed as the single conv they are together
-  (see `ViTRefiner.logits`). Channels-last in PyTorch.
+  time: a decoder of 1x1 + depthwise 3x3 convs with few channels at high resolution, tokens
+  from 2x-pooled maps, and the refiner's 3x3 conv, dot product and 1x1 head computed as the
+  single conv they are together (see `FastViTRefiner.logits`). Channels-last in PyTorch.
 
 The file reads top to bottom: decoder blocks, the refiner, the models, registered constructors.
 """
@@ -263,8 +263,7 @@ class FastCLViT(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         height, width = x.shape[-2:]
-        # pad bottom/right to a multiple of 32 px so that every upsampling is exactly 2x; with
-        # zeros, which ONNX Runtime folds into the first conv's own padding (no copy of the frame)
+        # pad bottom/right (zeros) to a multiple of 32 px so that every upsampling is exactly 2x
         x = F.pad(x, (0, -width % self.stride, 0, -height % self.stride))
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
@@ -276,9 +275,10 @@ class FastCLViT(nn.Module):
 @register_model
 def clvit_light(pretrained=None, **kwargs) -> FastCLViT:
     """CL-ViT light, fast build: MobileNetV3-Large encoder, light decoder (256 channels at 1/16,
-    halving to 64 at 1/4, 32 maps at half resolution), the paper's ViT refiner with 48 output
-    embeddings on 32 px patches of those maps (64 px of input per token, the paper's 32 px: a
-    quarter of the tokens). 9.01 M parameters; docs/speed.md has its speed and quality."""
+    halving to 64 at 1/4, separable 3x3 convs there; 32 maps at half resolution from 1x1 convs),
+    the paper's ViT refiner with 48 output embeddings on 16 px patches of those maps pooled 2x
+    (64 px of input per token, the paper's 32 px: a quarter of the tokens). 5.87 M parameters;
+    the README's speed section has its speed and quality."""
     kwargs = {"n_maps": 32, "decoder_features": 256, "patch_px": 16, "token_pool": 2, "half_res_conv": False, **kwargs}
     return FastCLViT("mobilenetv3_large_100", pretrained=pretrained, **kwargs)
 

@@ -23,7 +23,8 @@ the clear cases without a look; the geometric mean of three shares:
                 of the line's way through the picture was found (a caveline rarely stops
                 mid-frame; a short piece means missed parts)
 An empty prediction, or one without a dominant line, scores 0.
-docs/weak.md records how well it ranks predictions by their true IoU on synthetic data.
+The README (weak supervision, the confidence score) records how well it ranks predictions by
+their true IoU on synthetic data.
 """
 
 from __future__ import annotations
@@ -307,7 +308,7 @@ def _decide_phase(project: Project, gt, k: int, last: bool, budget: int, accept_
 
 # -------------------------------------------------------------------- status
 def project_status(project: Project) -> dict:
-    """Everything `clvit weak status --json` prints (field names documented in docs/weak.md)."""
+    """Everything `clvit weak status --json` prints (field names: README, weak supervision)."""
     config = project.config
     counts = project.status_counts()
     phases = project.phase_summary()
