@@ -90,3 +90,20 @@ def test_onnx_runtime_keeps_stdout_clean(capfd):
     assert row["runtime"] == "onnx" and row["runs"] == 1 and row["fps"] > 0
     assert row["params"] == 26677585 and row["gflops"] > 0  # counted on the torch model it came from
     assert capfd.readouterr().out == ""  # exporter chatter must not spoil `--json` output
+
+
+@pytest.mark.parametrize("spin", [True, False])
+def test_session_options_set_the_thread_count_and_spinning(spin):
+    from clvit.export import session_options
+
+    options = session_options(threads=2, spin=spin)
+    assert options.intra_op_num_threads == 2 and options.inter_op_num_threads == 1
+    assert options.get_session_config_entry("session.intra_op.allow_spinning") == ("1" if spin else "0")
+
+
+def test_bench_no_spin_is_recorded():
+    from clvit.bench import BenchConfig, bench_model
+
+    cfg = BenchConfig(models=["clvit-light"], width=64, height=64, runtime="onnx", warmup=0, runs=1, spin=False)
+    row = bench_model("clvit-light", cfg, threads=1, progress=False)
+    assert row["spin"] is False and row["fps"] > 0
