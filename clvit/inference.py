@@ -36,6 +36,10 @@ class Predictor:
     def from_model(cls, model: torch.nn.Module, meta: ModelMeta) -> "Predictor":
         model.eval()
         device = next(model.parameters()).device
+        if device.type == "cpu":  # a copy with batch norms fused, channels-last: same outputs, faster
+            from .optimize import optimize_for_cpu
+
+            model = optimize_for_cpu(model)
 
         def run(batch: torch.Tensor) -> torch.Tensor:
             with torch.inference_mode():
