@@ -87,8 +87,9 @@ def for_onnx_runtime(model: nn.Module) -> nn.Module:
     PyTorch broadcasts the gate for free and would pay for the upsampling."""
     from timm.models._efficientnet_blocks import SqueezeExcite
 
+    blocked = type("SqueezeExcite", (_BlockedLayoutSqueezeExcite, SqueezeExcite), {})
     model = copy.deepcopy(model)
     for module in model.modules():
         if type(module) is SqueezeExcite:
-            module.__class__ = type("SqueezeExcite", (_BlockedLayoutSqueezeExcite, SqueezeExcite), {})
+            module.__class__ = blocked  # same parameters and buffers, only forward differs
     return model
