@@ -105,6 +105,7 @@ def run_bench(cfg: BenchConfig, progress: bool = True) -> list[dict]:
 def bench_model(name: str, cfg: BenchConfig, threads: int, progress: bool = True) -> dict:
     """Build `name` (random weights: speed does not depend on them) and time it at batch 1."""
     from .models import create_model
+    from .optimize import fuse_batchnorm
 
     log = _logger(progress)
     x = torch.randn(1, 3, cfg.height, cfg.width, generator=torch.Generator().manual_seed(0))
@@ -122,6 +123,10 @@ def bench_model(name: str, cfg: BenchConfig, threads: int, progress: bool = True
         if cfg.runtime == "torch":
             log(f"{name}: building")
             model = create_model(name).eval()
+            params = _count_params(model)  # before fusion removes the batch norms' parameters
+            # as clvit's Predictor runs it on a CPU (optimize_for_cpu, here in place: no copy
+            # in the memory figure): batch norms fused into the convs, channels-last
+            model = fuse_batchnorm(model, inplace=True).to(memory_format=torch.channels_last)
 
             def forward():
                 with torch.inference_mode():
@@ -137,7 +142,7 @@ def bench_model(name: str, cfg: BenchConfig, threads: int, progress: bool = True
         peak_mb = _proc_status_mb("VmHWM")
     if cfg.runtime == "torch":
         log(f"{name}: counting FLOPs")
-        params, gflops = _count_params(model), count_flops(model, x) / 1e9
+        gflops = count_flops(model, x) / 1e9
     median_ms = statistics.median(latencies_ms)
     return {
         "model": name,
