@@ -318,7 +318,7 @@ def test_spearman_by_hand():
 
 
 # -------------------------------------------------------------------- the loop (trains a tiny model)
-EPOCHS, BATCH = 5, 4  # 30 steps for phase 1: past the warm-up, so it learns something
+EPOCHS, BATCH = 6, 4  # 36 steps for phase 1: past the warm-up, so it learns something (5 were too few for the current clvit-light)
 
 
 @pytest.fixture(scope="module")
