@@ -105,7 +105,7 @@ def run_bench(cfg: BenchConfig, progress: bool = True) -> list[dict]:
 def bench_model(name: str, cfg: BenchConfig, threads: int, progress: bool = True) -> dict:
     """Build `name` (random weights: speed does not depend on them) and time it at batch 1."""
     from .models import create_model
-    from .optimize import fuse_batchnorm
+    from .optimize import optimize_for_cpu
 
     log = _logger(progress)
     x = torch.randn(1, 3, cfg.height, cfg.width, generator=torch.Generator().manual_seed(0))
@@ -124,9 +124,8 @@ def bench_model(name: str, cfg: BenchConfig, threads: int, progress: bool = True
             log(f"{name}: building")
             model = create_model(name).eval()
             params = _count_params(model)  # before fusion removes the batch norms' parameters
-            # as clvit's Predictor runs it on a CPU (optimize_for_cpu, here in place: no copy
-            # in the memory figure): batch norms fused into the convs, channels-last
-            model = fuse_batchnorm(model, inplace=True).to(memory_format=torch.channels_last)
+            # as clvit's Predictor runs it on a CPU; in place, so no copy counts in the memory figure
+            model = optimize_for_cpu(model, inplace=True)
 
             def forward():
                 with torch.inference_mode():

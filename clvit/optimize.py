@@ -60,9 +60,10 @@ def _what_follows_the_norm(bn: nn.BatchNorm2d) -> nn.Module:
     return rest[0] if len(rest) == 1 else nn.Sequential(*rest)
 
 
-def optimize_for_cpu(model: nn.Module) -> nn.Module:
-    """A copy of `model` for CPU inference: eval mode, batch norms fused, channels-last weights."""
-    model = fuse_batchnorm(model.eval())
+def optimize_for_cpu(model: nn.Module, inplace: bool = False) -> nn.Module:
+    """`model` (a copy, unless `inplace`) for CPU inference: eval mode, batch norms fused,
+    channels-last weights."""
+    model = fuse_batchnorm(model.eval(), inplace=inplace)
     return model.to(memory_format=torch.channels_last)
 
 

@@ -318,7 +318,7 @@ def test_spearman_by_hand():
 
 
 # -------------------------------------------------------------------- the loop (trains a tiny model)
-EPOCHS, BATCH = 6, 4  # 36 steps for phase 1: past the warm-up, so it learns something (5 were too few for the current clvit-light)
+EPOCHS, BATCH = 6, 4  # 36 steps for phase 1: past the warm-up, so it learns something (30 were too few)
 
 
 @pytest.fixture(scope="module")
