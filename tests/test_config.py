@@ -11,7 +11,7 @@ import yaml
 from clvit import __version__
 from clvit.cli import build_parser, main
 from clvit.cli.train import train_config_of_args
-from clvit.config import git_revision, load_config, merge_config, save_run_config
+from clvit.train.config import git_revision, load_config, merge_config, save_run_config
 from clvit.errors import ClvitError
 from clvit.train import TrainConfig
 

@@ -115,7 +115,7 @@ def test_one_process_run_resumes_under_torchrun_from_the_command_line(synthetic_
 
 def test_resume_cannot_change_what_the_run_learns(synthetic_root, tmp_path, capsys):
     from clvit.cli import main
-    from clvit.config import save_run_config
+    from clvit.train.config import save_run_config
 
     run = tmp_path / "r"
     run.mkdir()
@@ -158,9 +158,9 @@ def test_bad_device_is_one_error_line(tmp_path, capsys):
 
 
 def test_compile_unavailable_is_a_clear_error_before_anything_is_written(synthetic_root, tmp_path, monkeypatch):
-    import clvit.train
+    import clvit.train.trainer
 
-    monkeypatch.setattr(clvit.train, "_compile_supported", lambda: False)
+    monkeypatch.setattr(clvit.train.trainer, "_compile_supported", lambda: False)
     with pytest.raises(ClvitError, match="--compile: torch.compile does not support"):
         train(TrainConfig(**tiny(synthetic_root, tmp_path / "c", compile=True)))
     assert not (tmp_path / "c").exists()

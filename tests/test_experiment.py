@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from clvit import experiment
+from clvit.experiments import table1
 from clvit.cli import main
 
 
@@ -23,7 +23,7 @@ def _result():
 
 
 def test_markdown_rows_by_hand():
-    text = experiment.table1_markdown(_result())
+    text = table1.table1_markdown(_result())
     assert "| Florida + Spain | Mexico | 1 | IoU | 25.00 | - |" in text
     assert "|  |  |  | F1 | 66.67 | - |" in text  # phase 2's F1 row; unet did not run
     assert "| Mexico | clvit-light | 20 | 2 | 40.0 | 5 | 0 |" in text
@@ -32,7 +32,7 @@ def test_markdown_rows_by_hand():
 
 def test_bad_arguments(tmp_path, capsys):
     with pytest.raises(Exception, match="nosuchmodel"):
-        experiment.table1(tmp_path, ["nosuchmodel"], out=tmp_path / "out")
+        table1.table1(tmp_path, ["nosuchmodel"], out=tmp_path / "out")
     assert main(["experiment", "table1", "--data", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
     assert "needs images/ and masks/" in capsys.readouterr().err
 

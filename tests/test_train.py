@@ -85,8 +85,8 @@ def test_killed_process_resumes_from_the_command_line(synthetic_root, tmp_path):
     step_at_kill = json.loads(read_safetensors(run / "state.safetensors")[1]["loop"])["step"]
     # Resume with a small budget: it must continue from the saved step, not from zero.
     out = subprocess.run([sys.executable, "-c",
-                          "from clvit.cli.train import _config_of_run; from clvit.train import train;"
-                          f"c=_config_of_run({str(run)!r}); c.max_steps={step_at_kill}+2; c.progress=False;"
+                          "from clvit.cli.train import config_of_run; from clvit.train import train;"
+                          f"c=config_of_run({str(run)!r}); c.max_steps={step_at_kill}+2; c.progress=False;"
                           "train(c, resume=True)"], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert read_meta(run / "last.safetensors").extra["step"] == step_at_kill + 2

@@ -1,8 +1,9 @@
-"""The `clvit` command line. Each subcommand lives in a small module of this package that
-parses flags and calls into the library; heavy imports (torch) happen inside the handlers so
-`clvit --help` stays fast.
+"""The `clvit` command line: one module per command, named after it (clvit/cli/train.py is
+`clvit train`), each parsing its flags and calling into the library. Modules that pull in torch
+are imported inside the handlers, so `clvit --help` stays fast; _common.py holds the argument
+types, the flags made from TrainConfig and the --json output.
 
-A module registers itself with `add_commands(subparsers)`; every handler takes the parsed
+A module registers its command with `add_command(subparsers)`; every handler takes the parsed
 `args` and returns an exit status (or None for 0).
 """
 
@@ -10,21 +11,14 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import sys
 
 from ..errors import ClvitError
+from ._common import is_rank0
 
-# One line per command group; a new group is one new module and one new line here.
-COMMAND_MODULES = [
-    "clvit.cli.data",      # synth
-    "clvit.cli.train",     # train, eval
-    "clvit.cli.demo",      # demo
-    "clvit.cli.models",    # models (list the registry)
-    "clvit.cli.bench",     # bench                      (issue 3)
-    "clvit.cli.detect",    # lines, detect, export      (issue 4)
-    "clvit.cli.weak",      # weak ..., review, experiment (issue 5)
-]
+# In the order `clvit --help` lists them; a new command is one new module and one new name here.
+COMMANDS = ["synth", "train", "eval", "demo", "models", "bench", "lines", "detect", "export", "weak", "review",
+            "experiment"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -46,27 +40,24 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"clvit {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as e:
-            if e.name == name:  # a command group that has not landed yet
-                continue
-            raise
-        module.add_commands(sub)
+    for name in COMMANDS:
+        importlib.import_module(f"{__name__}.{name}").add_command(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, --version, or a bad flag (reported by _Parser.error)
+        return int(e.code or 0)
     if not getattr(args, "handler", None):
         parser.print_help()
         return 2
     try:
         status = args.handler(args)
     except ClvitError as e:
-        if os.environ.get("RANK", "0") == "0":  # under torchrun every process fails alike; say it once
+        if is_rank0():  # under torchrun every process fails alike; say it once
             sys.stderr.write(f"error: {e}\n")
         return 2
     except KeyboardInterrupt:

@@ -1,13 +1,225 @@
-"""Small argument types shared by the command modules."""
+"""What the command modules share: argument types, flags made from a config dataclass, output.
+
+Argument types turn a bad value into argparse's one-line `error:` (exit 2):
+    comma_list("site")("florida,spain") -> ["florida", "spain"];  positive_int("3") -> 3;
+    size_arg("320x180") -> (320, 180)
+`add_config_arguments(parser, TrainConfig, only=...)` adds one flag per dataclass field (help,
+bounds and choices from the field's metadata and type hint), every one defaulting to None
+("not given"), and `config_from_args(args, TrainConfig, only=...)` collects the flags given.
+`report(args, obj, text)` prints a command's result: `obj` as one JSON document with --json,
+else `text`; under torchrun only rank 0 prints.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
+import os
+import sys
+import typing
+from dataclasses import MISSING, fields
 
 
-def sites_arg(text: str) -> list[str]:
-    """'florida,spain' -> ['florida', 'spain']."""
-    sites = [s.strip() for s in text.split(",") if s.strip()]
-    if not sites:
-        raise argparse.ArgumentTypeError("expected comma-separated site names, e.g. florida,spain")
-    return sites
+# -------------------------------------------------------------------- argument types
+def comma_list(what: str = "name", example: str = "florida,spain"):
+    """An argparse type: 'florida, spain' -> ['florida', 'spain']; empty items are dropped, and
+    none at all is an error ("give at least one site")."""
+    def parse(text: str) -> list[str]:
+        items = [s.strip() for s in text.split(",") if s.strip()]
+        if not items:
+            raise argparse.ArgumentTypeError(f"{text!r}: give at least one {what}, comma-separated, e.g. {example}")
+        return items
+
+    parse.__name__ = f"{what} list"
+    return parse
+
+
+def int_at_least(low: int):
+    """An argparse type: a whole number >= low."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{text!r} must be {low} or more")
+        return value
+
+    parse.__name__ = "whole number"  # argparse names the type in its messages
+    return parse
+
+
+positive_int = int_at_least(1)
+
+
+def number_between(low: float | None = None, high: float | None = None):
+    """An argparse type: a number within [low, high] (either bound may be open)."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if value != value or (low is not None and value < low) or (high is not None and value > high):
+            bounds = " and ".join(s for s in (f">= {low:g}" if low is not None else "",
+                                              f"<= {high:g}" if high is not None else "") if s)
+            raise argparse.ArgumentTypeError(f"{text!r} must be a number {bounds}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
+
+
+def size_arg(text: str) -> tuple[int, int]:
+    """'320x180' -> (320, 180), width x height in px, each at least 16."""
+    from ..errors import ClvitError
+    from ..io import parse_size
+
+    try:
+        return parse_size(text)
+    except ClvitError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def json_object(text: str) -> dict:
+    """'{"n_maps": 16}' -> {'n_maps': 16}; anything but a JSON object is an error."""
+    try:
+        value = json.loads(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"{text!r}: not JSON ({e})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a JSON object, e.g. '{{\"n_maps\": 16}}'")
+    return value
+
+
+def optional_text(text: str) -> str | None:
+    """'' -> None (e.g. --val-site '' for no validation site)."""
+    return text or None
+
+
+# -------------------------------------------------------------------- flags from a config dataclass
+def _selected(cls, only, exclude) -> list:
+    chosen = [f for f in fields(cls) if (only is None or f.name in only) and f.name not in exclude]
+    if only is not None and len(chosen) != len(only):
+        raise AssertionError(f"{cls.__name__} has no field(s) {set(only) - {f.name for f in chosen}}")
+    return chosen
+
+
+def _flag_options(f, hint) -> dict:
+    """add_argument keywords for field f with type hint `hint`."""
+    from ..train.config import literal_choices, split_optional
+
+    base, optional = split_optional(hint)
+    low, high = f.metadata.get("min"), f.metadata.get("max")
+    if base is bool:
+        return {"action": argparse.BooleanOptionalAction}
+    if literal_choices(base):
+        return {"choices": literal_choices(base)}
+    if base is int:
+        return {"type": int_at_least(low) if low is not None else int, "type_of": int}
+    if base is float:
+        return {"type": number_between(low, high), "type_of": float}
+    if base == list[str]:
+        return {"type": comma_list(f.metadata.get("item") or "name")}
+    if base == tuple[int, int]:
+        return {"type": size_arg}
+    if base is dict:
+        return {"type": json_object}
+    return {"type": optional_text if optional else str}
+
+
+def _shown_default(f) -> str | None:
+    text = f.metadata.get("default_text")
+    if text is not None:
+        return text
+    default = f.default_factory() if f.default_factory is not MISSING else f.default
+    if default is None:
+        return None
+    if isinstance(default, bool):
+        return "on" if default else "off"
+    if isinstance(default, list):
+        return ",".join(map(str, default))
+    if isinstance(default, dict):
+        return json.dumps(default)
+    return f"{default:g}" if isinstance(default, float) else str(default)
+
+
+def flag_of(cls, name: str) -> str:
+    """The command-line flag of field `name` of `cls`: --field-name, or its `flag` metadata."""
+    f = next(f for f in fields(cls) if f.name == name)
+    return "--" + (f.metadata.get("flag") or f.name.replace("_", "-"))
+
+
+def add_config_arguments(parser, cls, only=None, exclude=(), help: dict | None = None) -> None:
+    """One flag per field of dataclass `cls` (--field-name, or the field's `flag` metadata).
+    Every flag defaults to None, so a config file's value applies unless the flag is given;
+    --help shows the dataclass's defaults. `help` replaces the help text of some fields."""
+    hints = typing.get_type_hints(cls)
+    for f in _selected(cls, only, exclude):
+        flag = flag_of(cls, f.name)
+        text = (help or {}).get(f.name)
+        if text is None:
+            text = f.metadata.get("help", "")
+            default = _shown_default(f)
+            if default is not None:
+                text += f" (default: {default})"
+        options = _flag_options(f, hints[f.name])
+        metavar = f.metadata.get("metavar") or {int: "N", float: "X"}.get(options.get("type_of"))
+        parser.add_argument(flag, dest=f.name, default=None, metavar=metavar,
+                            help=text.replace("%", "%%"), **{k: v for k, v in options.items() if k != "type_of"})
+
+
+def config_from_args(args, cls, only=None, exclude=()) -> dict:
+    """The fields' values of the flags given on the command line (those not None)."""
+    return {f.name: getattr(args, f.name) for f in _selected(cls, only, exclude)
+            if getattr(args, f.name, None) is not None}
+
+
+# -------------------------------------------------------------------- post-processing parameters
+def add_line_param_flag(p) -> None:
+    """--param NAME=VALUE (repeatable) of `clvit lines` and `clvit detect`."""
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a post-processing threshold (clvit.lines.LineParams; pixels at 960x540, "
+                   "scaled to the mask size), e.g. --param merge_angle_deg=8; repeatable")
+
+
+def line_params_from_args(pairs: list[str]):
+    """LineParams with the --param overrides."""
+    from ..errors import ClvitError
+    from ..lines import LineParams
+
+    known = [f.name for f in fields(LineParams)]
+    overrides = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or name not in known:
+            raise ClvitError(f"--param {pair!r}: expected NAME=VALUE with NAME one of {', '.join(known)}")
+        kind = type(getattr(LineParams(), name))
+        try:
+            overrides[name] = kind(value) if kind is not int else int(float(value))
+        except ValueError:
+            raise ClvitError(f"--param {pair!r}: {value!r} is not a number") from None
+    return LineParams(**overrides)
+
+
+# -------------------------------------------------------------------- output
+def is_rank0() -> bool:
+    """False in the other processes of a torchrun run: only rank 0 prints (once, not N times)."""
+    return os.environ.get("RANK", "0") == "0"
+
+
+def report(args, obj, text: str | None = None) -> None:
+    """A command's result on stdout: `obj` as one JSON document with --json, else `text`."""
+    if not is_rank0():
+        return
+    if getattr(args, "json", False):
+        sys.stdout.write(json.dumps(obj, indent=2) + "\n")
+    elif text is not None:
+        sys.stdout.write(text.rstrip("\n") + "\n")
+    sys.stdout.flush()
+
+
+def work_output(args):
+    """With --json, whatever the work prints (training's per-epoch lines) goes to stderr, so
+    stdout holds only the JSON."""
+    return contextlib.redirect_stdout(sys.stderr) if getattr(args, "json", False) else contextlib.nullcontext()

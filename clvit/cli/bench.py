@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import json
+from ._common import comma_list, report, size_arg
 
 
-def add_commands(sub) -> None:
+def add_command(sub) -> None:
     p = sub.add_parser(
         "bench",
         help="measure parameters, size, GFLOPs, latency, FPS and memory of models side by side",
@@ -15,10 +15,11 @@ def add_commands(sub) -> None:
         "(speed does not depend on them).",
         epilog="Example: clvit bench --models clvit-light,unet --size 960x540 --threads 2 --json",
     )
-    p.add_argument("--models", default=None,  # resolved in the handler: importing clvit.bench pulls in torch
+    # Default resolved in the handler: importing clvit.bench pulls in torch.
+    p.add_argument("--models", type=comma_list("model", "clvit-light,unet"), default=None,
                    help="comma-separated registry names (see 'clvit models'); default: the paper's "
                    "Table II models clvit-light,clvit-base,unet,dpt,deeplabv3plus,pan,emanet")
-    p.add_argument("--size", default="960x540", help="input WIDTHxHEIGHT in px (default: %(default)s, the paper's)")
+    p.add_argument("--size", type=size_arg, default="960x540", metavar="WxH", help="input WIDTHxHEIGHT in px (default: %(default)s, the paper's)")
     p.add_argument("--threads", type=int, default=None,
                    help="CPU threads for torch / onnxruntime (default: torch's default, all cores)")
     p.add_argument("--runtime", choices=("torch", "onnx"), default="torch",
@@ -38,17 +39,14 @@ def add_commands(sub) -> None:
 
 def run_bench_command(args) -> int:
     from ..bench import DEFAULT_MODELS, BenchConfig, format_table, run_bench
-    from ..errors import ClvitError
-    from ..io import parse_size, write_json
+    from ..io import write_json
 
-    width, height = parse_size(args.size)
-    models = [m.strip() for m in (args.models or ",".join(DEFAULT_MODELS)).split(",") if m.strip()]
-    if not models:
-        raise ClvitError("--models: give at least one model name")
+    width, height = args.size
+    models = args.models or list(DEFAULT_MODELS)
     cfg = BenchConfig(models=models, width=width, height=height, threads=args.threads, runtime=args.runtime,
                       warmup=args.warmup, runs=args.runs, max_seconds=args.max_seconds, spin=not args.no_spin)
     rows = run_bench(cfg)
     if args.save:
         write_json(args.save, rows)
-    print(json.dumps(rows, indent=2) if args.json else format_table(rows))
+    report(args, rows, format_table(rows))
     return 0

@@ -1,18 +1,33 @@
-"""`clvit weak ...` (the labelling loop), `clvit experiment table1`, and the review app's commands.
-
-Each handler is a thin call into clvit.weak.loop / clvit.experiment; heavy imports happen inside.
+"""`clvit weak ...`: the labelling loop, step by step (init, train, predict, sort, annotate,
+run, status, export) and the annotation formats (import, export-cvat). Each handler is a thin
+call into clvit.weak; the training flags are TrainConfig's (made by _common).
 """
 
 from __future__ import annotations
 
-import json
-import sys
+from ..train.config import TrainConfig
+from ._common import (
+    add_config_arguments,
+    comma_list,
+    config_from_args,
+    int_at_least,
+    number_between,
+    positive_int,
+    report,
+    size_arg,
+    work_output,
+)
+from .review import default_expert
+
+# The TrainConfig settings a phase's training takes from the command line; the project decides
+# the rest (model, size, out, initial weights).
+TRAIN_OPTIONS = ("epochs", "batch", "lr", "recipe", "seed", "pretrained")
 
 _ORACLE_HELP = ("ground truth for the simulated expert: a folder of <frame name>.png masks, or a dataset "
                 "site folder with masks/ (never shown to the model)")
 
 
-def add_commands(sub) -> None:
+def add_command(sub) -> None:
     weak = sub.add_parser(
         "weak", help="adapt a detector to a new cave with few hand labels (labelling project)",
         description="The weakly supervised labelling loop (paper Sec. III-C.4): a model trained on seed sites "
@@ -28,13 +43,13 @@ def add_commands(sub) -> None:
                             "K-th frame of a video) into PROJ/frames/ and set up PROJ/project.db.")
     p.add_argument("project", metavar="PROJ", help="project folder to create")
     p.add_argument("--pool", required=True, metavar="DIR|VIDEO", help="folder of unlabelled frames, or a video")
-    p.add_argument("--every", type=int, default=1, metavar="K", help="keep every K-th frame (default 1)")
+    p.add_argument("--every", type=positive_int, default=1, metavar="K", help="keep every K-th frame (default 1)")
     p.add_argument("--seed-data", metavar="ROOT", help="labelled dataset (ROOT/<site>/images, masks) for phase 1")
-    p.add_argument("--seed-sites", default="", metavar="A,B", help="seed sites in ROOT, e.g. florida,spain")
+    p.add_argument("--seed-sites", type=comma_list("site"), default=[], metavar="A,B", help="seed sites in ROOT, e.g. florida,spain")
     p.add_argument("--site", help="name of the new site in exports (default: the pool folder's name)")
     p.add_argument("--model", default="clvit-light", help="detector to train (see 'clvit models')")
-    p.add_argument("--size", default="320x180", metavar="WxH", help="model input size in px (default 320x180)")
-    p.add_argument("--weak-weight", type=float, default=0.5,
+    p.add_argument("--size", type=size_arg, default="320x180", metavar="WxH", help="model input size in px (default 320x180)")
+    p.add_argument("--weak-weight", type=number_between(0), default=0.5,
                    help="loss weight of accepted weak labels; hand labels weigh 1.0 (default 0.5)")
     p.add_argument("--json", action="store_true", help="print the project summary as JSON")
     p.set_defaults(handler=_init)
@@ -52,7 +67,7 @@ def add_commands(sub) -> None:
                             "hand-labelled; store the mask, the dominant line and a confidence score per frame. "
                             "Frames already predicted in this phase are skipped, so a killed run carries on.")
     p.add_argument("project", metavar="PROJ")
-    p.add_argument("--threads", type=int, default=None, help="CPU threads for inference")
+    p.add_argument("--threads", type=positive_int, default=None, help="CPU threads for inference")
     p.add_argument("--json", action="store_true")
     p.set_defaults(handler=_predict)
 
@@ -72,7 +87,7 @@ def add_commands(sub) -> None:
                             "challenging ones where the model failed (lowest IoU first).")
     p.add_argument("project", metavar="PROJ")
     p.add_argument("--oracle", required=True, metavar="GT_DIR", help=_ORACLE_HELP)
-    p.add_argument("--budget", type=int, required=True, metavar="N", help="number of frames to label by hand")
+    p.add_argument("--budget", type=int_at_least(0), required=True, metavar="N", help="number of frames to label by hand")
     p.add_argument("--json", action="store_true")
     p.set_defaults(handler=_annotate)
 
@@ -82,12 +97,12 @@ def add_commands(sub) -> None:
                             "where a killed run stopped.")
     p.add_argument("project", metavar="PROJ")
     p.add_argument("--oracle", required=True, metavar="GT_DIR", help=_ORACLE_HELP)
-    p.add_argument("--phases", type=int, default=3, help="training phases (default 3, as in the paper)")
-    p.add_argument("--budget-per-phase", type=int, default=None, metavar="N",
-                   help="hand labels per phase before the last (default: 10%% of the frames)")
+    p.add_argument("--phases", type=positive_int, default=3, help="training phases (default 3, as in the paper)")
+    p.add_argument("--budget-per-phase", type=int_at_least(0), default=None, metavar="N",
+                   help="hand labels per phase before the last (default: 8%% of the frames)")
     _sort_flags(p)
     _train_flags(p)
-    p.add_argument("--threads", type=int, default=None, help="CPU threads for inference")
+    p.add_argument("--threads", type=positive_int, default=None, help="CPU threads for inference")
     p.add_argument("--json", action="store_true")
     p.set_defaults(handler=_run)
 
@@ -105,119 +120,79 @@ def add_commands(sub) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(handler=_export)
 
-    add_review_commands(sub, weak_sub)
+    p = weak_sub.add_parser(
+        "import", help="import hand labels from CVAT XML, COCO JSON or LabelMe JSON",
+        description="Read hand labels made in an annotation tool and store them as the hand labels of the "
+        "project frames with the same file names. CVAT: 'CVAT for images 1.1' XML with polylines (drawn "
+        "--width-px wide, or as wide as a numeric 'width_px' attribute says), polygons and masks. COCO: "
+        "polygons and RLE. LabelMe: a .json file or a folder of them, linestrip/line and polygon/rectangle "
+        "shapes. Nothing is written unless every image matches a frame of the project.")
+    p.add_argument("project", metavar="PROJ")
+    p.add_argument("file", metavar="FILE", help="annotation file (LabelMe: a file or a folder of .json files)")
+    p.add_argument("--format", required=True, choices=("cvat", "coco", "labelme"), help="annotation format")
+    p.add_argument("--width-px", type=number_between(0), default=5.0, metavar="W",
+                   help="drawn width of polylines in pixels (default 5)")
+    p.add_argument("--label", action="append", default=None, metavar="NAME",
+                   help="import only shapes with this label / category (repeatable; default: all)")
+    p.add_argument("--by", default=None, metavar="NAME", help="annotator name to record (default: your user name)")
+    p.add_argument("--dry-run", action="store_true", help="check the file against the project, write nothing")
+    p.add_argument("--json", action="store_true",
+                   help="print {imported, frames, unmatched, labels} as JSON")
+    p.set_defaults(handler=_import)
 
-    exp = sub.add_parser("experiment", help="reproduce the paper's experiments (Table I)",
-                         description="Experiments from the paper, with the simulated expert.")
-    exp_sub = exp.add_subparsers(dest="experiment_command", metavar="NAME")
-    exp.set_defaults(handler=lambda args: (exp.print_help(), 2)[1])
-    p = exp_sub.add_parser("table1", help="weak supervision, three leave-one-out cases (Table I)",
-                           description="For each leave-one-out case (florida+spain->mexico, florida+mexico->spain, "
-                           "spain+mexico->florida) and each model: run the labelling loop on the held-out site "
-                           "with the simulated expert and measure IoU/F1 of each phase's model on it. Writes "
-                           "OUT/table1.md and OUT/table1.json. Resumes finished cases.")
-    p.add_argument("--data", required=True, metavar="ROOT", help="dataset with florida/, mexico/, spain/ sites")
-    p.add_argument("--models", default="clvit-light", help="comma-separated model names")
-    p.add_argument("--phases", type=int, default=3)
-    p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--size", default=None, metavar="WxH", help="model input size (default 960x540, reduced 96x64)")
-    p.add_argument("--epochs", type=int, default=None, help="training epochs per phase")
-    p.add_argument("--budget-per-phase", type=int, default=None, metavar="N")
-    p.add_argument("--cases", default=None, help="subset of test sites, e.g. mexico,spain")
-    p.add_argument("--accept-iou", type=float, default=0.5, help="simulated expert's IoU to accept (default 0.5)")
-    p.add_argument("--auto-error", type=float, default=None, metavar="SHARE",
-                   help="also let the confidence score decide clear cases after a spot check (see 'weak run')")
-    p.add_argument("--batch", type=int, default=8)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--reduced", action="store_true",
-                   help="small setting for a 2-core CPU (< 1 h): small size, few epochs, subsampled sites")
-    p.add_argument("--json", action="store_true", help="print table1.json to stdout")
-    p.set_defaults(handler=_table1)
-
-
-def add_review_commands(sub, weak_sub) -> None:
-    """Commands of the review app and the annotation formats live in clvit/cli/review.py:
-    its `add_review_commands(sub, weak_sub)` adds `clvit review` to `sub` and
-    `clvit weak import` / `clvit weak export-cvat` to `weak_sub` (absent until it lands)."""
-    import importlib
-
-    try:
-        review = importlib.import_module(f"{__package__}.review")
-    except ModuleNotFoundError as e:
-        if e.name != f"{__package__}.review":
-            raise
-        return
-    review.add_review_commands(sub, weak_sub)
+    p = weak_sub.add_parser(
+        "export-cvat", help="write the predictions as CVAT XML to correct them in CVAT",
+        description="Write each frame's latest predicted mask as 'CVAT for images 1.1' XML (upload it to a CVAT "
+        "task holding the frames with 'Upload annotations'); bring the corrections back with "
+        "'clvit weak import PROJ FILE --format cvat'.")
+    p.add_argument("project", metavar="PROJ")
+    p.add_argument("out", metavar="OUT.xml", help="XML file to write")
+    p.add_argument("--status", type=comma_list("status", "predicted,rejected"), default=None, metavar="S,S",
+                   help="only frames with these statuses, e.g. predicted,rejected (default: every predicted frame)")
+    p.add_argument("--shape", choices=("mask", "polygon"), default="mask",
+                   help="mask: CVAT brush masks, exact (CVAT >= 2.3); polygon: outlines, any CVAT (default mask)")
+    p.add_argument("--label", default="caveline", help="CVAT label name (default caveline)")
+    p.add_argument("--json", action="store_true", help="print {images, shapes, path} as JSON")
+    p.set_defaults(handler=_export_cvat)
 
 
 # -------------------------------------------------------------------- shared flags
 def _train_flags(p) -> None:
-    p.add_argument("--epochs", type=int, default=None, help="epochs per phase (default: the training default)")
-    p.add_argument("--batch", type=int, default=None)
-    p.add_argument("--lr", type=float, default=None)
-    p.add_argument("--recipe", default=None, help="training recipe (see 'clvit train --help')")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--pretrained", default=None, metavar="PATH", help="initial weights (.safetensors)")
-    p.add_argument("--weak-weight", type=float, default=None, help="override the project's weak-label weight")
+    add_config_arguments(p, TrainConfig, only=TRAIN_OPTIONS,
+                         help={"epochs": "training epochs per phase (default: the training default, 20)"})
+    p.add_argument("--weak-weight", type=number_between(0), default=None,
+                   help="override the project's weak-label weight")
 
 
 def _sort_flags(p) -> None:
-    p.add_argument("--accept-iou", type=float, default=0.5, help="IoU vs ground truth to accept (default 0.5)")
-    p.add_argument("--auto-accept", type=float, default=None, metavar="SCORE",
+    p.add_argument("--accept-iou", type=number_between(0, 1), default=0.5, help="IoU vs ground truth to accept (default 0.5)")
+    p.add_argument("--auto-accept", type=number_between(0, 1), default=None, metavar="SCORE",
                    help="accept without asking when the confidence score is >= SCORE")
-    p.add_argument("--auto-reject", type=float, default=None, metavar="SCORE",
+    p.add_argument("--auto-reject", type=number_between(0, 1), default=None, metavar="SCORE",
                    help="reject without asking when the confidence score is < SCORE")
-    p.add_argument("--auto-error", type=float, default=None, metavar="SHARE",
+    p.add_argument("--auto-error", type=number_between(0, 1), default=None, metavar="SHARE",
                    help="the expert spot-checks --check-share of the predictions; thresholds fitted to those "
                    "verdicts (95%% bound on wrong automatic verdicts <= SHARE, e.g. 0.05) decide the clear cases")
-    p.add_argument("--check-share", type=float, default=0.25, metavar="SHARE",
+    p.add_argument("--check-share", type=number_between(0, 1), default=0.25, metavar="SHARE",
                    help="share of each phase's predictions the expert spot-checks with --auto-error (default 0.25)")
     p.add_argument("--expert", default="oracle", help="name recorded for the simulated expert's decisions")
 
 
 def _train_overrides(args) -> dict:
-    return {k: getattr(args, k) for k in ("epochs", "batch", "lr", "recipe", "seed", "pretrained", "weak_weight")
-            if getattr(args, k, None) is not None}
-
-
-def _work_output(args):
-    """With --json, whatever the work prints (training's per-epoch lines) goes to stderr, so
-    stdout holds only the JSON."""
-    import contextlib
-
-    return contextlib.redirect_stdout(sys.stderr) if getattr(args, "json", False) else contextlib.nullcontext()
-
-
-def _is_rank0() -> bool:
-    """False in the other processes of a torchrun run: only rank 0 prints (once, not N times)."""
-    if "torch" not in sys.modules:  # no torch yet: no process group either
-        return True
-    from ..distributed import is_rank0
-
-    return is_rank0()
-
-
-def _print(args, obj, text: str) -> None:
-    if not _is_rank0():
-        return
-    if getattr(args, "json", False):
-        sys.stdout.write(json.dumps(obj, indent=2) + "\n")
-    else:
-        sys.stdout.write(text.rstrip("\n") + "\n")
+    options = config_from_args(args, TrainConfig, only=TRAIN_OPTIONS)
+    return {**options, "weak_weight": args.weak_weight} if args.weak_weight is not None else options
 
 
 # -------------------------------------------------------------------- handlers
 def _init(args) -> int:
-    from ..io import parse_size
     from ..weak.project import Project
 
     project = Project.create(args.project, args.pool, every=args.every, seed_data=args.seed_data,
-                             seed_sites=[s.strip() for s in args.seed_sites.split(",") if s.strip()],
-                             model=args.model, size=parse_size(args.size), site=args.site,
+                             seed_sites=args.seed_sites, model=args.model, size=args.size, site=args.site,
                              weak_weight=args.weak_weight, progress=True)
     counts = project.status_counts()
     summary = {"project": str(project.root), "frames": counts["total"], **project.config}
-    _print(args, summary, f"created {project.root}: {counts['total']} frames of site {summary['site']}; "
+    report(args, summary, f"created {project.root}: {counts['total']} frames of site {summary['site']}; "
            f"next: clvit weak train {args.project}")
     return 0
 
@@ -226,9 +201,9 @@ def _train(args) -> int:
     from ..weak import loop
     from ..weak.project import Project
 
-    with _work_output(args):
+    with work_output(args):
         result = loop.train_phase(Project.open(args.project), **_train_overrides(args))
-    _print(args, result, f"phase {result['phase']}: trained on {result['samples']} samples "
+    report(args, result, f"phase {result['phase']}: trained on {result['samples']} samples "
            f"({result['seed_samples']} seed, {result['weak_samples']} weak, {result['hand_samples']} hand) "
            f"-> {result['checkpoint']}")
     return 0
@@ -238,9 +213,9 @@ def _predict(args) -> int:
     from ..weak import loop
     from ..weak.project import Project
 
-    with _work_output(args):
+    with work_output(args):
         result = loop.predict_phase(Project.open(args.project), threads=args.threads)
-    _print(args, result, f"phase {result['phase']}: predicted {result['predicted']} frames "
+    report(args, result, f"phase {result['phase']}: predicted {result['predicted']} frames "
            f"({result['skipped']} already done); mean score {result['mean_score']:.3f}")
     return 0
 
@@ -252,7 +227,7 @@ def _sort(args) -> int:
     result = oracle.sort_predictions(Project.open(args.project), args.oracle, accept_iou=args.accept_iou,
                                      auto_accept=args.auto_accept, auto_reject=args.auto_reject, by=args.expert,
                                      auto_error=args.auto_error, check_share=args.check_share)
-    _print(args, result, oracle.format_sort(result))
+    report(args, result, oracle.format_sort(result))
     return 0
 
 
@@ -261,7 +236,7 @@ def _annotate(args) -> int:
     from ..weak.project import Project
 
     result = oracle.annotate(Project.open(args.project), args.oracle, budget=args.budget)
-    _print(args, result, f"hand-labelled {result['hand_labelled']} frames "
+    report(args, result, f"hand-labelled {result['hand_labelled']} frames "
            f"({result['rejected_left']} rejected frames left)")
     return 0
 
@@ -270,13 +245,13 @@ def _run(args) -> int:
     from ..weak import loop
     from ..weak.project import Project
 
-    with _work_output(args):
+    with work_output(args):
         result = loop.run_loop(Project.open(args.project), args.oracle, phases=args.phases,
                                budget_per_phase=args.budget_per_phase, accept_iou=args.accept_iou,
                                auto_accept=args.auto_accept, auto_reject=args.auto_reject, by=args.expert,
                                auto_error=args.auto_error, check_share=args.check_share, threads=args.threads,
                                **_train_overrides(args))
-    _print(args, result, loop.format_status(result["status"]))
+    report(args, result, loop.format_status(result["status"]))
     return 0
 
 
@@ -285,7 +260,7 @@ def _status(args) -> int:
     from ..weak.project import Project
 
     status = loop.project_status(Project.open(args.project))
-    _print(args, status, loop.format_status(status))
+    report(args, status, loop.format_status(status))
     return 0
 
 
@@ -294,26 +269,29 @@ def _export(args) -> int:
     from ..weak.project import Project
 
     result = loop.export_dataset(Project.open(args.project), args.out)
-    _print(args, result, f"wrote {result['frames']} labelled frames ({result['weak']} weak, {result['hand']} hand) "
+    report(args, result, f"wrote {result['frames']} labelled frames ({result['weak']} weak, {result['hand']} hand) "
            f"to {result['site_dir']}")
     return 0
 
 
-def _table1(args) -> int:
-    from .. import experiment
-    from ..io import parse_size
+def _import(args) -> int:
+    from ..weak.formats import import_hand_labels
+    from ..weak.project import Project
 
-    with _work_output(args):
-        result = experiment.table1(
-            data=args.data, models=[m.strip() for m in args.models.split(",") if m.strip()], phases=args.phases,
-            out=args.out, size=parse_size(args.size) if args.size else None, epochs=args.epochs,
-            budget_per_phase=args.budget_per_phase, reduced=args.reduced, accept_iou=args.accept_iou,
-            auto_error=args.auto_error, batch=args.batch, seed=args.seed,
-            cases=[c.strip() for c in args.cases.split(",")] if args.cases else None)
-    if not _is_rank0():
-        return 0
-    if args.json:
-        sys.stdout.write(json.dumps(result, indent=2) + "\n")
-    else:
-        sys.stdout.write((experiment.table1_markdown(result)).rstrip("\n") + "\n")
+    with Project.open(args.project) as project:
+        result = import_hand_labels(project, args.file, args.format, by=args.by or default_expert(),
+                                    width_px=args.width_px, labels=args.label, dry_run=args.dry_run)
+    verb = "would import" if args.dry_run else "imported"
+    labels = ", ".join(f"{n} {name or '(no label)'}" for name, n in sorted(result["labels"].items()))
+    report(args, result, f"{verb} {len(result['frames'])} hand labels from {args.file} ({labels})")
+    return 0
+
+
+def _export_cvat(args) -> int:
+    from ..weak.formats import export_cvat
+    from ..weak.project import Project
+
+    with Project.open(args.project) as project:
+        result = export_cvat(project, args.out, statuses=args.status, shape=args.shape, label=args.label)
+    report(args, result, f"wrote {result['shapes']} {args.shape}s for {result['images']} frames to {result['path']}")
     return 0

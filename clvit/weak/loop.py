@@ -160,20 +160,16 @@ def training_samples(project: Project, weak_weight: float | None = None) -> tupl
     return seed, weak, hand
 
 
-TRAIN_OPTIONS = ("epochs", "batch", "lr", "recipe", "seed", "pretrained", "max_steps", "max_minutes", "workers")
-
-
 def train_phase(project: Project, weak_weight: float | None = None, warm_start: bool = True,
                 progress: bool = True, **options) -> dict:
     """Train the next phase (current + 1) on seed + weak + hand labels, or finish the run of a
     phase that was killed. With `warm_start`, phase k > 1 starts from phase k-1's weights
     (fine-tuning: cheaper than starting over, and it keeps what the seed sites taught).
-    `options` go to TrainConfig (epochs, batch, lr, recipe, seed, ...)."""
-    from ..train import TrainConfig, train
+    `options` are TrainConfig settings (epochs, batch, lr, recipe, seed, ...) other than those
+    the project decides (model, size, out, initial weights)."""
+    from ..train import train
+    from ..train.config import config_with
 
-    unknown = set(options) - set(TRAIN_OPTIONS)
-    if unknown:
-        raise ClvitError(f"unknown training option(s): {', '.join(sorted(unknown))}")
     phase = project.current_phase + 1
     seed, weak, hand = training_samples(project, weak_weight)
     samples = seed + weak + hand
@@ -183,12 +179,11 @@ def train_phase(project: Project, weak_weight: float | None = None, warm_start: 
     out = project.model_dir(phase)
     config = project.config
     init = str(project.checkpoint(phase - 1)) if warm_start and phase > 1 else None
-    cfg = TrainConfig(model=config["model"], model_kwargs=config.get("model_kwargs", {}), out=str(out),
-                      size=project.size, train_samples=samples, val_samples=[], init_weights=init,
-                      progress=progress, **{k: v for k, v in options.items() if v is not None})
+    cfg = config_with(dict(model=config["model"], model_kwargs=config.get("model_kwargs", {}), out=str(out),
+                           size=project.size, init_weights=init, progress=progress), options)
     # A killed run left its state behind: carry on from it instead of starting over.
     # (Under torchrun every process trains; only rank 0 writes, in train() and below.)
-    result = train(cfg, resume=(out / "state.safetensors").is_file())
+    result = train(cfg, train_samples=samples, val_samples=[], resume=(out / "state.safetensors").is_file())
     info = {"phase": phase, "samples": len(samples), "seed_samples": len(seed), "weak_samples": len(weak),
             "hand_samples": len(hand), "weak_weight": config["weak_weight"] if weak_weight is None else weak_weight,
             "init_weights": _relative(project, Path(init)) if init else None, "history": result.history}

@@ -8,16 +8,15 @@ All numbers come from synthetic data (the paper's real caves are not public).
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from .errors import ClvitError
-from .io import read_image, read_mask, write_image, write_json, write_text
-from .metrics import SegmentationScores
+from ..errors import ClvitError
+from ..io import read_image, read_mask, write_image, write_json, write_text
+from ..metrics import SegmentationScores
 
 SITES = ("florida", "mexico", "spain")
 
@@ -57,12 +56,12 @@ def contact_sheet(tiles: list[np.ndarray], columns: int, labels: list[str] | Non
 
 def run_demo(out: str | Path = "demo-out", minutes: float = 8.0, per_site: int = 80, size=(320, 180),
              held_out: str = "mexico", model: str = "clvit-light", seed: int = 0, progress: bool = True) -> dict:
-    from .data.dataset import find_samples
-    from .data.synth import write_dataset
-    from .inference import Predictor
-    from .models import create_model
-    from .checkpoint import ModelMeta
-    from .train import TrainConfig, train
+    from ..checkpoint import ModelMeta
+    from ..data.dataset import find_samples
+    from ..data.synth import write_dataset
+    from ..inference import Predictor
+    from ..models import create_model
+    from ..train import TrainConfig, train
 
     if held_out not in SITES:
         raise ClvitError(f"held-out site {held_out!r}: choose one of {', '.join(SITES)}")

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
+
+from ._common import int_at_least, positive_int, report, size_arg
 
 DESCRIPTION = """\
 Render frames of underwater caves lit by a robot's lamp, one caveline in each, into
@@ -22,7 +23,7 @@ EXAMPLES = """examples:
 """
 
 
-def add_commands(sub) -> None:
+def add_command(sub) -> None:
     p = sub.add_parser(
         "synth",
         help="render a synthetic cave dataset (florida/mexico/spain styles, CL-Challenge set)",
@@ -33,11 +34,11 @@ def add_commands(sub) -> None:
     p.add_argument("out", metavar="OUT", help="output folder (created; frames of an earlier run are replaced)")
     p.add_argument("--sites", default="florida,mexico,spain",
                    help="comma-separated site styles: florida, mexico, spain (default: all three)")
-    p.add_argument("--per-site", type=int, default=50, metavar="N", help="frames per site (default: 50)")
-    p.add_argument("--challenge", type=int, default=0, metavar="N",
+    p.add_argument("--per-site", type=positive_int, default=50, metavar="N", help="frames per site (default: 50)")
+    p.add_argument("--challenge", type=int_at_least(0), default=0, metavar="N",
                    help="also render N CL-Challenge frames into OUT/challenge (default: 0)")
-    p.add_argument("--size", default="960x540", metavar="WxH", help="frame size in px (default: 960x540)")
-    p.add_argument("--seed", type=int, default=0, help="random seed; the same seed gives identical files (default: 0)")
+    p.add_argument("--size", type=size_arg, default=(960, 540), metavar="WxH", help="frame size in px (default: 960x540)")
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="random seed; the same seed gives identical files (default: 0)")
     p.add_argument("--preview", action="store_true", help="also save OUT/preview.png, a contact sheet per site")
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of a sentence")
     p.set_defaults(handler=run_synth)
@@ -45,18 +46,14 @@ def add_commands(sub) -> None:
 
 def run_synth(args) -> int:
     from ..data.synth import parse_sites, write_dataset
-    from ..io import parse_size
 
     summary = write_dataset(args.out, sites=parse_sites(args.sites), per_site=args.per_site,
-                            challenge=args.challenge, size=parse_size(args.size), seed=args.seed,
+                            challenge=args.challenge, size=args.size, seed=args.seed,
                             preview=args.preview, progress=True)
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    else:
-        counts = ", ".join(f"{n} {site}" for site, n in summary["counts"].items())
-        line = (f"wrote {summary['frames']} frames ({counts}) at {summary['size'][0]}x{summary['size'][1]} "
-                f"to {summary['out']} in {summary['seconds']:.1f} s ({summary['frames_per_second']} frames/s)")
-        if summary["preview"]:
-            line += f"; contact sheet: {summary['preview']}"
-        print(line)
+    counts = ", ".join(f"{n} {site}" for site, n in summary["counts"].items())
+    line = (f"wrote {summary['frames']} frames ({counts}) at {summary['size'][0]}x{summary['size'][1]} "
+            f"to {summary['out']} in {summary['seconds']:.1f} s ({summary['frames_per_second']} frames/s)")
+    if summary["preview"]:
+        line += f"; contact sheet: {summary['preview']}"
+    report(args, summary, line)
     return 0

@@ -18,8 +18,8 @@ import math
 import time
 from pathlib import Path
 
-from .errors import ClvitError
-from .io import list_images, write_json, write_text
+from ..errors import ClvitError
+from ..io import list_images, write_json, write_text
 
 # (training sites, test site), in the paper's order.
 CASES = [(("florida", "spain"), "mexico"), (("florida", "mexico"), "spain"), (("spain", "mexico"), "florida")]
@@ -35,10 +35,10 @@ def table1(data: str | Path, models: list[str], phases: int = 3, out: str | Path
            reduced: bool = False, cases: list[str] | None = None, accept_iou: float = 0.5,
            auto_error: float | None = None, batch: int = 8, seed: int = 0, progress: bool = True) -> dict:
     """Run the Table I experiment; writes OUT/table1.json and OUT/table1.md and returns the JSON."""
-    from . import distributed
-    from .models import list_models
-    from .weak import loop
-    from .weak.project import Project
+    from .. import distributed
+    from ..models import list_models
+    from ..weak import loop
+    from ..weak.project import Project
 
     distributed.setup()  # under torchrun: every process trains, rank 0 alone writes and decides
 
@@ -97,7 +97,7 @@ def table1(data: str | Path, models: list[str], phases: int = 3, out: str | Path
 
 
 def _create_project(project_dir: Path, data: Path, train_sites, test_site: str, model: str, setting: dict) -> None:
-    from .weak.project import Project
+    from ..weak.project import Project
 
     pool = data / test_site / "images"
     project = Project.create(project_dir, pool, every=_every(pool, setting["frames_per_site"]), seed_data=data,

@@ -1,0 +1,63 @@
+"""`clvit experiment NAME`: the paper's experiments with the simulated expert (clvit/experiments/)."""
+
+from __future__ import annotations
+
+from ..train.config import TrainConfig
+from ._common import (
+    add_config_arguments,
+    comma_list,
+    config_from_args,
+    int_at_least,
+    number_between,
+    positive_int,
+    report,
+    size_arg,
+    work_output,
+)
+
+# The TrainConfig settings table1 passes to every phase's training.
+TRAIN_OPTIONS = ("epochs", "batch", "seed")
+
+
+def add_command(sub) -> None:
+    exp = sub.add_parser("experiment", help="reproduce the paper's experiments (Table I)",
+                         description="Experiments from the paper, with the simulated expert.")
+    exp_sub = exp.add_subparsers(dest="experiment_command", metavar="NAME")
+    exp.set_defaults(handler=lambda args: (exp.print_help(), 2)[1])
+    p = exp_sub.add_parser("table1", help="weak supervision, three leave-one-out cases (Table I)",
+                           description="For each leave-one-out case (florida+spain->mexico, florida+mexico->spain, "
+                           "spain+mexico->florida) and each model: run the labelling loop on the held-out site "
+                           "with the simulated expert and measure IoU/F1 of each phase's model on it. Writes "
+                           "OUT/table1.md and OUT/table1.json. Resumes finished cases.")
+    p.add_argument("--data", required=True, metavar="ROOT", help="dataset with florida/, mexico/, spain/ sites")
+    p.add_argument("--models", type=comma_list("model", "clvit-light,unet"), default=["clvit-light"],
+                   help="comma-separated model names (default clvit-light)")
+    p.add_argument("--phases", type=positive_int, default=3, help="training phases (default 3)")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--size", type=size_arg, default=None, metavar="WxH",
+                   help="model input size (default 960x540, reduced 128x72)")
+    p.add_argument("--budget-per-phase", type=int_at_least(0), default=None, metavar="N")
+    p.add_argument("--cases", type=comma_list("test site", "mexico,spain"), default=None,
+                   help="subset of test sites, e.g. mexico,spain")
+    p.add_argument("--accept-iou", type=number_between(0, 1), default=0.5,
+                   help="simulated expert's IoU to accept (default 0.5)")
+    p.add_argument("--auto-error", type=number_between(0, 1), default=None, metavar="SHARE",
+                   help="also let the confidence score decide clear cases after a spot check (see 'weak run')")
+    add_config_arguments(p, TrainConfig, only=TRAIN_OPTIONS,
+                         help={"epochs": "training epochs per phase (default 20, reduced 8)"})
+    p.add_argument("--reduced", action="store_true",
+                   help="small setting for a 2-core CPU (< 1 h): small size, few epochs, subsampled sites")
+    p.add_argument("--json", action="store_true", help="print table1.json to stdout")
+    p.set_defaults(handler=run_table1)
+
+
+def run_table1(args) -> int:
+    from ..experiments import table1
+
+    with work_output(args):
+        result = table1.table1(data=args.data, models=args.models, phases=args.phases, out=args.out, size=args.size,
+                               budget_per_phase=args.budget_per_phase, reduced=args.reduced,
+                               accept_iou=args.accept_iou, auto_error=args.auto_error, cases=args.cases,
+                               **config_from_args(args, TrainConfig, only=TRAIN_OPTIONS))
+    report(args, result, table1.table1_markdown(result))
+    return 0
