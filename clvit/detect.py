@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -274,7 +273,7 @@ def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLik
     """Detect the caveline in every `every`-th frame of INPUT with `predictor`
     (clvit.inference.Predictor) and write the outputs listed in the module docstring to
     `out_dir`. Raises ClvitError for bad input; what was processed before stays written."""
-    from tqdm import tqdm
+    from .progress import progress_bar
 
     if every < 1:
         raise ClvitError(f"--every {every}: must be 1 or more")
@@ -300,8 +299,7 @@ def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLik
         total = (total + every - 1) // every
         if max_frames is not None:
             total = min(total, max_frames)
-    bar = tqdm(total=total, unit="frame", desc="detect", file=sys.stderr, disable=not progress,
-               dynamic_ncols=True)
+    bar = progress_bar(total=total, unit="frame", desc="detect", enabled=progress)
     try:
         with open(out / "lines.jsonl", "w") as jsonl:  # appended frame by frame, on purpose
             for frame in source.frames(every):

@@ -14,10 +14,10 @@ from .metrics import SegmentationScores
 
 def score_predictor(predictor: Predictor, samples: list[Sample], progress: bool = False) -> dict[str, SegmentationScores]:
     """Accumulated scores of `predictor` over `samples` (all with masks): one per site, and "all"."""
-    from tqdm import tqdm
+    from .progress import progress_bar
 
     scores = {"all": SegmentationScores()}
-    for s in tqdm(samples, desc="eval", disable=not progress, leave=False, unit="img"):
+    for s in progress_bar(samples, desc="eval", enabled=progress, leave=False, unit="img"):
         pred, true = predictor.mask(read_image(s.image)), read_mask(s.mask)
         scores["all"].update(pred, true)
         scores.setdefault(s.site, SegmentationScores()).update(pred, true)

@@ -2,10 +2,10 @@
 
 A tqdm bar redraws itself with carriage returns. A terminal shows that as one line that moves;
 a log file (CI, `make demo > log`) keeps every redraw, thousands of fragments glued by '\\r'.
-So `progress` gives a tqdm bar only when its stream is a terminal, and otherwise a `LineProgress`
+So `progress_bar` gives a tqdm bar only when its stream is a terminal, and otherwise a `LineProgress`
 that prints one plain line every `every` items and one when it closes:
 
-    for batch in progress(loader, desc="epoch 1/20", unit="batch"):
+    for batch in progress_bar(loader, desc="epoch 1/20", unit="batch"):
         ...
     # terminal:  epoch 1/20:  45%|████▌     | 18/40 [00:09<00:11,  1.9batch/s, loss=0.412]
     # log file:  epoch 1/20: 10/40 batch, 5.2 s, loss=0.412
@@ -31,7 +31,7 @@ def is_terminal(stream: IO) -> bool:
         return False
 
 
-def progress(iterable: Iterable | None = None, *, desc: str = "", total: int | None = None, unit: str = "it",
+def progress_bar(iterable: Iterable | None = None, *, desc: str = "", total: int | None = None, unit: str = "it",
              enabled: bool = True, stream: IO | None = None, every: int | None = None, leave: bool = True,
              initial: int = 0):
     """A progress bar over `iterable` (or one driven by `update`) written to `stream` (default

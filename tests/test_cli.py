@@ -71,3 +71,40 @@ def test_help_lists_the_commands():
     assert proc.returncode == 0
     for command in ("train", "eval", "demo", "models"):
         assert command in proc.stdout
+
+
+def test_help_imports_no_torch():
+    code = "import sys, clvit.cli; clvit.cli.build_parser(); print('torch' in sys.modules)"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout.strip() == "False", proc.stderr
+
+
+def test_every_training_setting_is_a_train_flag_and_weak_takes_a_few():
+    from dataclasses import fields
+
+    from clvit.cli import build_parser
+    from clvit.cli.weak import _train_overrides
+    from clvit.train import TrainConfig
+
+    parser = build_parser()
+    train = parser._subparsers._group_actions[0].choices["train"]
+    dests = {a.dest for a in train._actions}
+    assert {f.name for f in fields(TrainConfig)} - dests == {"progress"}  # Python-only
+    args = parser.parse_args(["weak", "train", "proj", "--epochs", "3", "--recipe", "paper", "--weak-weight", "0.2"])
+    assert _train_overrides(args) == {"epochs": 3, "recipe": "paper", "weak_weight": 0.2}
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["train", "--epochs", "0"], "--epochs"),
+    (["train", "--batch", "-2"], "--batch"),
+    (["train", "--threshold", "1.5"], "--threshold"),
+    (["train", "--lr", "-1e-3"], "--lr"),
+    (["train", "--recipe", "fast"], "--recipe"),
+    (["train", "--train-sites", ","], "at least one site"),
+    (["train", "--model-kwargs", "[1]"], "JSON object"),
+    (["detect", "x", "--weights", "w", "--out", "o", "--every", "0"], "--every"),
+    (["weak", "run", "p", "--oracle", "g", "--phases", "0"], "--phases"),
+    (["experiment", "table1", "--data", "d", "--out", "o", "--epochs", "0"], "--epochs"),
+])
+def test_impossible_flag_values_are_one_error_line(argv, fragment):
+    assert_one_line_error(clvit(*argv), fragment)

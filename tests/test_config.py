@@ -79,6 +79,9 @@ def test_print_config_gives_a_file_that_reads_back_the_same(tmp_path, capsys):
     ("train_sites: []\n", "train_sites: expected a list of names"),
     ("epochs: [3\n", "not valid YAML"),
     ("- a\n- b\n", "expected a mapping of settings"),
+    ("epochs: 0\n", "epochs: must be at least 1"),
+    ("threshold: 1.5\n", "threshold: must be at most 1"),
+    ("recipe: fast\n", "recipe: expected one of cpu, paper"),
 ])
 def test_bad_config_file_is_one_error_line(tmp_path, capsys, text, message):
     path = tmp_path / "bad.yaml"
@@ -96,3 +99,19 @@ def test_missing_config_and_missing_data(tmp_path, capsys):
     (tmp_path / "empty.yaml").write_text("# nothing\n")
     assert main(["train", "--config", str(tmp_path / "empty.yaml")]) == 2
     assert "--data ROOT is required" in capsys.readouterr().err
+
+
+def test_a_caller_deciding_some_settings_passes_on_only_the_others():
+    from clvit.train.config import config_with
+
+    cfg = config_with({"model": "unet", "out": "o"}, {"epochs": 3, "lr": None})
+    assert (cfg.model, cfg.out, cfg.epochs, cfg.lr) == ("unet", "o", 3, None)
+    with pytest.raises(ClvitError, match="unknown training option.*epoch, model"):
+        config_with({"model": "unet"}, {"model": "dpt", "epoch": 3})
+
+
+def test_python_configs_are_checked_against_the_same_bounds():
+    with pytest.raises(ClvitError, match="batch 0: must be at least 1"):
+        TrainConfig(batch=0).resolved()
+    with pytest.raises(ClvitError, match="amp 'fp8': choose one of auto, bf16, fp16, off"):
+        TrainConfig(amp="fp8").resolved()

@@ -29,7 +29,6 @@ from __future__ import annotations
 import functools
 import json
 import math
-import sys
 import time
 import zlib
 from dataclasses import dataclass
@@ -667,7 +666,7 @@ def write_dataset(out, sites=SITES, per_site: int = 100, challenge: int = 0, siz
     Frames listed in an earlier lines.jsonl but not rendered now are removed, so images, masks and
     lines.jsonl always agree.
     """
-    from tqdm import tqdm
+    from ..progress import progress_bar
 
     out = Path(out)
     names = parse_sites(sites)
@@ -695,8 +694,7 @@ def write_dataset(out, sites=SITES, per_site: int = 100, challenge: int = 0, siz
     started = time.perf_counter()
     samples: dict[str, list] = {}
     total = sum(n for _, n in plan)
-    with tqdm(total=total, desc="synth", unit="frame", file=sys.stderr, disable=not progress,
-              dynamic_ncols=True) as bar:
+    with progress_bar(total=total, desc="synth", unit="frame", enabled=progress) as bar:
         for site, count in plan:
             site_dir = out / site
             stale = set(_listed_names(site_dir / "lines.jsonl"))

@@ -43,7 +43,7 @@ from ..data.dataset import CavelineDataset, Sample, find_samples
 from ..errors import ClvitError
 from ..io import atomic_open
 from ..metrics import SegmentationScores
-from ..progress import progress
+from ..progress import progress_bar
 from .config import AMP_MODES, RECIPES, TrainConfig, save_run_config
 from .loss import caveline_loss
 from .sampler import EpochSampler, SeededDataset, steps_per_epoch
@@ -254,9 +254,9 @@ class Trainer:
         stopped = distributed.broadcast_flags(self.out_of_budget())[0]
         while position.epoch < cfg.epochs and not stopped:
             self.sampler.set_epoch(position.epoch, skip=position.samples_in_epoch)
-            bar = progress(self.loader, desc=f"epoch {position.epoch + 1}/{cfg.epochs}", unit="batch",
-                           total=self.steps_per_epoch, initial=self.steps_per_epoch - len(self.loader),
-                           enabled=cfg.progress and self.rank0, leave=False, every=0)
+            bar = progress_bar(self.loader, desc=f"epoch {position.epoch + 1}/{cfg.epochs}", unit="batch",
+                               total=self.steps_per_epoch, initial=self.steps_per_epoch - len(self.loader),
+                               enabled=cfg.progress and self.rank0, leave=False, every=0)
             self.step_end = time.perf_counter()
             for batch in bar:
                 bar.set_postfix(**self.step(batch))

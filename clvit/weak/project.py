@@ -673,7 +673,7 @@ def _prediction_from_row(row: sqlite3.Row) -> Prediction:
 
 
 def _copy_pool_folder(pool: Path, frames_dir: Path, every: int, progress: bool) -> list[Path]:
-    from tqdm import tqdm
+    from ..progress import progress_bar
 
     sources = list_images(pool)[::every]
     stems: dict[str, Path] = {}
@@ -682,7 +682,7 @@ def _copy_pool_folder(pool: Path, frames_dir: Path, every: int, progress: bool) 
             raise ClvitError(f"{pool}: two frames named {src.stem!r} ({stems[src.stem].name}, {src.name})")
         stems[src.stem] = src
     out = []
-    for src in tqdm(sources, desc="copy frames", unit="frame", disable=not progress):
+    for src in progress_bar(sources, desc="copy frames", unit="frame", enabled=progress):
         dst = frames_dir / (src.stem + src.suffix.lower())
         if not (dst.exists() and dst.stat().st_size == src.stat().st_size):
             tmp = dst.with_name(f".{dst.name}.tmp")
@@ -694,14 +694,15 @@ def _copy_pool_folder(pool: Path, frames_dir: Path, every: int, progress: bool) 
 
 def _extract_video(video: Path, frames_dir: Path, every: int, progress: bool) -> list[Path]:
     import cv2
-    from tqdm import tqdm
+
+    from ..progress import progress_bar
 
     capture = cv2.VideoCapture(str(video))
     if not capture.isOpened():
         raise ClvitError(f"{video}: not a readable video")
     count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
     out, index = [], 0
-    with tqdm(total=count or None, desc="extract frames", unit="frame", disable=not progress) as bar:
+    with progress_bar(total=count or None, desc="extract frames", unit="frame", enabled=progress) as bar:
         while True:
             ok, bgr = capture.read()
             if not ok:
