@@ -73,8 +73,9 @@ def train_config_of_args(args) -> tuple[TrainConfig, bool]:
         cfg = config_of_run(args.resume)
         fixed = sorted(k for k, v in given.items() if k not in RESUME_MAY_CHANGE and v != getattr(cfg, k))
         if fixed:
-            raise ClvitError(f"--resume {args.resume}: {', '.join(flag_of(TrainConfig, k) for k in fixed)} cannot change in a resumed "
-                             "run (start a new run with another --out instead)")
+            flags = ", ".join(flag_of(TrainConfig, k) for k in fixed)
+            raise ClvitError(f"--resume {args.resume}: {flags} cannot change in a resumed run "
+                             "(start a new run with another --out instead)")
         return replace(cfg, **given), True
     values = {**(load_config(args.config) if args.config else {}), **given}
     if not values.get("data"):

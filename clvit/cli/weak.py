@@ -45,10 +45,12 @@ def add_command(sub) -> None:
     p.add_argument("--pool", required=True, metavar="DIR|VIDEO", help="folder of unlabelled frames, or a video")
     p.add_argument("--every", type=positive_int, default=1, metavar="K", help="keep every K-th frame (default 1)")
     p.add_argument("--seed-data", metavar="ROOT", help="labelled dataset (ROOT/<site>/images, masks) for phase 1")
-    p.add_argument("--seed-sites", type=comma_list("site"), default=[], metavar="A,B", help="seed sites in ROOT, e.g. florida,spain")
+    p.add_argument("--seed-sites", type=comma_list("site"), default=[], metavar="A,B",
+                   help="seed sites in ROOT, e.g. florida,spain")
     p.add_argument("--site", help="name of the new site in exports (default: the pool folder's name)")
     p.add_argument("--model", default="clvit-light", help="detector to train (see 'clvit models')")
-    p.add_argument("--size", type=size_arg, default="320x180", metavar="WxH", help="model input size in px (default 320x180)")
+    p.add_argument("--size", type=size_arg, default="320x180", metavar="WxH",
+                   help="model input size in px (default 320x180)")
     p.add_argument("--weak-weight", type=number_between(0), default=0.5,
                    help="loss weight of accepted weak labels; hand labels weigh 1.0 (default 0.5)")
     p.add_argument("--json", action="store_true", help="print the project summary as JSON")
@@ -87,7 +89,8 @@ def add_command(sub) -> None:
                             "challenging ones where the model failed (lowest IoU first).")
     p.add_argument("project", metavar="PROJ")
     p.add_argument("--oracle", required=True, metavar="GT_DIR", help=_ORACLE_HELP)
-    p.add_argument("--budget", type=int_at_least(0), required=True, metavar="N", help="number of frames to label by hand")
+    p.add_argument("--budget", type=int_at_least(0), required=True, metavar="N",
+                   help="number of frames to label by hand")
     p.add_argument("--json", action="store_true")
     p.set_defaults(handler=_annotate)
 
@@ -165,7 +168,8 @@ def _train_flags(p) -> None:
 
 
 def _sort_flags(p) -> None:
-    p.add_argument("--accept-iou", type=number_between(0, 1), default=0.5, help="IoU vs ground truth to accept (default 0.5)")
+    p.add_argument("--accept-iou", type=number_between(0, 1), default=0.5,
+                   help="IoU vs ground truth to accept (default 0.5)")
     p.add_argument("--auto-accept", type=number_between(0, 1), default=None, metavar="SCORE",
                    help="accept without asking when the confidence score is >= SCORE")
     p.add_argument("--auto-reject", type=number_between(0, 1), default=None, metavar="SCORE",

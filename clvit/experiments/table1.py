@@ -1,4 +1,4 @@
-"""The paper's experiments, run with the simulated expert. Table I: weak supervision.
+"""Table I of the paper: weak supervision over three leave-one-out cases, with the simulated expert.
 
 For each leave-one-out case (two caves train, the third is new) and each model, a labelling
 project over the new cave runs the loop of clvit.weak.loop for `phases` phases; after each
@@ -25,8 +25,8 @@ from ..io import list_images, write_json, write_text
 CASES = [(("florida", "spain"), "mexico"), (("florida", "mexico"), "spain"), (("spain", "mexico"), "florida")]
 
 FULL = dict(size=(960, 540), epochs=20, frames_per_site=None, seed_frames_per_site=None)
-# A 2-core CPU finishes this within the hour for one model (measured in BENCHMARKS.md):
-# 100 frames per site (so 200 seed frames and a pool of 100), 128x72, 8 epochs per phase.
+# For a 2-core CPU (its timings: BENCHMARKS.md): 100 frames per site (so 200 seed frames and a
+# pool of 100), 128x72, 8 epochs per phase.
 REDUCED = dict(size=(128, 72), epochs=8, frames_per_site=100, seed_frames_per_site=100)
 
 
