@@ -208,12 +208,13 @@ def is_rank0() -> bool:
     return os.environ.get("RANK", "0") == "0"
 
 
-def report(args, obj, text: str | None = None) -> None:
-    """A command's result on stdout: `obj` as one JSON document with --json, else `text`."""
+def report(args, obj, text: str | None = None, json_line: bool = False) -> None:
+    """A command's result on stdout: `obj` as one JSON document with --json (or, with
+    `json_line`, as one line of a JSON Lines stream), else `text`."""
     if not is_rank0():
         return
     if getattr(args, "json", False):
-        sys.stdout.write(json.dumps(obj, indent=2) + "\n")
+        sys.stdout.write((json.dumps(obj) if json_line else json.dumps(obj, indent=2)) + "\n")
     elif text is not None:
         sys.stdout.write(text.rstrip("\n") + "\n")
     sys.stdout.flush()

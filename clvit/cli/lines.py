@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import json
-
-from ._common import add_line_param_flag, line_params_from_args
+from ._common import add_line_param_flag, line_params_from_args, report
 
 
 def add_command(sub) -> None:
@@ -69,13 +67,10 @@ def run_lines(args) -> int:
         else:
             mask = read_mask(path)
         result = detect_lines(mask, params)
-        if args.json:
-            print(json.dumps(result.to_dict(source=str(path))), flush=True)
-        else:
-            d = result.dominant
-            cells = (f"{d.angle_deg:>10.2f}{d.offset_px:>11.1f}{round(d.votes):>8d}" if d
-                     else f"{'-':>10}{'-':>11}{'-':>8}")
-            print(f"{str(path):<40}{cells}{len(result.lines):>7d}", flush=True)
+        d = result.dominant
+        cells = (f"{d.angle_deg:>10.2f}{d.offset_px:>11.1f}{round(d.votes):>8d}" if d
+                 else f"{'-':>10}{'-':>11}{'-':>8}")
+        report(args, result.to_dict(source=str(path)), f"{str(path):<40}{cells}{len(result.lines):>7d}", json_line=True)
         if args.draw:
             binary = (mask > params.probability_threshold if args.probability else mask > 0).astype(np.uint8)
             picture = np.dstack([binary * 90] * 3).astype(np.uint8)
