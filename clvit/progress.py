@@ -56,7 +56,7 @@ class LineProgress:
                  initial: int = 0):
         self.iterable, self.desc, self.total, self.unit = iterable, desc, total, unit
         self.stream, self.leave = stream, leave
-        self.every = every if every is not None else (max(1, (total or 0) // 10) if total else 100)
+        self.every = every if every is not None else (-(-total // 10) if total else 100)  # ceil(total / 10)
         self.n = initial
         self.postfix = ""
         self.started_s = time.perf_counter()

@@ -32,7 +32,8 @@ def test_update_driven_bar_without_a_total_and_its_postfix():
 
 
 def test_default_every_is_a_tenth_of_the_total():
-    assert LineProgress(total=200).every == 20 and LineProgress(total=5).every == 1
+    assert LineProgress(total=200).every == 20 and LineProgress(total=12).every == 2
+    assert LineProgress(total=5).every == 1
     assert LineProgress().every == 100
 
 
