@@ -116,9 +116,9 @@ def _flag_options(f, hint) -> dict:
     if literal_choices(base):
         return {"choices": literal_choices(base)}
     if base is int:
-        return {"type": int_at_least(low) if low is not None else int, "type_of": int}
+        return {"type": int_at_least(low) if low is not None else int, "metavar": "N"}
     if base is float:
-        return {"type": number_between(low, high), "type_of": float}
+        return {"type": number_between(low, high), "metavar": "X"}
     if base == list[str]:
         return {"type": comma_list(f.metadata.get("item") or "name")}
     if base == tuple[int, int]:
@@ -164,9 +164,9 @@ def add_config_arguments(parser, cls, only=None, exclude=(), help: dict | None =
             if default is not None:
                 text += f" (default: {default})"
         options = _flag_options(f, hints[f.name])
-        metavar = f.metadata.get("metavar") or {int: "N", float: "X"}.get(options.get("type_of"))
-        parser.add_argument(flag, dest=f.name, default=None, metavar=metavar,
-                            help=text.replace("%", "%%"), **{k: v for k, v in options.items() if k != "type_of"})
+        if f.metadata.get("metavar"):
+            options["metavar"] = f.metadata["metavar"]
+        parser.add_argument(flag, dest=f.name, default=None, help=text.replace("%", "%%"), **options)
 
 
 def config_from_args(args, cls, only=None, exclude=()) -> dict:

@@ -161,8 +161,7 @@ def add_command(sub) -> None:
 
 # -------------------------------------------------------------------- shared flags
 def _train_flags(p) -> None:
-    add_config_arguments(p, TrainConfig, only=TRAIN_OPTIONS,
-                         help={"epochs": "training epochs per phase (default: the training default, 20)"})
+    add_config_arguments(p, TrainConfig, only=TRAIN_OPTIONS)
     p.add_argument("--weak-weight", type=number_between(0), default=None,
                    help="override the project's weak-label weight")
 
