@@ -59,6 +59,21 @@ def _wrap_heading_deg(value: float) -> float:
     return (value + 90.0) % 180.0 - 90.0
 
 
+def _same_line_in_range(heading_deg: float, offset_px: float) -> tuple[float, float]:
+    """(heading, offset) of the same line with the heading brought into [-90, 90).
+
+    A heading past +-90 describes the line with its direction reversed, and reversing a line's
+    direction flips the side its normal points to, so the offset's sign flips with it. The test
+    is on the range itself: comparing a wrapped value with the unwrapped one would also fire
+    on float rounding inside the range.
+    """
+    if heading_deg >= 90.0:
+        return heading_deg - 180.0, -offset_px
+    if heading_deg < -90.0:
+        return heading_deg + 180.0, -offset_px
+    return heading_deg, offset_px
+
+
 class NavigationFilter:
     """Feed it the dominant line of each frame (or None) in order; read the smoothed signal.
 
@@ -110,9 +125,6 @@ class NavigationFilter:
             return NavigationState(self._heading_deg, self._offset_px, False)
 
         self._outliers_in_a_row = 0
-        smoothed = self._heading_deg + p.smoothing * heading_jump
-        self._offset_px += p.smoothing * offset_jump
-        self._heading_deg = _wrap_heading_deg(smoothed)
-        if self._heading_deg != smoothed:  # crossed the wrap: the other direction's sign
-            self._offset_px = -self._offset_px
+        self._heading_deg, self._offset_px = _same_line_in_range(
+            self._heading_deg + p.smoothing * heading_jump, self._offset_px + p.smoothing * offset_jump)
         return NavigationState(self._heading_deg, self._offset_px, False)

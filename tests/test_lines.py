@@ -251,8 +251,8 @@ def test_heading_wraps_for_near_horizontal_lines():
     nav.update(vertical_ish(2.0, 30.0), W, H)  # heading -88
     s = nav.update(vertical_ish(178.0, -30.0), W, H)  # the same line, opposite direction
     assert not s.outlier
-    assert abs(abs(s.heading_error_deg) - 90.0) < 0.01  # halfway between -88 and +88 via 90
-    assert abs(s.lateral_offset_px) == pytest.approx(30.0)
+    # (178, -30) is (-92, +30) reversed: halfway between -88 and -92 is -90, offset +30
+    assert s.heading_error_deg == pytest.approx(-90.0) and s.lateral_offset_px == pytest.approx(30.0)
 
 
 def test_line_lost_after_missing_frames_and_recovery():

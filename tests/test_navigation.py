@@ -1,0 +1,111 @@
+"""The navigation signal over long sequences, checked against the geometry on every frame.
+
+Expected values are derived here from the line's geometry, independently of `clvit.lines`'
+angle/offset convention: for a line crossing the image's middle row at x = x_mid and leaning
+by lean_deg from the vertical (positive: it goes up to the right),
+
+- the heading error is lean_deg;
+- the lateral offset is (x_mid - cx) * cos(lean): the perpendicular distance from the centre
+  to the line, positive when the line lies right of the centre.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from clvit.lines import Line, line_angle_deg, line_offset_px
+from clvit.navigation import NavigationFilter, NavigationParams
+
+
+def line_through(x_mid: float, lean_deg: float, width: int, height: int, reverse: bool = False) -> Line:
+    """The line through (x_mid, height/2) that goes up the image leaning lean_deg to the right."""
+    up = (math.sin(math.radians(lean_deg)), -math.cos(math.radians(lean_deg)))  # screen, y down
+    half = 0.4 * height
+    x1, y1 = x_mid - up[0] * half, height / 2 - up[1] * half  # lower end
+    x2, y2 = x_mid + up[0] * half, height / 2 + up[1] * half  # upper end
+    if reverse:
+        x1, y1, x2, y2 = x2, y2, x1, y1
+    angle = line_angle_deg(x1, y1, x2, y2)
+    return Line(x1, y1, x2, y2, angle, line_offset_px(x1, y1, angle, width, height), 1000.0)
+
+
+def expected_signal(x_mid: float, lean_deg: float, width: int) -> tuple[float, float]:
+    return lean_deg, (x_mid - width / 2) * math.cos(math.radians(lean_deg))
+
+
+def same_line(heading, offset, want_heading, want_offset, tol_deg, tol_px) -> bool:
+    """(h, o) and (h -+ 180, -o) describe one line (its direction reversed)."""
+    for flip in (0.0, 180.0, -180.0):
+        sign = -1.0 if flip else 1.0
+        if abs(heading + flip - want_heading) <= tol_deg and abs(sign * offset - want_offset) <= tol_px:
+            return True
+    return False
+
+
+def test_reproduction_of_the_sign_flip_on_float_rounding():
+    nav = NavigationFilter()
+    for angle in (90.0, 90.000001, 89.999999, 90.0):
+        assert nav.update(Line(600, 0, 600, 540, angle, 120.0, 100), 960, 540).lateral_offset_px == 120.0
+
+
+@pytest.mark.parametrize("width,height", [(960, 540), (320, 180), (640, 480)])
+@pytest.mark.parametrize("reverse", [False, True])
+def test_unsmoothed_signal_matches_the_geometry_on_every_frame(width, height, reverse):
+    nav = NavigationFilter(NavigationParams(smoothing=1.0))
+    for k in range(400):  # slowly rotating from -70 to +70 deg while sweeping across the frame
+        lean = -70.0 + 0.35 * k
+        x_mid = width / 2 + 0.3 * width * math.sin(k / 40.0)
+        state = nav.update(line_through(x_mid, lean, width, height, reverse), width, height)
+        want_heading, want_offset = expected_signal(x_mid, lean, width)
+        assert not state.outlier and not state.line_lost
+        assert state.heading_error_deg == pytest.approx(want_heading, abs=1e-6)
+        assert state.lateral_offset_px == pytest.approx(want_offset, abs=1e-6)
+        if abs(want_offset) > 1e-6:
+            assert math.copysign(1, state.lateral_offset_px) == math.copysign(1, want_offset)
+
+
+@pytest.mark.parametrize("smoothing", [0.2, 0.4, 0.7])
+def test_smoothed_signal_keeps_sign_and_follows_with_bounded_lag(smoothing):
+    """A ramp of r per frame is followed by an exponential average with a lag of r (1 - a) / a."""
+    width, height = 960, 540
+    nav = NavigationFilter(NavigationParams(smoothing=smoothing))
+    lean_rate, x_rate = 0.2, 1.5  # deg and px per frame
+    lag_deg = lean_rate * (1 - smoothing) / smoothing + 1e-6
+    lag_px = (x_rate + 0.2 * 400) * (1 - smoothing) / smoothing  # offset also moves with the lean
+    for k in range(300):
+        lean, x_mid = -30.0 + lean_rate * k, 300.0 + x_rate * k  # crosses the centre at k = 120
+        state = nav.update(line_through(x_mid, lean, width, height, reverse=k % 2 == 1), width, height)
+        want_heading, want_offset = expected_signal(x_mid, lean, width)
+        assert abs(state.heading_error_deg - want_heading) <= lag_deg + 1e-6
+        assert abs(state.lateral_offset_px - want_offset) <= lag_px
+        if abs(want_offset) > lag_px:  # away from the crossing, the sign is the geometry's
+            assert (state.lateral_offset_px > 0) == (want_offset > 0), k
+
+
+def test_rotation_through_the_horizontal_wrap_keeps_one_consistent_line():
+    """A line turning through horizontal (lean 90 deg) flips its heading from +90 to -90; the
+    pair (heading, offset) must keep describing the same line on every frame."""
+    width, height = 960, 540
+    for smoothing in (1.0, 0.5):
+        nav = NavigationFilter(NavigationParams(smoothing=smoothing, max_heading_jump_deg=30.0))
+        for k in range(200):
+            lean = 60.0 + 0.3 * k  # 60 -> 120 deg: through horizontal at k = 100
+            x_mid = 400.0
+            state = nav.update(line_through(x_mid, lean, width, height), width, height)
+            assert -90.0 <= state.heading_error_deg < 90.0
+            want_heading, want_offset = expected_signal(x_mid, lean, width)
+            tol_deg = 0.3 * (1 - smoothing) / smoothing + 1e-6
+            assert same_line(state.heading_error_deg, state.lateral_offset_px, want_heading, want_offset,
+                             tol_deg, 3.0 + 200 * math.radians(tol_deg)), (k, state)
+
+
+def test_endpoint_order_does_not_change_the_signal():
+    width, height = 960, 540
+    for lean in (-60.0, -5.0, 0.0, 12.5, 45.0, 80.0):
+        for x_mid in (100.0, 480.0, 777.0):
+            a = NavigationFilter().update(line_through(x_mid, lean, width, height), width, height)
+            b = NavigationFilter().update(line_through(x_mid, lean, width, height, reverse=True), width, height)
+            assert a.heading_error_deg == pytest.approx(b.heading_error_deg, abs=1e-9)
+            assert a.lateral_offset_px == pytest.approx(b.lateral_offset_px, abs=1e-9)
