@@ -10,6 +10,7 @@ import contextlib
 import json
 import os
 import tempfile
+from io import BytesIO
 from pathlib import Path
 from typing import IO, Iterator
 
@@ -75,15 +76,54 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
 
 
 def read_mask(path: str | os.PathLike) -> np.ndarray:
-    """Read a caveline mask as uint8 HxW with values {0, 1} (any non-zero pixel is caveline)."""
-    mask = _decode(Path(path), cv2.IMREAD_UNCHANGED, "mask image")
-    if mask.ndim == 3:
-        mask = mask.max(axis=2)
-    return (mask > 0).astype(np.uint8)
+    """Read a caveline mask as uint8 HxW with values {0, 1}.
+
+    The rule, by kind of file:
+
+    - grey (8 or 16 bit): any non-zero pixel is caveline;
+    - colour: a pixel is caveline when any colour channel is non-zero;
+    - with an alpha channel (grey + alpha, RGBA): alpha is coverage, so a transparent pixel
+      (alpha 0) is background whatever its colour, and an opaque or partly covered one follows
+      the colour rule (an opaque RGBA mask with a black background is not all caveline);
+    - palette (indexed) PNG: by index, not colour: index 0 is background, any other index is
+      caveline (a white-background palette mask is not read inverted).
+    """
+    path = Path(path)
+    data = _read_file(path)
+    if _is_palette_png(data):
+        return _palette_indices(path, data)
+    mask = _decode_bytes(path, data, cv2.IMREAD_UNCHANGED, "mask image")
+    if mask.ndim == 2:
+        return (mask > 0).astype(np.uint8)
+    colour = mask[..., :3] if mask.shape[2] >= 3 else mask[..., :1]
+    caveline = colour.max(axis=2) > 0
+    if mask.shape[2] in (2, 4):
+        caveline &= mask[..., -1] > 0
+    return caveline.astype(np.uint8)
+
+
+def _is_palette_png(data: bytes) -> bool:
+    # PNG signature, then the IHDR chunk: length, type, width, height, bit depth, colour type
+    return data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR" and len(data) > 25 and data[25] == 3
+
+
+def _palette_indices(path: Path, data: bytes) -> np.ndarray:
+    from PIL import Image
+
+    try:
+        with Image.open(BytesIO(data)) as image:
+            indices = np.asarray(image)
+    except Exception:  # Pillow raises many kinds for a broken file; all mean the same here
+        raise ClvitError(f"{path}: not a readable mask image (corrupt or truncated palette PNG)") from None
+    return (indices > 0).astype(np.uint8)
 
 
 def _decode(path: Path, flags: int, what: str) -> np.ndarray:
-    image = cv2.imdecode(np.frombuffer(_read_file(path), np.uint8), flags)
+    return _decode_bytes(path, _read_file(path), flags, what)
+
+
+def _decode_bytes(path: Path, data: bytes, flags: int, what: str) -> np.ndarray:
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
     if image is None:
         raise ClvitError(f"{path}: not a readable {what} (corrupt, truncated or unknown format)")
     return image
