@@ -176,6 +176,26 @@ def raise_if_any(error: str | None) -> None:
         raise ClvitError(errors[0])
 
 
+def on_rank0(work, *args, **kwargs):
+    """`work(*args, **kwargs)` in rank 0 alone, its result on every rank. Under torchrun only one
+    process may predict, write a labelling project or print; the others wait here, so every rank
+    sees the same state afterwards. A ClvitError there is raised on every rank. Without torchrun:
+    just the call."""
+    if not active():
+        return work(*args, **kwargs)
+    result, error = None, None
+    if is_rank0():
+        try:
+            result = work(*args, **kwargs)
+        except ClvitError as e:
+            error = str(e)
+    result, error = broadcast((result, error))
+    barrier()
+    if error:
+        raise ClvitError(error)
+    return result
+
+
 def cleanup() -> None:
     """Leave the process group (registered at exit by setup(); safe to call twice)."""
     if active():

@@ -1,7 +1,7 @@
 """The paper's experiments, run with the simulated expert. Table I: weak supervision.
 
 For each leave-one-out case (two caves train, the third is new) and each model, a labelling
-project over the new cave runs the loop of clvit.weak.loop for `phases` phases; after each
+project over the new cave runs the loop of clvit.weak.phases for `phases` phases; after each
 phase its model is scored on every frame of the new cave against ground truth (IoU, F1 as in
 clvit.metrics). Alongside: the share of good (accepted) predictions per phase and the number of
 hand labels, the paper's "15-20 % good after phase 1, another 34-47 % after phase 2, all 1050
@@ -37,7 +37,8 @@ def table1(data: str | Path, models: list[str], phases: int = 3, out: str | Path
     """Run the Table I experiment; writes OUT/table1.json and OUT/table1.md and returns the JSON."""
     from . import distributed
     from .models import list_models
-    from .weak import loop
+    from .weak.expert import ExpertPolicy
+    from .weak.phases import run_loop
     from .weak.project import Project
 
     distributed.setup()  # under torchrun: every process trains, rank 0 alone writes and decides
@@ -69,14 +70,14 @@ def table1(data: str | Path, models: list[str], phases: int = 3, out: str | Path
             start = time.perf_counter()
             project_dir = out / "projects" / model / test_site
             if not (project_dir / "project.db").is_file():
-                loop.on_rank0(_create_project, project_dir, data, train_sites, test_site, model, setting)
+                distributed.on_rank0(_create_project, project_dir, data, train_sites, test_site, model, setting)
             project = Project.open(project_dir)
-            run = loop.run_loop(project, data / test_site, phases=phases, budget_per_phase=budget_per_phase,
-                                accept_iou=accept_iou, auto_error=auto_error, progress=progress,
-                                epochs=setting["epochs"], batch=batch, seed=seed)
+            policy = ExpertPolicy(accept_iou=accept_iou, auto_error=auto_error, budget_per_phase=budget_per_phase)
+            run = run_loop(project, data / test_site, phases=phases, policy=policy, progress=progress,
+                           epochs=setting["epochs"], batch=batch, seed=seed)
             status = run["status"]
             seconds = project.config.get("experiment_seconds", 0.0) + time.perf_counter() - start
-            loop.on_rank0(project.set_config, experiment_seconds=seconds)
+            distributed.on_rank0(project.set_config, experiment_seconds=seconds)
             case["models"][model] = {
                 "frames": status["frames"],
                 "hand_labels": status["hand_labels"],
@@ -92,7 +93,7 @@ def table1(data: str | Path, models: list[str], phases: int = 3, out: str | Path
                            for p in status["phases"]],
             }
             project.close()
-            loop.on_rank0(_write, out, result)  # after every model, so a long run shows its progress
+            distributed.on_rank0(_write, out, result)  # after every model, so a long run shows its progress
     return result
 
 

@@ -135,6 +135,26 @@ def test_only_files_of_the_project_are_served(client, project_path):
     assert r.status_code == 403 and b"outside the project" not in r.data
 
 
+def test_page_gets_statuses_filters_and_colours_from_the_server(client):
+    import html
+    import re
+
+    from clvit.weak.project import STATUSES
+
+    page = client.get("/").get_data(as_text=True)
+    config = json.loads(html.unescape(re.search(r'<script id="page-config" type="application/json">(.*?)</script>',
+                                                page, re.S).group(1)))
+    assert sorted(config["statuses"]) == sorted(STATUSES)  # every status the database knows
+    assert all(re.fullmatch(r"rgb\(\d+, \d+, \d+\)", v["colour"]) for v in config["statuses"].values())
+    assert config["overlay"]["label"] == config["statuses"]["hand_labelled"]["colour"] == "rgb(255, 176, 0)"
+    filters = {f["name"]: f for f in config["filters"]}
+    assert filters["labelled"]["statuses"] == ["accepted", "hand_labelled"]
+    # the "Show" menu is made from the same filters, and the script repeats none of it
+    assert re.findall(r'<option value="(\w+)">', page)[:4] == [f["name"] for f in config["filters"]]
+    script = client.get("/static/review.js").get_data(as_text=True)
+    assert "hand_labelled" not in script and "rgb(255, 176, 0)" not in script and "#ffb000" not in script
+
+
 def test_cli_review_listens_on_loopback_by_default_and_warns_beyond_it(project_path):
     from clvit.cli import build_parser
 

@@ -24,7 +24,8 @@ import pytest
 from clvit.cli import main
 from clvit.errors import ClvitError
 from clvit.io import read_mask, write_image
-from clvit.weak import loop, oracle
+from clvit.weak import confidence, expert, export, phases, report
+from clvit.weak.expert import ExpertPolicy
 from clvit.weak.project import Project
 
 from conftest import TINY_CLVIT
@@ -131,7 +132,7 @@ def _two_phases(project):
 
 def test_status_numbers_by_hand(project, capsys):
     _two_phases(project)
-    status = loop.project_status(project)
+    status = report.project_status(project)
     assert status["counts"] == {"unlabelled": 0, "predicted": 0, "accepted": 5, "rejected": 0,
                                 "hand_labelled": 5, "total": 10}
     p1, p2 = status["phases"]
@@ -150,7 +151,7 @@ def test_status_numbers_by_hand(project, capsys):
 def test_export_writes_layout_and_origins(project, tmp_path):
     _two_phases(project)
     project.undo(by="ann", frame_id=project.frame("f09").id)  # f09 back to rejected: not exported
-    result = loop.export_dataset(project, tmp_path / "out")
+    result = export.export_dataset(project, tmp_path / "out")
     site = tmp_path / "out" / "pool"
     assert result["frames"] == 9 and result["weak"] == 5 and result["hand"] == 4
     records = {r["name"]: r for r in map(json.loads, (site / "labels.jsonl").read_text().splitlines())}
@@ -162,7 +163,7 @@ def test_export_writes_layout_and_origins(project, tmp_path):
     assert read_mask(site / "masks" / "f08.png")[30].all() and (site / "images" / "f08.png").is_file()
     # Undo one more label and export again: its files go, the index follows.
     project.undo(by="ann", frame_id=project.frame("f08").id)
-    assert loop.export_dataset(project, tmp_path / "out")["frames"] == 8
+    assert export.export_dataset(project, tmp_path / "out")["frames"] == 8
     assert not (site / "masks" / "f08.png").exists()
 
 
@@ -207,14 +208,14 @@ def test_two_processes_write_at_once(project):
 
 def test_wilson_bound_and_calibrated_thresholds():
     # 0 wrong of n: the bound is z^2 / (n + z^2); it passes 5 % from n = 52 on
-    assert oracle.wilson_upper(0, 52) <= 0.05 < oracle.wilson_upper(0, 51)
-    assert oracle.wilson_upper(3, 10) == pytest.approx(0.5583, abs=1e-4)
+    assert confidence.wilson_upper(0, 52) <= 0.05 < confidence.wilson_upper(0, 51)
+    assert confidence.wilson_upper(3, 10) == pytest.approx(0.5583, abs=1e-4)
     verdicts = [(0.9, True)] * 60 + [(0.5, True)] * 5 + [(0.5, False)] * 5 + [(0.1, False)] * 60
     # >= 0.9: 60 right; adding the 0.5s brings 5 wrong of 70. < (0.1 + 0.5) / 2: 60 right.
-    assert oracle.calibrate_thresholds(verdicts, 0.05) == (0.9, 0.3)
+    assert confidence.calibrate_thresholds(verdicts, 0.05) == (0.9, 0.3)
     few = [(0.9, True)] * 20 + [(0.1, False)] * 20
-    assert oracle.calibrate_thresholds(few, 0.05) == (None, None)  # 20 lucky verdicts prove little
-    assert oracle.calibrate_thresholds(few, 0.15) == (0.9, 0.5)
+    assert confidence.calibrate_thresholds(few, 0.05) == (None, None)  # 20 lucky verdicts prove little
+    assert confidence.calibrate_thresholds(few, 0.15) == (0.9, 0.5)
 
 
 def _scored_pool(tmp_path, groups):
@@ -234,7 +235,7 @@ def _scored_pool(tmp_path, groups):
 
 def test_sort_with_auto_error_spot_checks_then_decides_clear_cases(tmp_path):
     project, gt = _scored_pool(tmp_path, [(80, 0.9, True), (20, 0.5, True), (20, 0.5, False), (80, 0.1, False)])
-    result = oracle.sort_predictions(project, gt, auto_error=0.15, check_share=0.5)
+    result = expert.sort_predictions(project, gt, ExpertPolicy(auto_error=0.15, check_share=0.5))
     assert result["spot_checked"] == 100 and result["judged"] == 200
     assert (result["auto_accept"], result["auto_reject"]) == (0.9, 0.3)
     # every 0.9 and 0.1 frame outside the spot check is decided without a look, none wrongly
@@ -267,8 +268,8 @@ def test_cli_sort_annotate_export(tmp_path, capsys):
 
 def test_confidence_tradeoff_on_expert_verdicts(tmp_path):
     project, gt = _scored_pool(tmp_path, [(100, 0.9, True), (10, 0.5, True), (10, 0.5, False), (100, 0.1, False)])
-    oracle.sort_predictions(project, gt)  # the expert judges all 220
-    (t,) = oracle.confidence_tradeoff(project, max_errors=[0.15])
+    expert.sort_predictions(project, gt)  # the expert judges all 220
+    (t,) = expert.confidence_tradeoff(project, max_errors=[0.15])
     # a spot check of 55 fixes both thresholds; of the other 165, the ~150 clear ones are spared
     # (165 minus the ~15 mid-band frames not in the check); a check that happens to hold few
     # wrong mid-band frames lets some of them through, so a little error remains
@@ -282,11 +283,11 @@ def _line(x1, y1, x2, y2, votes):
 
 def test_line_coverage_by_hand():
     # pixel centres run 0..95 across a 96 px frame: a horizontal line's chord is 95 px long
-    assert loop.line_coverage(_line(0, 30, 47.5, 30, 1), W, H) == pytest.approx(0.5)
-    assert loop.line_coverage(_line(20, 30, 30, 30, 1), W, H) == pytest.approx(10 / 95)
+    assert confidence.line_coverage(_line(0, 30, 47.5, 30, 1), W, H) == pytest.approx(0.5)
+    assert confidence.line_coverage(_line(20, 30, 30, 30, 1), W, H) == pytest.approx(10 / 95)
     # the diagonal corner to corner: the whole chord
-    assert loop.line_coverage(_line(0, 0, W - 1, H - 1, 1), W, H) == pytest.approx(1.0)
-    assert loop.line_coverage(_line(5, 5, 5, 5, 1), W, H) == 0.0
+    assert confidence.line_coverage(_line(0, 0, W - 1, H - 1, 1), W, H) == pytest.approx(1.0)
+    assert confidence.line_coverage(_line(5, 5, 5, 5, 1), W, H) == 0.0
 
 
 def test_score_prefers_crisp_straight_whole_lines():
@@ -294,27 +295,27 @@ def test_score_prefers_crisp_straight_whole_lines():
     crisp[30:33] = 0.95
     mass = crisp[crisp > 0.5].sum()
     whole = _line(0, 31, W - 1, 31, mass)
-    assert loop.prediction_score(crisp, whole) == pytest.approx(1.0)
+    assert confidence.prediction_score(crisp, whole) == pytest.approx(1.0)
     # only half its way across the frame found: coverage 0.5 -> score 0.5 ** (1/3)
-    assert loop.prediction_score(crisp, _line(0, 31, 47.5, 31, mass)) == pytest.approx(0.5 ** (1 / 3))
+    assert confidence.prediction_score(crisp, _line(0, 31, 47.5, 31, mass)) == pytest.approx(0.5 ** (1 / 3))
     # half the mass off the line: support 0.5
-    assert loop.prediction_score(crisp, _line(0, 31, W - 1, 31, mass / 2)) == pytest.approx(0.5 ** (1 / 3))
+    assert confidence.prediction_score(crisp, _line(0, 31, W - 1, 31, mass / 2)) == pytest.approx(0.5 ** (1 / 3))
     smear = np.zeros((H, W), np.float32)
     smear[20:44] = 0.55
-    assert loop.prediction_score(smear, whole) == 0.0  # nothing >= 0.75: no stability
-    assert loop.prediction_score(crisp, None) == 0.0  # no line explains it
-    assert loop.prediction_score(np.zeros((H, W)), whole) == 0.0
+    assert confidence.prediction_score(smear, whole) == 0.0  # nothing >= 0.75: no stability
+    assert confidence.prediction_score(crisp, None) == 0.0  # no line explains it
+    assert confidence.prediction_score(np.zeros((H, W)), whole) == 0.0
 
 
 def test_verdict_auc_by_hand():
     # accepted 0.9, 0.5; rejected 0.5, 0.1: pairs (0.9>0.5, 0.9>0.1, 0.5=0.5, 0.5>0.1) -> 3.5 / 4
-    assert oracle.verdict_auc([(0.9, True), (0.5, True), (0.5, False), (0.1, False)]) == 0.875
-    assert oracle.verdict_auc([(0.9, True)]) is None
+    assert confidence.verdict_auc([(0.9, True), (0.5, True), (0.5, False), (0.1, False)]) == 0.875
+    assert confidence.verdict_auc([(0.9, True)]) is None
 
 
 def test_spearman_by_hand():
-    assert loop.spearman([1, 2, 3, 4], [10, 20, 40, 30]) == pytest.approx(0.8)
-    assert loop.spearman([1, 1, 1], [1, 2, 3]) is None
+    assert confidence.spearman([1, 2, 3, 4], [10, 20, 40, 30]) == pytest.approx(0.8)
+    assert confidence.spearman([1, 1, 1], [1, 2, 3]) is None
 
 
 # -------------------------------------------------------------------- the loop (trains a tiny model)
@@ -336,7 +337,7 @@ def phase1(site_data, tmp_path_factory):
     project = Project.create(tmp_path_factory.mktemp("weak") / "proj", site_data / "mexico" / "images",
                              seed_data=site_data, seed_sites=["florida", "spain"], size=(W, H),
                              model_kwargs=TINY_CLVIT)
-    result = loop.train_phase(project, epochs=EPOCHS, batch=BATCH, progress=False)
+    result = phases.train_phase(project, epochs=EPOCHS, batch=BATCH, progress=False)
     assert (result["phase"], result["seed_samples"], result["weak_samples"], result["hand_samples"]) == (1, 24, 0, 0)
     return project.root
 
@@ -348,8 +349,8 @@ def _copy(root, tmp_path):
 
 def test_loop_labels_everything_within_budget_and_improves(phase1, site_data, tmp_path):
     project = _copy(phase1, tmp_path)
-    result = loop.run_loop(project, site_data / "mexico", phases=2, budget_per_phase=3, progress=False,
-                           epochs=EPOCHS, batch=BATCH)
+    result = phases.run_loop(project, site_data / "mexico", phases=2, policy=ExpertPolicy(budget_per_phase=3),
+                            progress=False, epochs=EPOCHS, batch=BATCH)
     status = result["status"]
     assert status["counts"]["accepted"] + status["counts"]["hand_labelled"] == 12 and status["remaining"] == 0
     p1, p2 = status["phases"]
@@ -366,8 +367,8 @@ def test_loop_labels_everything_within_budget_and_improves(phase1, site_data, tm
     drawn = [f.id for f in project.frames(status="hand_labelled", phase=1)]
     assert max(ious[i] for i in drawn) <= min(v for i, v in ious.items() if i not in drawn)
     # run again: nothing left to do, nothing changes
-    again = loop.run_loop(project, site_data / "mexico", phases=2, budget_per_phase=3, progress=False,
-                          epochs=EPOCHS, batch=BATCH)
+    again = phases.run_loop(project, site_data / "mexico", phases=2, policy=ExpertPolicy(budget_per_phase=3),
+                          progress=False, epochs=EPOCHS, batch=BATCH)
     assert again["status"]["phases"] == status["phases"]
 
 
@@ -384,10 +385,10 @@ def test_predict_crash_then_resume(phase1, tmp_path, monkeypatch):
 
     monkeypatch.setattr(Project, "record_prediction", flaky)
     with pytest.raises(RuntimeError, match="killed"):
-        loop.predict_phase(project, progress=False)
+        phases.predict_phase(project, progress=False)
     monkeypatch.undo()
     assert len(project.predictions(1)) == 5 and project.status_counts()["predicted"] == 5
-    result = loop.predict_phase(project, progress=False)
+    result = phases.predict_phase(project, progress=False)
     assert (result["predicted"], result["skipped"]) == (7, 5)
     rows = project.predictions(1)
     assert sorted(p.frame_id for p in rows) == [f.id for f in project.frames()]  # each frame once
@@ -409,7 +410,7 @@ def test_train_killed_then_resumed(site_data, tmp_path):
     child.send_signal(signal.SIGKILL)  # right after its first epoch's save, mid-run
     child.wait()
     assert state.is_file() and project.current_phase == 0
-    result = loop.train_phase(project, epochs=3, batch=BATCH, progress=False)
+    result = phases.train_phase(project, epochs=3, batch=BATCH, progress=False)
     assert result["phase"] == 1 and result["seed_samples"] == 12 and project.current_phase == 1
     history = project.phases()[0]["info"]["history"]
     assert [h["epoch"] for h in history] == [1, 2, 3] and history[-1]["step"] == 9

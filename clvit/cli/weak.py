@@ -1,6 +1,7 @@
 """`clvit weak ...` (the labelling loop), `clvit experiment table1`, and the review app's commands.
 
-Each handler is a thin call into clvit.weak.loop / clvit.experiment; heavy imports happen inside.
+Each handler is a thin call into clvit.weak (phases, expert, report, export) / clvit.experiment;
+heavy imports happen inside.
 """
 
 from __future__ import annotations
@@ -175,6 +176,14 @@ def _sort_flags(p) -> None:
     p.add_argument("--expert", default="oracle", help="name recorded for the simulated expert's decisions")
 
 
+def _expert_policy(args):
+    from ..weak.expert import ExpertPolicy
+
+    return ExpertPolicy(accept_iou=args.accept_iou, auto_accept=args.auto_accept, auto_reject=args.auto_reject,
+                        auto_error=args.auto_error, check_share=args.check_share,
+                        budget_per_phase=getattr(args, "budget_per_phase", None), by=args.expert)
+
+
 def _train_overrides(args) -> dict:
     return {k: getattr(args, k) for k in ("epochs", "batch", "lr", "recipe", "seed", "pretrained", "weak_weight")
             if getattr(args, k, None) is not None}
@@ -223,11 +232,11 @@ def _init(args) -> int:
 
 
 def _train(args) -> int:
-    from ..weak import loop
+    from ..weak import phases
     from ..weak.project import Project
 
     with _work_output(args):
-        result = loop.train_phase(Project.open(args.project), **_train_overrides(args))
+        result = phases.train_phase(Project.open(args.project), **_train_overrides(args))
     _print(args, result, f"phase {result['phase']}: trained on {result['samples']} samples "
            f"({result['seed_samples']} seed, {result['weak_samples']} weak, {result['hand_samples']} hand) "
            f"-> {result['checkpoint']}")
@@ -235,65 +244,61 @@ def _train(args) -> int:
 
 
 def _predict(args) -> int:
-    from ..weak import loop
+    from ..weak import phases
     from ..weak.project import Project
 
     with _work_output(args):
-        result = loop.predict_phase(Project.open(args.project), threads=args.threads)
+        result = phases.predict_phase(Project.open(args.project), threads=args.threads)
     _print(args, result, f"phase {result['phase']}: predicted {result['predicted']} frames "
            f"({result['skipped']} already done); mean score {result['mean_score']:.3f}")
     return 0
 
 
 def _sort(args) -> int:
-    from ..weak import oracle
+    from ..weak import expert
     from ..weak.project import Project
 
-    result = oracle.sort_predictions(Project.open(args.project), args.oracle, accept_iou=args.accept_iou,
-                                     auto_accept=args.auto_accept, auto_reject=args.auto_reject, by=args.expert,
-                                     auto_error=args.auto_error, check_share=args.check_share)
-    _print(args, result, oracle.format_sort(result))
+    result = expert.sort_predictions(Project.open(args.project), args.oracle, _expert_policy(args))
+    _print(args, result, expert.format_sort(result))
     return 0
 
 
 def _annotate(args) -> int:
-    from ..weak import oracle
+    from ..weak import expert
     from ..weak.project import Project
 
-    result = oracle.annotate(Project.open(args.project), args.oracle, budget=args.budget)
+    result = expert.annotate(Project.open(args.project), args.oracle, budget=args.budget)
     _print(args, result, f"hand-labelled {result['hand_labelled']} frames "
            f"({result['rejected_left']} rejected frames left)")
     return 0
 
 
 def _run(args) -> int:
-    from ..weak import loop
+    from ..weak import phases, report
     from ..weak.project import Project
 
+    policy = _expert_policy(args)
     with _work_output(args):
-        result = loop.run_loop(Project.open(args.project), args.oracle, phases=args.phases,
-                               budget_per_phase=args.budget_per_phase, accept_iou=args.accept_iou,
-                               auto_accept=args.auto_accept, auto_reject=args.auto_reject, by=args.expert,
-                               auto_error=args.auto_error, check_share=args.check_share, threads=args.threads,
-                               **_train_overrides(args))
-    _print(args, result, loop.format_status(result["status"]))
+        result = phases.run_loop(Project.open(args.project), args.oracle, phases=args.phases, policy=policy,
+                                 threads=args.threads, **_train_overrides(args))
+    _print(args, result, report.format_status(result["status"]))
     return 0
 
 
 def _status(args) -> int:
-    from ..weak import loop
+    from ..weak import report
     from ..weak.project import Project
 
-    status = loop.project_status(Project.open(args.project))
-    _print(args, status, loop.format_status(status))
+    status = report.project_status(Project.open(args.project))
+    _print(args, status, report.format_status(status))
     return 0
 
 
 def _export(args) -> int:
-    from ..weak import loop
+    from ..weak.export import export_dataset
     from ..weak.project import Project
 
-    result = loop.export_dataset(Project.open(args.project), args.out)
+    result = export_dataset(Project.open(args.project), args.out)
     _print(args, result, f"wrote {result['frames']} labelled frames ({result['weak']} weak, {result['hand']} hand) "
            f"to {result['site_dir']}")
     return 0

@@ -44,7 +44,7 @@ Frame status (``Frame.status``):
 
 ``Frame.phase`` is the phase of the prediction the status refers to (for hand labels: the
 phase work was in when it was saved). ``Frame.score`` is the confidence of the latest
-prediction in [0, 1] (higher = more likely right; see clvit.weak.loop.prediction_score).
+prediction in [0, 1] (higher = more likely right; see clvit.weak.confidence.prediction_score).
 
 Safety: every write is one ``BEGIN IMMEDIATE`` transaction with a busy timeout, so several
 processes, threads and browser tabs can write at once without corrupting the state; a file a

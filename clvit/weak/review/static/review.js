@@ -8,16 +8,15 @@
 (() => {
   const $ = (selector) => document.querySelector(selector);
   const POST_HEADERS = { "Content-Type": "application/json", "X-Clvit-Review": "1" };
-  const FILTERS = ["predicted", "rejected", "labelled", "all"];
-  const FILTER_STATUSES = {
-    predicted: ["predicted"], rejected: ["rejected"], labelled: ["accepted", "hand_labelled"],
-    all: ["unlabelled", "predicted", "accepted", "rejected", "hand_labelled"],
-  };
-  const STATUS_TEXT = {
-    unlabelled: "no prediction", predicted: "to review", accepted: "accepted", rejected: "rejected",
-    hand_labelled: "hand label",
-  };
-  const LABEL_RGB = "rgb(255, 176, 0)"; // the server draws hand labels in the same amber
+  // What the page names and colours comes from the server (clvit/weak/review/app.py, page_config).
+  const PAGE = JSON.parse($("#page-config").textContent);
+  const FILTERS = PAGE.filters.map((f) => f.name);
+  const FILTER = Object.fromEntries(PAGE.filters.map((f) => [f.name, f]));
+  const statusText = (status) => (PAGE.statuses[status] || { text: status }).text;
+  const LABEL_RGB = PAGE.overlay.label; // the colour the server draws hand labels in
+  for (const [status, view] of Object.entries(PAGE.statuses)) {
+    document.documentElement.style.setProperty(`--status-${status}`, view.colour);
+  }
   const REFRESH_MS = 10000;
 
   const state = {
@@ -54,7 +53,7 @@
   // ------------------------------------------------------------------ grid
   const grid = $("#grid");
 
-  function matches(frame) { return FILTER_STATUSES[state.filter].includes(frame.status); }
+  function matches(frame) { return FILTER[state.filter].statuses.includes(frame.status); }
 
   async function reload(keepId) {
     const all = await fetchFrames();
@@ -92,12 +91,7 @@
     grid.replaceChildren(...state.frames.map(makeCard));
     const empty = $("#empty");
     empty.hidden = state.frames.length > 0;
-    empty.textContent = {
-      predicted: "Nothing left to review. Press f to see the rejected frames and draw their caveline.",
-      rejected: "No rejected frames.",
-      labelled: "No labelled frames yet.",
-      all: "The project has no frames.",
-    }[state.filter];
+    empty.textContent = FILTER[state.filter].empty;
   }
 
   function overlayUrl(frame) {
@@ -158,7 +152,7 @@
     card.querySelector(".score").title = "confidence of the prediction";
     const who = frame.decided_by ? ` by ${frame.decided_by}` : "";
     const badge = card.querySelector(".badge");
-    badge.textContent = STATUS_TEXT[frame.status] || frame.status;
+    badge.textContent = statusText(frame.status);
     badge.title = `${frame.status}${frame.phase != null ? ` (phase ${frame.phase})` : ""}${who}`;
     const overlay = card.querySelector("img.overlay");
     const url = overlayUrl(frame);
@@ -200,10 +194,8 @@
   }
 
   function showCounts(counts) {
-    const parts = [["predicted", "to review"], ["accepted", "accepted"], ["rejected", "rejected"],
-                   ["hand_labelled", "hand"], ["total", "frames"]];
     const box = $("#counts");
-    box.replaceChildren(...parts.map(([key, text]) => {
+    box.replaceChildren(...PAGE.counts.map(([key, text]) => {
       const span = document.createElement("span");
       span.className = `c-${key}`;
       span.dataset.count = key;
@@ -247,7 +239,7 @@
       if (!applyFrame(data.frame)) await reload(data.frame.id); // not shown here: fetch the list again
       const index = indexOf(data.frame.id);
       if (index >= 0) setFocus(index);
-      toast(`Undone: ${data.frame.name} is ${STATUS_TEXT[data.frame.status] || data.frame.status} again`);
+      toast(`Undone: ${data.frame.name} is ${statusText(data.frame.status)} again`);
     });
   }
 
@@ -311,7 +303,7 @@
     // usually nearly right: start from it and fix it with brush and eraser.
     base.value = ed.bases.label ? "label" : (ed.bases.prediction && frame.status !== "rejected" ? "prediction" : "empty");
     setTool(base.value === "empty" ? "polyline" : "brush");
-    $("#editor-title").textContent = `${frame.name} · ${STATUS_TEXT[frame.status] || frame.status}`;
+    $("#editor-title").textContent = `${frame.name} · ${statusText(frame.status)}`;
     editor.hidden = false;
     fitCanvas();
     draw();

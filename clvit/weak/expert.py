@@ -1,4 +1,8 @@
-"""The simulated expert: judges predictions against ground truth the model never sees.
+"""The simulated expert and its policy: judges predictions against ground truth the model never sees.
+
+    policy = ExpertPolicy(accept_iou=0.5, auto_error=0.05)
+    sort_predictions(project, "gt/", policy)    # accept / reject every prediction awaiting a decision
+    annotate(project, "gt/", budget=50)         # hand-label the 50 worst rejected frames
 
 A careful expert accepts a prediction when it is good enough to train on; we model that as
 IoU >= `accept_iou` against the true mask (default 0.5). For the hand labels it draws "the
@@ -8,15 +12,17 @@ the lowest IoU first, their true mask standing in for the drawing.
 Beyond the paper, `sort_predictions` can let the model's confidence decide the clear cases:
 a prediction scoring >= `auto_accept` is accepted and one scoring < `auto_reject` rejected
 without a look; only the band in between goes to the expert. With `auto_error` the thresholds
-are fitted to a spot check of the phase's own predictions. Since the oracle knows the truth it
-also records how often those automatic verdicts disagree with what the expert would have said:
-the price of every look spared (`confidence_tradeoff` measures it for any finished project).
+are fitted to a spot check of the phase's own predictions (clvit.weak.confidence). Since the
+oracle knows the truth it also records how often those automatic verdicts disagree with what
+the expert would have said: the price of every look spared (`confidence_tradeoff` measures it
+for any finished project).
 """
 
 from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
@@ -25,10 +31,58 @@ import numpy as np
 from ..errors import ClvitError
 from ..io import read_mask
 from ..metrics import mask_iou
+from .confidence import auto_verdict, calibrate_thresholds
 from .project import Frame, Project
 
 AUTO_BY = "auto:confidence"
 CHECK_SHARE = 0.25  # share of a phase's predictions the expert spot-checks to fit the thresholds
+HAND_LABEL_SHARE = 0.08  # default hand labels per phase before the last, as a share of the frames
+
+
+@dataclass(frozen=True)
+class ExpertPolicy:
+    """How the simulated expert decides; the flags of `clvit weak sort` and `clvit weak run`.
+
+    accept_iou        accept a prediction whose IoU against the truth is at least this
+    auto_accept       accept without a look when the confidence score is >= this (None: never)
+    auto_reject       reject without a look when the score is < this (None: never)
+    auto_error        instead, fit both thresholds to a spot check of `check_share` of each
+                      phase's predictions, aiming at this share of wrong automatic verdicts
+    check_share       share of a phase's predictions the spot check looks at
+    budget_per_phase  hand labels per phase before the last (None: 8 % of the frames)
+    by                the name recorded with the expert's decisions
+
+    Checked when made, so a bad value fails before any training:
+    >>> ExpertPolicy(accept_iou=1.5)
+    Traceback (most recent call last):
+    clvit.errors.ClvitError: --accept-iou 1.5: expected a number in [0, 1]
+    """
+
+    accept_iou: float = 0.5
+    auto_accept: float | None = None
+    auto_reject: float | None = None
+    auto_error: float | None = None
+    check_share: float = CHECK_SHARE
+    budget_per_phase: int | None = None
+    by: str = "oracle"
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.accept_iou <= 1.0:
+            raise ClvitError(f"--accept-iou {self.accept_iou}: expected a number in [0, 1]")
+        if self.auto_accept is not None and self.auto_reject is not None and self.auto_reject > self.auto_accept:
+            raise ClvitError(f"--auto-reject {self.auto_reject} is above --auto-accept {self.auto_accept}")
+        if not 0.0 < self.check_share <= 1.0:
+            raise ClvitError(f"--check-share {self.check_share}: expected a share in (0, 1]")
+        if self.auto_error is not None and not 0.0 < self.auto_error < 0.5:
+            raise ClvitError(f"--auto-error {self.auto_error}: expected a share in (0, 0.5)")
+        if self.budget_per_phase is not None and self.budget_per_phase < 0:
+            raise ClvitError(f"--budget-per-phase {self.budget_per_phase}: must be 0 or more")
+
+    def budget(self, frames: int) -> int:
+        """Hand labels per phase before the last, for a project of `frames` frames."""
+        if self.budget_per_phase is not None:
+            return self.budget_per_phase
+        return max(1, round(HAND_LABEL_SHARE * frames))
 
 
 def resolve_ground_truth(gt: str | os.PathLike) -> Path:
@@ -60,47 +114,6 @@ def prediction_iou(project: Project, frame: Frame, gt_dir: Path, phase: int | No
     return mask_iou(pred, true_mask(gt_dir, frame, pred.shape))
 
 
-def wilson_upper(wrong: int, n: int, z: float = 1.645) -> float:
-    """One-sided 95 % upper bound of an error rate seen as `wrong` of `n` (Wilson score)."""
-    if n == 0:
-        return 1.0
-    p = wrong / n
-    centre = p + z * z / (2 * n)
-    spread = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return min(1.0, (centre + spread) / (1 + z * z / n))
-
-
-def calibrate_thresholds(verdicts: list[tuple[float, bool]], max_error: float) -> tuple[float | None, float | None]:
-    """Confidence thresholds fitted to expert verdicts [(score, accepted), ...].
-
-    auto_accept: the lowest score such that, of the verdicts on predictions scoring >= it, the
-    95 % upper bound of the share rejected is <= `max_error`; auto_reject: the highest
-    threshold such that the same bound on the share accepted below it is <= `max_error`.
-    The bound, not the share seen, so a handful of lucky verdicts sets no threshold (0 wrong
-    of n passes 5 % from n = 52 on, 10 % from n = 25 on). None: no automatic verdicts that side.
-    """
-    if not 0.0 < max_error < 0.5:
-        raise ClvitError(f"--auto-error {max_error}: expected a share in (0, 0.5)")
-    ranked = sorted(verdicts, key=lambda v: -v[0])
-    auto_accept, wrong = None, 0
-    for n, (score, good) in enumerate(ranked, 1):
-        wrong += not good
-        tie_follows = n < len(ranked) and ranked[n][0] == score  # cut only between distinct scores
-        if not tie_follows and wilson_upper(wrong, n) <= max_error:
-            auto_accept = score
-    rising = ranked[::-1]
-    auto_reject, wrong = None, 0
-    for n, (score, good) in enumerate(rising, 1):
-        wrong += good
-        if n == len(rising) or rising[n][0] == score:
-            continue
-        if wilson_upper(wrong, n) <= max_error:
-            auto_reject = (score + rising[n][0]) / 2  # "score < auto_reject" covers exactly these n
-    if auto_accept is not None and auto_reject is not None and auto_reject > auto_accept:
-        auto_reject = auto_accept
-    return auto_accept, auto_reject
-
-
 def expert_verdicts(project: Project, phases: Iterable[int]) -> list[tuple[float, bool]]:
     """(prediction score, accepted) of every verdict a person (or the simulated expert) gave on
     the predictions of `phases` - the last one per frame and phase, undone ones left out."""
@@ -115,18 +128,6 @@ def expert_verdicts(project: Project, phases: Iterable[int]) -> list[tuple[float
         if pred is not None:
             out.append((pred.score, accepted))
     return out
-
-
-def verdict_auc(verdicts: list[tuple[float, bool]]) -> float | None:
-    """Chance that an accepted prediction scores above a rejected one (ties count half): how
-    well the score separates the expert's verdicts. None without both kinds."""
-    scores = np.array([s for s, _ in verdicts], dtype=np.float64)
-    good = np.array([g for _, g in verdicts], dtype=bool)
-    pos, neg = scores[good], scores[~good]
-    if not len(pos) or not len(neg):
-        return None
-    above = (pos[:, None] > neg[None, :]).sum() + 0.5 * (pos[:, None] == neg[None, :]).sum()
-    return float(above / (len(pos) * len(neg)))
 
 
 def confidence_tradeoff(project: Project, max_errors: Iterable[float] = (0.05, 0.1, 0.2),
@@ -156,7 +157,7 @@ def confidence_tradeoff(project: Project, max_errors: Iterable[float] = (0.05, 0
                 n_check = math.ceil(check_share * len(v))
                 accept_at, reject_below = calibrate_thresholds([v[i] for i in order[:n_check]], target)
                 for i in order[n_check:]:
-                    verdict = _auto_verdict(v[i][0], accept_at, reject_below)
+                    verdict = auto_verdict(v[i][0], accept_at, reject_below)
                     if verdict is not None:
                         spared, wrong = spared + 1, wrong + (verdict != v[i][1])
             rows.append({"phase": k, "judged": len(v), "spared": spared / repeats, "wrong": wrong / repeats})
@@ -167,40 +168,21 @@ def confidence_tradeoff(project: Project, max_errors: Iterable[float] = (0.05, 0
     return out
 
 
-def _auto_verdict(score: float, auto_accept: float | None, auto_reject: float | None) -> bool | None:
-    """True (accept) / False (reject) when the thresholds decide the score, else None."""
-    if auto_accept is not None and score >= auto_accept:
-        return True
-    if auto_reject is not None and score < auto_reject:
-        return False
-    return None
-
-
-def sort_predictions(project: Project, gt: str | os.PathLike, accept_iou: float = 0.5,
-                     auto_accept: float | None = None, auto_reject: float | None = None,
-                     by: str = "oracle", auto_error: float | None = None,
-                     check_share: float = CHECK_SHARE) -> dict:
+def sort_predictions(project: Project, gt: str | os.PathLike, policy: ExpertPolicy = ExpertPolicy()) -> dict:
     """Decide every frame whose prediction awaits a decision (status "predicted").
 
-    With `auto_error`, the expert first spot-checks a random `check_share` of this phase's
-    predictions; thresholds fitted to those verdicts (`calibrate_thresholds`, aiming at
-    `auto_error` wrong automatic verdicts) decide the clear cases among the rest, and the
-    expert judges the band in between. Fitted on this phase's model, not an earlier one: a
-    better model shifts what a score means.
+    With `policy.auto_error`, the expert first spot-checks a random `policy.check_share` of
+    this phase's predictions; thresholds fitted to those verdicts (`calibrate_thresholds`,
+    aiming at `auto_error` wrong automatic verdicts) decide the clear cases among the rest,
+    and the expert judges the band in between. Fitted on this phase's model, not an earlier
+    one: a better model shifts what a score means.
 
     Returns counts: judged, accepted, rejected, expert_decisions, auto_accepted, auto_rejected,
     auto_wrong (automatic verdicts the expert would have reversed), auto_error (auto_wrong /
     automatic verdicts), spared_share (automatic verdicts / judged), and the mean IoU of the
     accepted labels (label_iou_accepted) - how clean the weak labels are.
     """
-    if not 0.0 <= accept_iou <= 1.0:
-        raise ClvitError(f"--accept-iou {accept_iou}: expected a number in [0, 1]")
-    if auto_accept is not None and auto_reject is not None and auto_reject > auto_accept:
-        raise ClvitError(f"--auto-reject {auto_reject} is above --auto-accept {auto_accept}")
-    if not 0.0 < check_share <= 1.0:
-        raise ClvitError(f"--check-share {check_share}: expected a share in (0, 1]")
-    if auto_error is not None and not 0.0 < auto_error < 0.5:  # before any decision is made
-        raise ClvitError(f"--auto-error {auto_error}: expected a share in (0, 0.5)")
+    accept_iou, auto_accept, auto_reject = policy.accept_iou, policy.auto_accept, policy.auto_reject
     gt_dir = resolve_ground_truth(gt)
     frames = project.frames(status="predicted", order="score_desc")
     phase = max((f.phase or 0 for f in frames), default=project.current_phase)
@@ -211,7 +193,7 @@ def sort_predictions(project: Project, gt: str | os.PathLike, accept_iou: float 
     def judge(frame: Frame, auto: bool | None) -> None:
         iou = prediction_iou(project, frame, gt_dir)
         expert_says = iou >= accept_iou
-        verdict, who = (expert_says, by) if auto is None else (auto, AUTO_BY)
+        verdict, who = (expert_says, policy.by) if auto is None else (auto, AUTO_BY)
         project.decide(frame.id, "accept" if verdict else "reject", by=who,
                        detail={"iou": round(iou, 4), "expert_verdict": "accept" if expert_says else "reject",
                                "score": frame.score})
@@ -226,20 +208,20 @@ def sort_predictions(project: Project, gt: str | os.PathLike, accept_iou: float 
             accepted_ious.append(iou)
 
     checked = 0
-    if auto_error is not None and auto_accept is None and auto_reject is None:
+    if policy.auto_error is not None and auto_accept is None and auto_reject is None:
         # The spot check: a seeded random share, counting verdicts given before a resume.
         done = expert_verdicts(project, [phase])
-        n_check = max(0, math.ceil(check_share * (len(frames) + len(done))) - len(done))
+        n_check = max(0, math.ceil(policy.check_share * (len(frames) + len(done))) - len(done))
         order = np.random.default_rng(phase).permutation(len(frames))
         spot = [frames[i] for i in sorted(order[:n_check])]
         for frame in spot:
             judge(frame, None)
         checked = len(done) + len(spot)
-        auto_accept, auto_reject = calibrate_thresholds(expert_verdicts(project, [phase]), auto_error)
+        auto_accept, auto_reject = calibrate_thresholds(expert_verdicts(project, [phase]), policy.auto_error)
         spot_ids = {f.id for f in spot}
         frames = [f for f in frames if f.id not in spot_ids]
     for frame in frames:
-        judge(frame, _auto_verdict(frame.score or 0.0, auto_accept, auto_reject))
+        judge(frame, auto_verdict(frame.score or 0.0, auto_accept, auto_reject))
     auto = counts["auto_accepted"] + counts["auto_rejected"]
     return {
         "phase": phase,
@@ -248,7 +230,7 @@ def sort_predictions(project: Project, gt: str | os.PathLike, accept_iou: float 
         "spared_share": auto / counts["judged"] if counts["judged"] else 0.0,
         "label_iou_accepted": float(np.mean(accepted_ious)) if accepted_ious else None,
         "accept_iou": accept_iou, "auto_accept": auto_accept, "auto_reject": auto_reject,
-        "auto_error_target": auto_error, "spot_checked": checked,
+        "auto_error_target": policy.auto_error, "spot_checked": checked,
     }
 
 

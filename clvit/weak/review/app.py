@@ -3,8 +3,8 @@
     from clvit.weak.review import create_app, serve
     serve("proj", host="127.0.0.1", port=8765)     # what `clvit review PROJ` runs
 
-The page (templates/review.html, static/review.js, static/review.css: plain files, no build
-step, nothing from the internet) shows the frames in a grid with their predicted caveline
+The page (templates/review.html, static/review.js, static/review.css beside this file: plain
+files, no build step, nothing from the internet) shows the frames in a grid with their predicted caveline
 overlaid, sorted by confidence; the keyboard drives it (a accept, r reject, u undo, j/k move,
 d draw). Every action is one JSON request that goes straight to the project's SQLite database
 and returns the frame as the database now has it: the app keeps no state of its own, so
@@ -24,7 +24,10 @@ JSON API (all POST bodies are JSON and need the header ``X-Clvit-Review: 1``)::
     GET  /frames/<id>/overlay/<kind>.png   kind prediction|label: the mask as a coloured
                                            transparent PNG to lay over the image
 
-Shapes are the geometry of clvit.weak.formats (polylines with a width in px, the eraser as
+What the page names and colours (statuses, filters, counts, overlay colours) comes from
+`page_config()`, injected into the page as JSON, so it is written once, here.
+
+Shapes are the geometry of clvit.weak.formats.shapes (polylines with a width in px, the eraser as
 ``"erase": true``); the server draws them with `render_caveline_mask` and saves the mask and
 the shapes with `Project.save_hand_label`.
 
@@ -49,10 +52,10 @@ import numpy as np
 from flask import Flask, abort, jsonify, render_template, request, send_file
 from werkzeug.exceptions import HTTPException
 
-from ..errors import ClvitError
-from ..io import read_image, read_mask
-from . import formats
-from .project import STATUSES, Project
+from ...errors import ClvitError
+from ...io import read_image, read_mask
+from ..formats.shapes import render_caveline_mask, validate_shapes
+from ..project import STATUSES, Project
 
 MAX_BODY_BYTES = 4 * 1024 * 1024
 CSRF_HEADER = "X-Clvit-Review"
@@ -60,6 +63,22 @@ LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")
 STATUS_FILTERS = {"labelled": ("accepted", "hand_labelled"), "all": STATUSES, **{s: (s,) for s in STATUSES}}
 # Caveline colours, RGB: predictions magenta, hand labels amber (both stand out on blue-green water).
 OVERLAY_RGB = {"prediction": (255, 43, 214), "label": (255, 176, 0)}
+# Each status as the page names and colours it (badges, counts, card marks).
+STATUS_VIEW = {
+    "unlabelled": {"text": "no prediction", "count": None, "rgb": (147, 161, 173)},
+    "predicted": {"text": "to review", "count": "to review", "rgb": (200, 140, 255)},
+    "accepted": {"text": "accepted", "count": "accepted", "rgb": (52, 199, 123)},
+    "rejected": {"text": "rejected", "count": "rejected", "rgb": (255, 92, 92)},
+    "hand_labelled": {"text": "hand label", "count": "hand", "rgb": OVERLAY_RGB["label"]},
+}
+# The page's "Show" choices, in the order the f key steps through them.
+PAGE_FILTERS = {
+    "predicted": {"text": "To review",
+                  "empty": "Nothing left to review. Press f to see the rejected frames and draw their caveline."},
+    "rejected": {"text": "Rejected (to draw)", "empty": "No rejected frames."},
+    "labelled": {"text": "Labelled", "empty": "No labelled frames yet."},
+    "all": {"text": "All frames", "empty": "The project has no frames."},
+}
 _CSP = ("default-src 'self'; img-src 'self' data: blob:; style-src 'self'; script-src 'self'; "
         "connect-src 'self'; frame-ancestors 'none'; base-uri 'none'; form-action 'none'")
 
@@ -114,7 +133,8 @@ def create_app(project_path: str | os.PathLike, by: str = "expert",
     # ---------------------------------------------------------------- pages and data
     @app.get("/")
     def index():
-        return render_template("review.html", site=project.config.get("site", ""), expert=expert)
+        return render_template("review.html", site=project.config.get("site", ""), expert=expert,
+                               page=page_config())
 
     @app.get("/api/summary")
     def summary():
@@ -160,7 +180,7 @@ def create_app(project_path: str | os.PathLike, by: str = "expert",
         body = _json_body()
         f = _frame_or_404(project, frame_id)
         height, width = _image_size(project, f)
-        shapes = formats.validate_shapes(body.get("shapes"), width, height)
+        shapes = validate_shapes(body.get("shapes"), width, height)
         base_kind = body.get("base", "empty")
         geometry = {"source": "review", "width": width, "height": height, "base": base_kind}
         if base_kind == "empty":
@@ -178,7 +198,7 @@ def create_app(project_path: str | os.PathLike, by: str = "expert",
             return _error(400, "base must be 'empty', 'prediction' or 'label'")
         if base is not None and base.shape != (height, width):
             return _error(400, f"frame {f.name}: stored mask is not the frame's size")
-        mask = formats.render_caveline_mask(shapes, width, height, base=base)
+        mask = render_caveline_mask(shapes, width, height, base=base)
         geometry["shapes"] = shapes
         plain_lines = base is None and all(s["type"] == "polyline" and not s["erase"] for s in shapes)
         f = project.save_hand_label(f.id, mask, by=expert, source="polyline" if plain_lines else "brush",
@@ -227,6 +247,20 @@ def create_app(project_path: str | os.PathLike, by: str = "expert",
                                   mimetype="image/png")
 
     return app
+
+
+def page_config() -> dict:
+    """What the page shows, as JSON: statuses (text, colour), filters in menu order (name, text,
+    statuses, the text when nothing matches), the counts line, and the overlay colours the
+    server draws masks in."""
+    css = "rgb({}, {}, {})".format
+    return {
+        "statuses": {s: {"text": v["text"], "colour": css(*v["rgb"])} for s, v in STATUS_VIEW.items()},
+        "filters": [{"name": name, **view, "statuses": list(STATUS_FILTERS[name])}  # a list: the order matters
+                    for name, view in PAGE_FILTERS.items()],
+        "counts": [[s, v["count"]] for s, v in STATUS_VIEW.items() if v["count"]] + [["total", "frames"]],
+        "overlay": {kind: css(*rgb) for kind, rgb in OVERLAY_RGB.items()},
+    }
 
 
 def _error(status: int, message: str):
@@ -360,4 +394,4 @@ def serve(project_path: str | os.PathLike, host: str = "127.0.0.1", port: int = 
         server.app.extensions["clvit_project"].close()
 
 
-__all__ = ["create_app", "make_server", "serve", "is_loopback", "MAX_BODY_BYTES", "CSRF_HEADER"]
+__all__ = ["create_app", "make_server", "serve", "is_loopback", "page_config", "MAX_BODY_BYTES", "CSRF_HEADER"]

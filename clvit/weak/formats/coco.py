@@ -1,0 +1,59 @@
+"""COCO instances JSON: polygons (filled) and RLE, compressed or not (decoded by pycocotools)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from ...errors import ClvitError
+from .labels import ImageLabel, ImportReport, read_json
+from .shapes import DEFAULT_LINE_WIDTH_PX, decode_rle, mask_to_rle_shape, validate_shapes
+
+
+def read_coco_json(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH_PX,
+                   labels: set[str] | None = None, report: ImportReport | None = None) -> list[ImageLabel]:
+    """COCO instances JSON: each annotation's polygons (filled) or RLE; `labels` filters by
+    category name. (`width_px` is unused: COCO has no polylines.)"""
+    path = Path(path)
+    report = ImportReport() if report is None else report
+    data = read_json(path)
+    if not isinstance(data, dict) or not isinstance(data.get("images"), list) \
+            or not isinstance(data.get("annotations"), list):
+        raise ClvitError(f"{path}: not COCO JSON (expected an object with 'images' and 'annotations' lists)")
+    categories = {c.get("id"): str(c.get("name", "")) for c in data.get("categories", []) if isinstance(c, dict)}
+    images = {}
+    for image in data["images"]:
+        try:
+            images[image["id"]] = (str(image["file_name"]), int(image["width"]), int(image["height"]))
+        except (KeyError, TypeError, ValueError):
+            raise ClvitError(f"{path}: every image needs id, file_name, width and height") from None
+    per_image: dict[int, ImageLabel] = {}
+    for ann in data["annotations"]:
+        at = f"{path}: annotation {ann.get('id')!r}" if isinstance(ann, dict) else f"{path}: annotation"
+        if not isinstance(ann, dict) or ann.get("image_id") not in images:
+            raise ClvitError(f"{at}: image_id does not name an image of the file")
+        label = categories.get(ann.get("category_id"), "")
+        segmentation = ann.get("segmentation")
+        kind = "rle" if isinstance(segmentation, dict) else "polygon"
+        if labels is not None and label not in labels:
+            report.skip(kind)
+            continue
+        name, width, height = images[ann["image_id"]]
+        if isinstance(segmentation, list):  # polygons: flat [x1, y1, x2, y2, ...] lists
+            shapes = []
+            for flat in segmentation:
+                if not isinstance(flat, list) or len(flat) < 6 or len(flat) % 2:
+                    raise ClvitError(f"{at}: a polygon needs at least 3 points as [x1, y1, x2, y2, ...]")
+                shapes.append({"type": "polygon", "points": [flat[i:i + 2] for i in range(0, len(flat), 2)]})
+        elif isinstance(segmentation, dict) and "counts" in segmentation and "size" in segmentation:
+            shape = {"type": "rle", "size": segmentation["size"], "counts": segmentation["counts"]}
+            shape = validate_shapes([shape], width, height, at)[0]
+            shapes = [mask_to_rle_shape(decode_rle(shape, width, height))]  # one compact form
+        else:
+            raise ClvitError(f"{at}: segmentation must be a list of polygons or an RLE object")
+        item = per_image.setdefault(ann["image_id"], ImageLabel(name, width, height, [], []))
+        item.shapes += validate_shapes(shapes, width, height, at)
+        item.labels += [label] * len(shapes)
+        for _ in shapes:
+            report.keep(kind, label)
+    return list(per_image.values())
