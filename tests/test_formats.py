@@ -41,6 +41,26 @@ def test_polyline_width_is_the_band_of_pixel_centres_within_half_width():
     assert np.array_equal(both, mask | diag)  # strokes drawn in one go = their union
 
 
+@pytest.mark.parametrize("width_px, rows, pixels", [
+    # A line along the boundary y = 20 between rows 19 and 20: centres lie 0.5, 1.5, ... from it,
+    # so W = 2 keeps rows 19, 20 and W = 4 rows 18..21 - exactly W rows. x from 10 to 50: the
+    # columns 10..49 have their centre beside the segment; past each end a round cap:
+    # W = 2: column 9 (0.5 px off, rows with dy <= sqrt(1 - 0.25) = 0.87: 2 rows), none beyond;
+    # W = 4: column 9 (dy <= sqrt(4 - 0.25) = 1.94: 4 rows), column 8 (dy <= sqrt(4 - 2.25) = 1.32: 2 rows).
+    (2, [19, 20], 40 * 2 + 2 * 2),
+    (4, [18, 19, 20, 21], 40 * 4 + 2 * (4 + 2)),
+])
+def test_even_width_polyline_covers_exactly_width_rows(width_px, rows, pixels):
+    mask = formats.render_caveline_mask([{"type": "polyline", "points": [[10, 20], [50, 20]], "width_px": width_px}],
+                                        W, H)
+    assert mask[:, 30].nonzero()[0].tolist() == rows
+    assert mask.sum() == pixels
+    # Off the pixel grid: y = 20.25 with W = 2 keeps the centres 19.5 (0.75 away) and 20.5 (0.25 away).
+    off = formats.render_caveline_mask([{"type": "polyline", "points": [[10, 20.25], [50, 20.25]], "width_px": 2}],
+                                       W, H)
+    assert off[:, 30].nonzero()[0].tolist() == [19, 20]
+
+
 def test_one_point_polyline_is_a_dot_and_erase_clears():
     dot = {"type": "polyline", "points": [[20.5, 20.5]], "width_px": 7}
     mask = formats.render_caveline_mask([dot], W, H)

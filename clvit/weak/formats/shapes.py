@@ -32,7 +32,6 @@ MAX_LINE_WIDTH_PX = 200.0
 MAX_POINTS_PER_SHAPE = 20_000
 MAX_SHAPES = 5_000
 SHAPE_TYPES = ("polyline", "polygon", "rle")
-_SUBPIXEL_BITS = 4  # cv2 drawing with 1/16 px precision
 
 
 def render_caveline_mask(shapes: Iterable[dict], width: int, height: int,
@@ -49,29 +48,15 @@ def render_caveline_mask(shapes: Iterable[dict], width: int, height: int,
         mask = (base > 0).astype(np.uint8)
     else:
         mask = np.zeros((height, width), np.uint8)
-    # Consecutive polylines of one width and kind (a brush session) are drawn in one go: the
-    # union of their bands is the band of their union, and it saves a distance transform each.
-    groups: list[list[dict]] = []
     for shape in shapes:
-        previous = groups[-1][-1] if groups else None
-        if (previous is not None and shape["type"] == previous["type"] == "polyline"
-                and bool(shape.get("erase")) == bool(previous.get("erase"))
-                and shape.get("width_px") == previous.get("width_px")):
-            groups[-1].append(shape)
-        else:
-            groups.append([shape])
-    for group in groups:
-        value = 0 if group[0].get("erase") else 1
-        mask[_shape_pixels(group, width, height)] = value
+        mask[_shape_pixels(shape, width, height)] = 0 if shape.get("erase") else 1
     return mask
 
 
-def _shape_pixels(group: list[dict], width: int, height: int) -> np.ndarray:
-    shape = group[0]
+def _shape_pixels(shape: dict, width: int, height: int) -> np.ndarray:
     kind = shape["type"]
     if kind == "polyline":
-        return _polyline_pixels([s["points"] for s in group], float(shape.get("width_px", DEFAULT_LINE_WIDTH_PX)),
-                                width, height)
+        return polyline_pixels(shape["points"], float(shape.get("width_px", DEFAULT_LINE_WIDTH_PX)), width, height)
     if kind == "polygon":
         from pycocotools import mask as coco_mask
 
@@ -83,25 +68,34 @@ def _shape_pixels(group: list[dict], width: int, height: int) -> np.ndarray:
     raise ClvitError(f"shape type {kind!r}: expected one of {', '.join(SHAPE_TYPES)}")
 
 
-def _polyline_pixels(lines: list, width_px: float, width: int, height: int) -> np.ndarray:
-    """Pixels whose centre lies within width_px / 2 of any of the polylines in `lines`
-    (each a list of [x, y] points).
+def polyline_pixels(points, width_px: float, width: int, height: int) -> np.ndarray:
+    """Pixels whose centre lies within width_px / 2 of the polyline through `points` ([x, y]
+    pairs, corner origin; one point: a dot of that diameter), as a bool HxW array.
 
-    The lines are rasterised one pixel thin (OpenCV, sub-pixel), then widened by a distance
-    threshold, which gives the same width in every direction and at the joints.
+    The distance from each pixel centre to each segment is computed exactly, over the
+    segment's bounding box grown by the radius. So a horizontal line on a pixel boundary
+    covers exactly W rows for an even W, and one through pixel centres W rows for an odd W:
+    >>> polyline_pixels([[0, 2], [4, 2]], 2, 4, 4)[:, 1].nonzero()[0].tolist()
+    [1, 2]
+    >>> polyline_pixels([[0, 1.5], [4, 1.5]], 3, 4, 4)[:, 1].nonzero()[0].tolist()
+    [0, 1, 2]
     """
-    centreline = np.full((height, width), 255, np.uint8)  # distanceTransform measures to zeros
-    for points in lines:
-        pts = np.asarray(points, np.float64).reshape(-1, 2) - 0.5  # corner origin -> cv2's pixel centres
-        pts = np.round(pts * (1 << _SUBPIXEL_BITS)).astype(np.int64)
-        pts = np.clip(pts, -(1 << 28), 1 << 28).astype(np.int32)  # keep far-off points inside int32
-        if len(pts) == 1:
-            pts = np.concatenate([pts, pts])
-        cv2.polylines(centreline, [pts.reshape(-1, 1, 2)], False, 0, 1, cv2.LINE_8, _SUBPIXEL_BITS)
-    if centreline.all():  # entirely outside the image
-        return np.zeros((height, width), bool)
-    distance_px = cv2.distanceTransform(centreline, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return distance_px <= width_px / 2.0
+    radius = width_px / 2.0
+    limit = radius * radius + 1e-9  # "within": a centre exactly at the radius is in
+    pts = np.asarray(points, np.float64).reshape(-1, 2)
+    out = np.zeros((height, width), bool)
+    for a, b in zip(pts, pts[1:]) if len(pts) > 1 else [(pts[0], pts[0])]:
+        x0, x1 = max(0, math.floor(min(a[0], b[0]) - radius)), min(width, math.ceil(max(a[0], b[0]) + radius))
+        y0, y1 = max(0, math.floor(min(a[1], b[1]) - radius)), min(height, math.ceil(max(a[1], b[1]) + radius))
+        if x0 >= x1 or y0 >= y1:
+            continue  # outside the image
+        px = np.arange(x0, x1) + 0.5 - a[0]             # pixel centres relative to a
+        py = (np.arange(y0, y1) + 0.5 - a[1])[:, None]
+        dx, dy = b - a
+        length2 = dx * dx + dy * dy
+        t = np.clip((px * dx + py * dy) / length2, 0.0, 1.0) if length2 > 0 else 0.0  # nearest point: a + t (b - a)
+        out[y0:y1, x0:x1] |= (px - t * dx) ** 2 + (py - t * dy) ** 2 <= limit
+    return out
 
 
 def decode_rle(shape: dict, width: int, height: int) -> np.ndarray:
