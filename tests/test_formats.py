@@ -134,7 +134,7 @@ def test_cvat_export_round_trips_through_the_importer(tmp_path):
     for shape in ("mask", "polygon"):
         out = tmp_path / f"pred_{shape}.xml"
         n = formats.write_cvat_xml(out, [(f"f{k}.png", m) for k, m in enumerate(masks)], shape=shape)
-        assert n >= 2
+        assert n[0] >= 1 and n[1] >= 1 and n[2] == 0  # shapes per image; none for the empty mask
         back = {i.name: i.mask() for i in formats.read_cvat_xml(out)}
         assert sorted(back) == ["f0.png", "f1.png"]
         for k in range(2):
@@ -263,3 +263,128 @@ def test_cli_runs_as_a_program(project, tmp_path):
                           str(tmp_path / "missing.xml"), "--format", "cvat"], capture_output=True, text=True,
                          timeout=120)
     assert run.returncode == 2 and run.stderr.strip() == f"error: {tmp_path / 'missing.xml'}: no such file or folder"
+
+
+# -------------------------------------------------------------------- labels never silently wrong
+def _label(project, name):
+    from clvit.io import read_mask
+
+    frame = project.frame(name)
+    return frame, read_mask(project.label_mask_path(frame)) if frame.status == "hand_labelled" else None
+
+
+def test_coco_box_only_annotations_are_skipped_not_empty_labels(project, tmp_path):
+    drawn = np.zeros((H, W), np.uint8)
+    drawn[20:22, :] = 1
+    project.save_hand_label(project.frame("frame_a").id, drawn, by="alice", source="polyline")
+    coco = {"images": [{"id": 1, "file_name": "frame_a.png", "width": W, "height": H},
+                       {"id": 2, "file_name": "frame_b.png", "width": W, "height": H}],
+            "categories": [{"id": 1, "name": "caveline"}],
+            "annotations": [  # CVAT's COCO export writes a box as an empty segmentation
+                {"id": 1, "image_id": 1, "category_id": 1, "segmentation": [], "bbox": [0, 0, 10, 10], "area": 100},
+                {"id": 2, "image_id": 2, "category_id": 1, "segmentation": [[10, 10, 20, 10, 20, 20, 10, 20]]}]}
+    result = formats.import_hand_labels(project, _write(tmp_path / "c.json", json.dumps(coco)), "coco", by="t")
+    assert result["frames"] == ["frame_b"] and result["imported"] == 1
+    assert result["shapes"] == {"imported": {"polygon": 1}, "skipped": {"box": 1}}
+    frame, mask = _label(project, "frame_a")
+    assert frame.decided_by == "alice" and np.array_equal(mask, drawn)  # the real label stays
+
+
+def test_cvat_untouched_predictions_are_not_hand_labels_and_a_deleted_one_is_a_correction(project, tmp_path):
+    import xml.etree.ElementTree as ET
+
+    pred = np.zeros((H, W), np.uint8)
+    pred[10:14, 5:60] = 1
+    for name in ("frame_a", "frame_b", "frame_c"):
+        project.record_prediction(project.frame(name).id, phase=1, model="m", mask=pred, score=0.5)
+    out = tmp_path / "pred.xml"
+    formats.export_cvat(project, out)
+    # In CVAT: frame_a left alone, frame_b's prediction deleted, frame_c's redrawn (CVAT marks an
+    # edited "auto" shape "semi-auto").
+    tree = ET.parse(out)
+    images = {i.get("name"): i for i in tree.getroot().iter("image")}
+    images["frame_b.png"].remove(images["frame_b.png"].find("mask"))
+    mask_c = images["frame_c.png"].find("mask")
+    images["frame_c.png"].remove(mask_c)
+    ET.SubElement(images["frame_c.png"], "polyline", label="caveline", source="semi-auto",
+                  points="0,30;64,30")
+    tree.write(out)
+    result = formats.import_hand_labels(project, out, "cvat", by="t", width_px=2)
+    assert result["untouched_predictions"] == ["frame_a"] and result["deleted_predictions"] == ["frame_b"]
+    assert sorted(result["frames"]) == ["frame_b", "frame_c"]
+    assert project.frame("frame_a").status == "predicted"          # still awaits a decision
+    frame, mask = _label(project, "frame_b")
+    assert frame.status == "hand_labelled" and mask.sum() == 0       # "no caveline here"
+    frame, mask = _label(project, "frame_c")
+    assert mask[:, 30].nonzero()[0].tolist() == [29, 30]             # 2 px on the boundary y = 30
+
+
+def test_cvat_auto_annotation_not_exported_by_us_is_not_a_hand_label(project, tmp_path):
+    xml = CVAT_XML.replace('source="manual"', 'source="auto"').replace('<polyline label="caveline" points=',
+                                                                      '<polyline label="caveline" source="auto" points=')
+    xml = xml.replace('<mask label="caveline" rle="1, 2, 3, 2" left="50" top="10" width="4" height="2" source="auto"',
+                      '<mask label="caveline" rle="1, 2, 3, 2" left="50" top="10" width="4" height="2" source="manual"')
+    result = formats.import_hand_labels(project, _write(tmp_path / "a.xml", xml), "cvat", by="t")
+    assert result["untouched_predictions"] == ["frame_a"] and result["frames"] == ["frame_b"]  # b has a manual mask
+    assert result["deleted_predictions"] == []  # frame_c is empty but we never exported a prediction for it
+    assert project.frame("frame_c").status == "unlabelled"
+
+
+@pytest.mark.parametrize("fmt", ["cvat", "coco"])
+def test_duplicate_image_names_are_refused_with_the_names(project, tmp_path, fmt):
+    if fmt == "cvat":  # a CVAT project export repeats frame names across tasks
+        text = CVAT_XML.replace('name="frame_b.png"', 'name="task2/frame_a.png"')
+        path = _write(tmp_path / "dup.xml", text)
+    else:
+        images = [{"id": k, "file_name": "frame_b.png", "width": W, "height": H} for k in (1, 2)]
+        anns = [{"id": k, "image_id": k, "category_id": 1, "segmentation": [[1, 1, 9, 1, 9, 9]]} for k in (1, 2)]
+        path = _write(tmp_path / "dup.json", json.dumps({"images": images, "annotations": anns,
+                                                          "categories": [{"id": 1, "name": "caveline"}]}))
+    with pytest.raises(ClvitError, match="more than once.*frame_"):
+        formats.import_hand_labels(project, path, fmt, by="t")
+    assert project.status_counts()["hand_labelled"] == 0
+
+
+def test_a_label_that_matches_nothing_is_an_error(project, tmp_path, capsys):
+    xml = _write(tmp_path / "a.xml", CVAT_XML)
+    assert main(["weak", "import", str(project.root), str(xml), "--format", "cvat", "--label", "cable"]) == 2
+    [line] = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("error:") and "'cable'" in line and "arrow, caveline" in line
+    assert project.status_counts()["hand_labelled"] == 0
+
+
+def test_labelme_skipped_shapes_are_counted_by_kind_and_ignore_regions_are_not_drawn(project, tmp_path, capsys):
+    doc = {"imagePath": "frame_a.png", "imageWidth": W, "imageHeight": H, "shapes": [
+        {"label": "caveline", "shape_type": "linestrip", "points": [[0, 30], [64, 30]]},
+        {"label": "caveline", "shape_type": "polygon", "points": [[40, 2], [50, 2], [50, 12], [40, 12]]},
+        {"label": "__ignore__", "shape_type": "polygon", "points": [[0, 0], [10, 0], [10, 10], [0, 10]]},
+        {"label": "knot", "shape_type": "point", "points": [[1, 1]]},
+        {"label": "knot", "shape_type": "circle", "points": [[20, 20], [22, 22]]},
+        {"label": "caveline", "shape_type": "mask", "points": [[0, 0], [2, 2]], "mask": "iVBORw0KGgo="}]}
+    path = _write(tmp_path / "frame_a.json", json.dumps(doc))
+    assert main(["weak", "import", str(project.root), str(path), "--format", "labelme", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["shapes"] == {"imported": {"linestrip": 1, "polygon": 1},
+                                "skipped": {"__ignore__": 1, "point": 1, "circle": 1, "mask": 1}}
+    _, mask = _label(project, "frame_a")
+    assert mask[5, 5] == 0 and mask[5, 45] == 1  # the ignore region is not caveline
+    assert main(["weak", "import", str(project.root), str(path), "--format", "labelme", "--dry-run"]) == 0
+    text = capsys.readouterr().out
+    assert "skipped 4 shapes (1 __ignore__, 1 circle, 1 mask, 1 point)" in text, text
+
+
+def test_old_labelme_without_image_size_and_json_with_a_bom(project, tmp_path):
+    doc = {"imagePath": "frame_a.png", "shapes": [
+        {"label": "caveline", "shape_type": "linestrip", "points": [[0, 30], [64, 30]]}]}
+    path = tmp_path / "frame_a.json"
+    path.write_bytes(b"\xef\xbb\xbf" + json.dumps(doc).encode())  # Windows editors write a BOM
+    result = formats.import_hand_labels(project, path, "labelme", by="t", width_px=4)
+    assert result["frames"] == ["frame_a"]
+    _, mask = _label(project, "frame_a")
+    assert mask.shape == (H, W) and mask[:, 30].nonzero()[0].tolist() == [28, 29, 30, 31]
+    coco = {"images": [{"id": 1, "file_name": "frame_b.png", "width": W, "height": H}],
+            "annotations": [{"id": 1, "image_id": 1, "category_id": 1, "segmentation": [[1, 1, 9, 1, 9, 9]]}],
+            "categories": [{"id": 1, "name": "caveline"}]}
+    bom = tmp_path / "c.json"
+    bom.write_bytes(b"\xef\xbb\xbf" + json.dumps(coco).encode())
+    assert formats.import_hand_labels(project, bom, "coco", by="t")["frames"] == ["frame_b"]

@@ -50,7 +50,8 @@ def add_review_commands(sub, weak_sub) -> None:
     p.add_argument("--by", default=None, metavar="NAME", help="annotator name to record (default: your user name)")
     p.add_argument("--dry-run", action="store_true", help="check the file against the project, write nothing")
     p.add_argument("--json", action="store_true",
-                   help="print {imported, frames, unmatched, labels} as JSON")
+                   help="print {imported, frames, unmatched, labels, shapes, untouched_predictions, "
+                   "deleted_predictions} as JSON")
     p.set_defaults(handler=_import)
 
     p = weak_sub.add_parser(
@@ -77,7 +78,7 @@ def _review(args) -> int:
 
 
 def _import(args) -> int:
-    from ..weak.formats import import_hand_labels
+    from ..weak.formats import format_import, import_hand_labels
     from ..weak.project import Project
 
     with Project.open(args.project) as project:
@@ -86,9 +87,7 @@ def _import(args) -> int:
     if args.json:
         sys.stdout.write(json.dumps(result, indent=2) + "\n")
     else:
-        verb = "would import" if args.dry_run else "imported"
-        labels = ", ".join(f"{n} {name or '(no label)'}" for name, n in sorted(result["labels"].items()))
-        sys.stdout.write(f"{verb} {len(result['frames'])} hand labels from {args.file} ({labels})\n")
+        sys.stdout.write(format_import(result, args.file, dry_run=args.dry_run) + "\n")
     return 0
 
 

@@ -13,7 +13,9 @@ from .shapes import DEFAULT_LINE_WIDTH_PX, decode_rle, mask_to_rle_shape, valida
 def read_coco_json(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH_PX,
                    labels: set[str] | None = None, report: ImportReport | None = None) -> list[ImageLabel]:
     """COCO instances JSON: each annotation's polygons (filled) or RLE; `labels` filters by
-    category name. (`width_px` is unused: COCO has no polylines.)"""
+    category name. A box alone (``"segmentation": []``, as CVAT's COCO export writes every
+    box) draws no caveline: it is skipped, not read as an empty label. (`width_px` is
+    unused: COCO has no polylines.)"""
     path = Path(path)
     report = ImportReport() if report is None else report
     data = read_json(path)
@@ -24,9 +26,12 @@ def read_coco_json(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH
     images = {}
     for image in data["images"]:
         try:
-            images[image["id"]] = (str(image["file_name"]), int(image["width"]), int(image["height"]))
+            image_id, entry = image["id"], (str(image["file_name"]), int(image["width"]), int(image["height"]))
         except (KeyError, TypeError, ValueError):
             raise ClvitError(f"{path}: every image needs id, file_name, width and height") from None
+        if image_id in images:
+            raise ClvitError(f"{path}: image id {image_id!r} appears more than once")
+        images[image_id] = entry
     per_image: dict[int, ImageLabel] = {}
     for ann in data["annotations"]:
         at = f"{path}: annotation {ann.get('id')!r}" if isinstance(ann, dict) else f"{path}: annotation"
@@ -34,9 +39,9 @@ def read_coco_json(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH
             raise ClvitError(f"{at}: image_id does not name an image of the file")
         label = categories.get(ann.get("category_id"), "")
         segmentation = ann.get("segmentation")
-        kind = "rle" if isinstance(segmentation, dict) else "polygon"
-        if labels is not None and label not in labels:
-            report.skip(kind)
+        kind = "rle" if isinstance(segmentation, dict) else "polygon" if segmentation else "box"
+        if kind == "box" or (labels is not None and label not in labels):
+            report.skip(kind, label)
             continue
         name, width, height = images[ann["image_id"]]
         if isinstance(segmentation, list):  # polygons: flat [x1, y1, x2, y2, ...] lists
@@ -54,6 +59,6 @@ def read_coco_json(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH
         item = per_image.setdefault(ann["image_id"], ImageLabel(name, width, height, [], []))
         item.shapes += validate_shapes(shapes, width, height, at)
         item.labels += [label] * len(shapes)
-        for _ in shapes:
-            report.keep(kind, label)
+        item.kinds += [kind] * len(shapes)
+        report.keep(label)
     return list(per_image.values())

@@ -20,11 +20,17 @@ from .labels import ImageLabel, ImportReport
 from .shapes import DEFAULT_LINE_WIDTH_PX, mask_to_polygons, mask_to_rle_shape, validate_shapes
 
 
+SHAPE_TAGS = ("polyline", "polygon", "mask")
+EXPORT_KEY = "cvat_export"  # project config: frame name -> shapes `export_cvat` wrote for it
+
+
 # -------------------------------------------------------------------- in
 def read_cvat_xml(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH_PX,
                   labels: set[str] | None = None, report: ImportReport | None = None) -> list[ImageLabel]:
     """CVAT for images 1.1 XML: polylines (width: a numeric "width_px" or "width" attribute
-    on the shape, else `width_px`), polygons, and masks."""
+    on the shape, else `width_px`), polygons, and masks. Each shape's `source` ("auto": made
+    by a machine and not edited since; CVAT turns an edited one "semi-auto") is kept in
+    `ImageLabel.sources`; images without a kept shape go to `report.empty_images`."""
     path = Path(path)
     report = ImportReport() if report is None else report
     try:
@@ -44,11 +50,11 @@ def read_cvat_xml(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH_
             width, height = int(image.get("width")), int(image.get("height"))
         except (TypeError, ValueError):
             raise ClvitError(f"{path}: <image name={name!r}> needs integer width and height") from None
-        shapes, shape_labels = [], []
+        shapes, shape_labels, kinds, sources = [], [], [], []
         for el in image:
             label = el.get("label", "")
-            if el.tag not in ("polyline", "polygon", "mask") or (labels is not None and label not in labels):
-                report.skip(el.tag)
+            if el.tag not in SHAPE_TAGS or (labels is not None and label not in labels):
+                report.skip(el.tag, label)
                 continue
             at = f"{path}: image {name!r}, <{el.tag} label={label!r}>"
             if el.tag == "mask":
@@ -59,10 +65,14 @@ def read_cvat_xml(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH_
                     shape["width_px"] = _cvat_width_attribute(el, width_px, at)
                 shapes.append(shape)
             shape_labels.append(label)
-            report.keep(el.tag, label)
+            kinds.append(el.tag)
+            sources.append(el.get("source", "manual"))
+            report.keep(label)
         if shapes:
             out.append(ImageLabel(name, width, height, validate_shapes(shapes, width, height, f"{path}: {name}"),
-                                  shape_labels))
+                                  shape_labels, kinds, sources))
+        else:
+            report.empty_images.append(name)
     return out
 
 
@@ -106,8 +116,9 @@ def _cvat_mask_shape(el: ET.Element, width: int, height: int, at: str) -> dict:
 
 # -------------------------------------------------------------------- out
 def write_cvat_xml(path: str | os.PathLike, images: Iterable[tuple[str, np.ndarray]],
-                   label: str = "caveline", shape: str = "mask", task_name: str = "clvit predictions") -> int:
-    """Write masks as a CVAT for images 1.1 XML file; returns the number of shapes written.
+                   label: str = "caveline", shape: str = "mask", task_name: str = "clvit predictions") -> list[int]:
+    """Write masks as a CVAT for images 1.1 XML file; returns the number of shapes written
+    for each image.
 
     `images`: (image file name, mask HxW) pairs. `shape`: "mask" (CVAT brush masks, exact,
     CVAT >= 2.3) or "polygon" (outlines, editable in any CVAT version; holes are lost).
@@ -124,26 +135,26 @@ def write_cvat_xml(path: str | os.PathLike, images: Iterable[tuple[str, np.ndarr
     label_el = ET.SubElement(ET.SubElement(meta, "labels"), "label")
     ET.SubElement(label_el, "name").text = label
     ET.SubElement(label_el, "type").text = shape
-    written = count = 0
+    written: list[int] = []
     for index, (name, mask) in enumerate(images):
         mask = (np.asarray(mask) > 0).astype(np.uint8)
         height, width = mask.shape
         image = ET.SubElement(root, "image", id=str(index), name=name, width=str(width), height=str(height))
-        count += 1
+        written.append(0)
         common = {"label": label, "source": "auto", "occluded": "0", "z_order": "0"}
         if shape == "polygon":
             for polygon in mask_to_polygons(mask):
                 points = ";".join(f"{x:.2f},{y:.2f}" for x, y in polygon)
                 ET.SubElement(image, "polygon", points=points, **common)
-                written += 1
+                written[-1] += 1
         elif mask.any():
             ys, xs = np.nonzero(mask)
             top, left, bottom, right = ys.min(), xs.min(), ys.max(), xs.max()
             runs = _run_lengths(mask[top:bottom + 1, left:right + 1].ravel())
             ET.SubElement(image, "mask", rle=", ".join(map(str, runs)), left=str(left), top=str(top),
                           width=str(right - left + 1), height=str(bottom - top + 1), **common)
-            written += 1
-    size.text = str(count)
+            written[-1] += 1
+    size.text = str(len(written))
     ET.indent(root)
     with atomic_open(path, "wb") as f:
         ET.ElementTree(root).write(f, encoding="utf-8", xml_declaration=True)
@@ -168,8 +179,13 @@ def export_cvat(project, path: str | os.PathLike, statuses: Iterable[str] | None
     for frame in project.frames(status=statuses, order="name"):
         mask_path = project.prediction_mask_path(frame)
         if mask_path is not None:
-            pairs.append((Path(frame.image).name, read_mask(mask_path)))
+            pairs.append((frame, read_mask(mask_path)))
     if not pairs:
         raise ClvitError(f"{project.root}: no predicted frames to export (run 'clvit weak predict' first)")
-    shapes = write_cvat_xml(path, pairs, label=label, shape=shape)
-    return {"images": len(pairs), "shapes": shapes, "path": str(path)}
+    written = write_cvat_xml(path, [(Path(frame.image).name, mask) for frame, mask in pairs], label=label,
+                             shape=shape)
+    # Remembered so an import can tell a prediction the annotator deleted (an image with no
+    # shape left) from one never exported.
+    exported = {**project.config.get(EXPORT_KEY, {}), **{f.name: n for (f, _), n in zip(pairs, written)}}
+    project.set_config(**{EXPORT_KEY: exported})
+    return {"images": len(pairs), "shapes": sum(written), "path": str(path)}

@@ -8,17 +8,20 @@ from pathlib import Path
 
 from ...errors import ClvitError
 from .labels import ImageLabel, ImportReport, read_json
-from .shapes import DEFAULT_LINE_WIDTH_PX, validate_shapes
+from .shapes import DEFAULT_LINE_WIDTH_PX
 
 _LABELME_LINES = ("linestrip", "line")
 _LABELME_AREAS = ("polygon", "rectangle")
+IGNORE_LABEL = "__ignore__"  # LabelMe's (and labelme2coco's) "leave this region out"
 
 
 def read_labelme_json(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH_PX,
                       labels: set[str] | None = None, report: ImportReport | None = None) -> list[ImageLabel]:
     """LabelMe JSON, one file per image (or a folder of them): linestrip and line shapes
     (drawn `width_px` wide), polygon and rectangle shapes (filled); other shape types
-    (point, circle, ...) are not cavelines and are skipped."""
+    (point, circle, mask, ...) and "__ignore__" regions are not cavelines and are skipped.
+    Old files without imageWidth / imageHeight give labels of unknown size (`ImageLabel.sized`
+    sets it from the frame they are imported to)."""
     path = Path(path)
     report = ImportReport() if report is None else report
     files = sorted(path.glob("*.json")) if path.is_dir() else [path]
@@ -31,17 +34,21 @@ def read_labelme_json(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WI
             raise ClvitError(f"{file}: not LabelMe JSON (expected an object with a 'shapes' list)")
         try:
             name = str(data["imagePath"])
-            width, height = int(data["imageWidth"]), int(data["imageHeight"])
+            sized = data.get("imageWidth") is not None or data.get("imageHeight") is not None
+            width, height = (int(data["imageWidth"]), int(data["imageHeight"])) if sized else (None, None)
         except (KeyError, TypeError, ValueError):
-            raise ClvitError(f"{file}: needs imagePath, imageWidth and imageHeight") from None
-        shapes, shape_labels = [], []
+            raise ClvitError(f"{file}: needs imagePath, and integer imageWidth and imageHeight (or neither)") from None
+        shapes, shape_labels, kinds = [], [], []
         for i, s in enumerate(data["shapes"]):
             if not isinstance(s, dict):
                 raise ClvitError(f"{file}: shapes[{i}] is not an object")
             kind = s.get("shape_type") or "polygon"  # old LabelMe files leave it out
             label = str(s.get("label", ""))
+            if label == IGNORE_LABEL:
+                report.skip(IGNORE_LABEL, label)
+                continue
             if kind not in _LABELME_LINES + _LABELME_AREAS or (labels is not None and label not in labels):
-                report.skip(str(kind))
+                report.skip(str(kind), label)
                 continue
             points = s.get("points")
             if kind == "rectangle":
@@ -57,8 +64,9 @@ def read_labelme_json(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WI
                 shape["width_px"] = width_px
             shapes.append(shape)
             shape_labels.append(label)
-            report.keep(kind, label)
+            kinds.append(kind)
+            report.keep(label)
         if shapes:
-            out.append(ImageLabel(name, width, height, validate_shapes(shapes, width, height, str(file)),
-                                  shape_labels))
+            item = ImageLabel(name, None, None, shapes, shape_labels, kinds)
+            out.append(item.sized(width, height, str(file)) if sized else item)
     return out
