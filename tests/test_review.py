@@ -155,21 +155,60 @@ def test_page_gets_statuses_filters_and_colours_from_the_server(client):
     assert "hand_labelled" not in script and "rgb(255, 176, 0)" not in script and "#ffb000" not in script
 
 
-def test_cli_review_listens_on_loopback_by_default_and_warns_beyond_it(project_path):
+def test_beyond_the_loopback_a_token_and_the_host_allow_list_are_required(project_path):
+    app = create_app(project_path, by="alice", allowed_hosts=("192.0.2.7", "cave-pc"), token="s3cret")
+    client = app.test_client(use_cookies=False)  # each request carries exactly the cookie it names
+    here = {"Host": "192.0.2.7:8765"}
+    assert client.get("/api/summary", headers=here).status_code == 401                 # no token
+    assert client.get("/?token=wrong", headers=here).status_code == 401
+    r = client.get("/?token=s3cret", headers=here)                                      # the printed address
+    assert r.status_code == 303 and "token" not in r.headers["Location"]               # leaves the address bar
+    name, value = r.headers["Set-Cookie"].split(";")[0].split("=", 1)
+    assert value == "s3cret" and "HttpOnly" in r.headers["Set-Cookie"] and "SameSite=Strict" in r.headers["Set-Cookie"]
+    with_cookie = {**here, "Cookie": f"{name}={value}"}
+    assert client.get("/api/summary", headers=with_cookie).status_code == 200
+    assert client.get("/api/summary", headers={**here, "Cookie": f"{name}=s3cre\u00e9"}).status_code == 401
+    fid = _id(project_path, "frame_001")
+    url = f"/api/frames/{fid}/decision"
+    assert client.post(url, json={"action": "accept"}, headers={**here, **POST}).status_code == 401
+    # DNS rebinding: the expert's browser on a page whose name now points here. The Host is the
+    # attacker's name (refused), and the browser sends that page no cookie of ours anyway.
+    rebound = {"Host": "attacker.example:8765", "Origin": "http://attacker.example:8765", **POST}
+    assert client.post(url, json={"action": "accept"}, headers=rebound).status_code == 403
+    assert client.post(url, json={"action": "accept"}, headers={**rebound, "Cookie": f"{name}={value}"}
+                       ).status_code == 403
+    assert _status(project_path, "frame_001") == "predicted"
+    r = client.post(url, json={"action": "accept"}, headers={**with_cookie, **POST, "Origin": "http://192.0.2.7:8765"})
+    assert r.status_code == 200 and _status(project_path, "frame_001") == "accepted"
+    app.extensions["clvit_project"].close()
+
+
+def test_cli_review_listens_on_loopback_by_default_and_asks_a_token_beyond_it(project_path):
     from clvit.cli import build_parser
 
     args = build_parser().parse_args(["review", str(project_path)])
     assert (args.host, args.port) == ("127.0.0.1", 8765)
     proc = subprocess.Popen([sys.executable, "-m", "clvit", "review", str(project_path), "--port", "0",
-                             "--host", "0.0.0.0"], stderr=subprocess.PIPE, text=True)
+                             "--host", "0.0.0.0", "--allow-host", "cave-pc.local"], stderr=subprocess.PIPE, text=True)
     try:
         warning, banner = proc.stderr.readline(), proc.stderr.readline()
         assert warning.startswith("warning: listening on 0.0.0.0, not the loopback"), warning
-        port = int(re.search(r":(\d+)/", banner).group(1))
-        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
-        conn.request("GET", "/api/summary")
-        response = conn.getresponse()
-        assert response.status == 200 and json.loads(response.read())["site"] == "testcave"
+        assert "cave-pc.local" in warning and "127.0.0.1" in warning  # the Host names it accepts
+        port, token = re.search(r":(\d+)/\?token=([\w-]+)", banner).groups()
+
+        def get(path, host="127.0.0.1", cookie=None):
+            conn = http.client.HTTPConnection("127.0.0.1", int(port), timeout=30)
+            conn.request("GET", path, headers={"Host": f"{host}:{port}", **({"Cookie": cookie} if cookie else {})})
+            response = conn.getresponse()
+            response.read()
+            return response
+
+        assert get("/api/summary").status == 401
+        assert get(f"/?token={token}", host="evil.example").status == 403
+        r = get(f"/?token={token}", host="cave-pc.local")
+        assert r.status == 303
+        cookie = r.getheader("Set-Cookie").split(";")[0]
+        assert get("/api/summary", cookie=cookie).status == 200
     finally:
         proc.terminate()
         proc.wait(timeout=30)

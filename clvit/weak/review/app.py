@@ -32,16 +32,22 @@ Shapes are the geometry of clvit.weak.formats.shapes (polylines with a width in 
 the shapes with `Project.save_hand_label`.
 
 Safety: files are only ever found from a frame id through the database, and every path is
-checked to stay inside the project; requests whose Host is not the loopback are refused
-(DNS rebinding), POSTs need the custom header (a web page on another site cannot send it
+checked to stay inside the project; requests whose Host is not a name the server listens by
+are refused (DNS rebinding); beyond the loopback every request also needs a token, printed
+once in the address to open and kept as an HttpOnly, SameSite=Strict cookie after; POSTs need
+the custom header (a web page on another site cannot send it
 without a CORS preflight this server never grants), a same-origin Origin and a JSON body of
 at most MAX_BODY_BYTES.
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import ipaddress
 import os
+import secrets
+import socket
 import sys
 import threading
 import webbrowser
@@ -49,7 +55,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from flask import Flask, abort, jsonify, render_template, request, send_file
+from flask import Flask, abort, jsonify, redirect, render_template, request, send_file
 from werkzeug.exceptions import HTTPException
 
 from ...errors import ClvitError
@@ -84,22 +90,34 @@ _CSP = ("default-src 'self'; img-src 'self' data: blob:; style-src 'self'; scrip
 
 
 def create_app(project_path: str | os.PathLike, by: str = "expert",
-               allowed_hosts: tuple[str, ...] | None = LOOPBACK_NAMES) -> Flask:
+               allowed_hosts: tuple[str, ...] = LOOPBACK_NAMES, token: str | None = None) -> Flask:
     """The Flask app for one project. `by` is the expert name recorded with each decision;
-    `allowed_hosts`: host names the Host header may carry (None: any, for --host beyond
-    the loopback)."""
+    `allowed_hosts`: host names the Host header may carry; `token`: when set, every request
+    needs it, as the cookie that opening ``/?token=TOKEN`` once sets (for --host beyond the
+    loopback, where the Host allow-list alone cannot tell the expert from a page that
+    rebinds its name to this address)."""
     project = Project.open(project_path)
     app = Flask(__name__)
     app.config.update(MAX_CONTENT_LENGTH=MAX_BODY_BYTES)
     app.json.sort_keys = False
     app.extensions["clvit_project"] = project
+    app.config["CLVIT_HOSTS"] = tuple(allowed_hosts)
     expert = str(by) or "expert"
+    # One cookie name per token, so two review servers on one machine keep their own.
+    cookie_name = "clvit_review_" + hashlib.sha256((token or "").encode()).hexdigest()[:8]
 
     # ---------------------------------------------------------------- guards
     @app.before_request
     def _guard():
-        if allowed_hosts is not None and _host_name(request.host) not in allowed_hosts:
-            return _error(403, f"host {request.host!r} refused: open the app at http://127.0.0.1")
+        if _host_name(request.host) not in allowed_hosts:
+            return _error(403, f"host {request.host!r} refused: open the app at http://127.0.0.1, "
+                          "or name the host with --allow-host")
+        if token is not None and not _same(request.cookies.get(cookie_name), token):
+            if request.method == "GET" and _same(request.args.get("token"), token):
+                response = redirect(request.path, code=303)  # the token leaves the address bar and history
+                response.set_cookie(cookie_name, token, httponly=True, samesite="Strict")
+                return response
+            return _error(401, "token missing or wrong: open the address 'clvit review' printed")
         if request.method not in ("GET", "HEAD"):
             if request.headers.get(CSRF_HEADER) != "1":
                 return _error(403, f"missing {CSRF_HEADER} header")
@@ -263,6 +281,11 @@ def page_config() -> dict:
     }
 
 
+def _same(given: str | None, token: str) -> bool:
+    """`given` is the token (compared in constant time, so timing tells nothing)."""
+    return given is not None and hmac.compare_digest(given.encode("utf-8", "replace"), token.encode())
+
+
 def _error(status: int, message: str):
     response = jsonify(error=message)
     response.status_code = status
@@ -353,9 +376,29 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-def make_server(project_path: str | os.PathLike, host: str = "127.0.0.1", port: int = 8765, by: str = "expert"):
+def accepted_host_names(host: str, allow_hosts: tuple[str, ...] = ()) -> tuple[str, ...]:
+    """The names the Host header may carry for a server listening on `host`: the loopback
+    names on the loopback; on every interface (0.0.0.0, ::) those and this machine's name
+    and addresses; else `host` itself; plus `allow_hosts` (--allow-host)."""
+    names = [host]
+    if is_loopback(host):
+        names += LOOPBACK_NAMES
+    elif host in ("0.0.0.0", "::", ""):
+        names += LOOPBACK_NAMES
+        machine = socket.gethostname()
+        names.append(machine)
+        try:  # /etc/hosts or DNS; a machine without a resolvable name still has the others
+            names += sorted({info[4][0] for info in socket.getaddrinfo(machine, None)})
+        except OSError:
+            pass
+    return tuple(dict.fromkeys(n for n in names + list(allow_hosts) if n))
+
+
+def make_server(project_path: str | os.PathLike, host: str = "127.0.0.1", port: int = 8765, by: str = "expert",
+                allow_hosts: tuple[str, ...] = ()):
     """A threaded WSGI server for the app, bound but not yet serving (`.serve_forever()`);
-    port 0 picks a free port (`.server_port`)."""
+    port 0 picks a free port (`.server_port`). Beyond the loopback it asks a fresh token
+    (`.clvit_token`), and accepts only the Host names of `accepted_host_names`."""
     from werkzeug.serving import WSGIRequestHandler
     from werkzeug.serving import make_server as werkzeug_server
 
@@ -364,24 +407,31 @@ def make_server(project_path: str | os.PathLike, host: str = "127.0.0.1", port: 
             if str(code).startswith("5"):
                 super().log_request(code, size)
 
-    allowed = tuple(dict.fromkeys(LOOPBACK_NAMES + (host,))) if is_loopback(host) else None
-    app = create_app(project_path, by=by, allowed_hosts=allowed)
+    token = None if is_loopback(host) else secrets.token_urlsafe(24)
+    app = create_app(project_path, by=by, allowed_hosts=accepted_host_names(host, tuple(allow_hosts)), token=token)
     try:
-        return werkzeug_server(host, port, app, threaded=True, request_handler=QuietHandler)
+        server = werkzeug_server(host, port, app, threaded=True, request_handler=QuietHandler)
     except OSError as e:
         app.extensions["clvit_project"].close()
         raise ClvitError(f"{host}:{port}: cannot listen ({e.strerror or e}); try another --port, or --port 0") from None
+    server.clvit_token = token
+    return server
 
 
 def serve(project_path: str | os.PathLike, host: str = "127.0.0.1", port: int = 8765,
-          open_browser: bool = False, by: str = "expert") -> None:
-    """Serve the review app until Ctrl+C. Listens on the loopback unless `host` says otherwise."""
-    if not is_loopback(host):
-        sys.stderr.write(f"warning: listening on {host}, not the loopback: anyone who can reach this machine "
-                         "can see and change the project\n")
-    server = make_server(project_path, host, port, by=by)
-    shown = f"[{host}]" if ":" in host else host
+          open_browser: bool = False, by: str = "expert", allow_hosts: tuple[str, ...] = ()) -> None:
+    """Serve the review app until Ctrl+C. Listens on the loopback unless `host` says otherwise;
+    then the address printed (once) carries the token every request needs."""
+    server = make_server(project_path, host, port, by=by, allow_hosts=allow_hosts)
+    names = server.app.config.get("CLVIT_HOSTS", ())
+    if server.clvit_token:
+        sys.stderr.write(f"warning: listening on {host}, not the loopback: whoever has the address below can see "
+                         f"and change the project; Host names accepted: {', '.join(names)} (add one with "
+                         "--allow-host)\n")
+    shown = socket.gethostname() if host in ("0.0.0.0", "::", "") else f"[{host}]" if ":" in host else host
     url = f"http://{shown}:{server.server_port}/"
+    if server.clvit_token:
+        url += f"?token={server.clvit_token}"
     sys.stderr.write(f"clvit review: {url}  (expert {by!r}; Ctrl+C to stop)\n")
     if open_browser:
         threading.Timer(0.5, webbrowser.open, args=(url,)).start()
@@ -394,4 +444,4 @@ def serve(project_path: str | os.PathLike, host: str = "127.0.0.1", port: int = 
         server.app.extensions["clvit_project"].close()
 
 
-__all__ = ["create_app", "make_server", "serve", "is_loopback", "page_config", "MAX_BODY_BYTES", "CSRF_HEADER"]
+__all__ = ["create_app", "make_server", "serve", "is_loopback", "accepted_host_names", "page_config", "MAX_BODY_BYTES", "CSRF_HEADER"]
