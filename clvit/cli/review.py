@@ -23,10 +23,13 @@ def add_review_commands(sub, weak_sub) -> None:
         "overlaid, sorted by confidence; keys a (accept), r (reject), u (undo), j/k or arrows (move), "
         "d (draw a hand label: polyline with a width, brush, eraser). Every decision is saved to "
         "PROJ/project.db as it is made; several tabs may share a project.",
-        epilog="Listens on 127.0.0.1 only, unless --host says otherwise. Example: clvit review PROJ --open")
+        epilog="Listens on 127.0.0.1 only, unless --host says otherwise; then the address it prints carries a "
+        "token every request needs. Example: clvit review PROJ --open")
     p.add_argument("project", metavar="PROJ", help="labelling project folder (made by 'clvit weak init')")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1; anything else exposes the project to the network)")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="beyond the loopback: another name the expert opens the app by (repeatable)")
     p.add_argument("--port", type=int, default=8765, help="port (default 8765; 0 picks a free one)")
     p.add_argument("--open", action="store_true", help="open the app in the default web browser")
     p.add_argument("--by", default=None, metavar="NAME",
@@ -50,7 +53,8 @@ def add_review_commands(sub, weak_sub) -> None:
     p.add_argument("--by", default=None, metavar="NAME", help="annotator name to record (default: your user name)")
     p.add_argument("--dry-run", action="store_true", help="check the file against the project, write nothing")
     p.add_argument("--json", action="store_true",
-                   help="print {imported, frames, unmatched, labels} as JSON")
+                   help="print {imported, frames, unmatched, labels, shapes, untouched_predictions, "
+                   "deleted_predictions} as JSON")
     p.set_defaults(handler=_import)
 
     p = weak_sub.add_parser(
@@ -72,12 +76,13 @@ def add_review_commands(sub, weak_sub) -> None:
 def _review(args) -> int:
     from ..weak.review import serve
 
-    serve(args.project, host=args.host, port=args.port, open_browser=args.open, by=args.by or _default_expert())
+    serve(args.project, host=args.host, port=args.port, open_browser=args.open, by=args.by or _default_expert(),
+          allow_hosts=tuple(args.allow_host))
     return 0
 
 
 def _import(args) -> int:
-    from ..weak.formats import import_hand_labels
+    from ..weak.formats import format_import, import_hand_labels
     from ..weak.project import Project
 
     with Project.open(args.project) as project:
@@ -86,9 +91,7 @@ def _import(args) -> int:
     if args.json:
         sys.stdout.write(json.dumps(result, indent=2) + "\n")
     else:
-        verb = "would import" if args.dry_run else "imported"
-        labels = ", ".join(f"{n} {name or '(no label)'}" for name, n in sorted(result["labels"].items()))
-        sys.stdout.write(f"{verb} {len(result['frames'])} hand labels from {args.file} ({labels})\n")
+        sys.stdout.write(format_import(result, args.file, dry_run=args.dry_run) + "\n")
     return 0
 
 
