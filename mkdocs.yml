@@ -1,0 +1,28 @@
+site_name: clvit
+site_description: Caveline detection for AUV navigation inside underwater caves (CL-ViT, IROS 2023)
+docs_dir: docs
+# The pages link to ../BENCHMARKS.md and ../README.md, which live outside docs/ (tests/test_docs.py
+# checks those links); mkdocs reports them as info, not as warnings.
+validation:
+  links:
+    not_found: info
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - CLI and JSON fields: cli.md
+  - Training: training.md
+  - Models: models.md
+  - Speed: speed.md
+  - Post-processing: postprocessing.md
+  - Detection and export: detection.md
+  - ROS: ros.md
+  - Weak supervision: weak-supervision.md
+  - Review app: review-app.md
+  - Annotation formats: formats.md
+  - Synthetic data: synthetic-data.md
+  - Development: development.md
+markdown_extensions:
+  - tables
+  - toc:
+      permalink: true
+  - fenced_code
