@@ -71,6 +71,7 @@ def test_sampler_position_is_counted_in_samples_whatever_the_world_size():
             assert set(dealt[n - skip:]) <= set(perm[skip:])    # padding repeats, never adds
 
 
+@pytest.mark.distributed
 def test_two_processes_keep_identical_weights_and_resume_in_one(synthetic_root, tmp_path):
     run = tmp_path / "ddp"
     # 16 samples, 2 per process: 4 steps per epoch. Stop after 3, mid-epoch, validation on.
@@ -97,6 +98,7 @@ def test_two_processes_keep_identical_weights_and_resume_in_one(synthetic_root, 
     assert tensor_hashes(run / "last.safetensors") != r0["hashes"]
 
 
+@pytest.mark.distributed
 def test_one_process_run_resumes_under_torchrun_from_the_command_line(synthetic_root, tmp_path):
     run = tmp_path / "single"
     # bf16 autocast on the CPU: the mixed-precision code path that GPUs take, tried here for real.
@@ -166,6 +168,7 @@ def test_compile_unavailable_is_a_clear_error_before_anything_is_written(synthet
     assert not (tmp_path / "c").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(os.environ.get("CLVIT_TEST_COMPILE") != "1",
                     reason="torch.compile of even the tiny model takes minutes on 2 shared cores "
                     "(inductor builds C++); set CLVIT_TEST_COMPILE=1 to run it")

@@ -221,6 +221,7 @@ def _names(page):
     return page.locator(".card .name").all_inner_texts()
 
 
+@pytest.mark.browser
 def test_browser_accept_reject_undo_draw_and_reload(page, server_url, project_path, tmp_path):
     # Most confident first, the first card focused.
     assert _names(page) == ["frame_001", "frame_005", "frame_003", "frame_000", "frame_004", "frame_002"]
@@ -281,6 +282,7 @@ def test_browser_accept_reject_undo_draw_and_reload(page, server_url, project_pa
     page.screenshot(path=str(tmp_path / "grid.png"))
 
 
+@pytest.mark.browser
 def test_browser_brush_and_eraser_fix_a_prediction(page, project_path):
     # frame_001 (first card) is predicted: the editor starts from its prediction.
     page.keyboard.press("d")
@@ -308,6 +310,7 @@ def test_browser_brush_and_eraser_fix_a_prediction(page, project_path):
     assert label[80, 140] == 1 and prediction[80, 140] == 0             # the brush dot
 
 
+@pytest.mark.browser
 def test_browser_two_tabs_share_the_database(page, browser, server_url, project_path):
     tab_b = browser.new_context(viewport={"width": 1280, "height": 800}).new_page()
     _open(tab_b, server_url)
@@ -331,6 +334,7 @@ def test_browser_two_tabs_share_the_database(page, browser, server_url, project_
     tab_b.context.close()
 
 
+@pytest.mark.browser
 def test_browser_cannot_reach_files_outside_the_project(page, server_url):
     host, port = server_url.removeprefix("http://").split(":")
     for path in ("/frames/1/image/../../../secret.txt", "/static/../../secret.txt", "/static/..%2f..%2fsecret.txt",
@@ -343,6 +347,7 @@ def test_browser_cannot_reach_files_outside_the_project(page, server_url):
         assert b"outside the project" not in body and b"SQLite" not in body, path
 
 
+@pytest.mark.browser
 def test_browser_a_page_on_another_origin_cannot_decide(page, server_url, project_path, seen_requests):
     """The attack a local server must resist: a web page the expert visits posts to it."""
     from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer

@@ -8,12 +8,15 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+import pytest
+
 from clvit.weak.project import Project
 from conftest import TINY_CLVIT
 
 REPO = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.distributed
 def test_weak_run_under_torchrun_decides_each_frame_once_and_prints_once(tmp_path):
     from clvit.data.synth import write_dataset
 
