@@ -10,19 +10,37 @@ are resized to it and the logits resized back before the sigmoid.
 
 from __future__ import annotations
 
+import contextlib
+import tempfile
 import time
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .checkpoint import ModelMeta, load_model
+from .checkpoint import ModelMeta, load_model, read_meta
 from .data.dataset import normalise, resize_image
 from .errors import ClvitError
 
-RUNTIMES = ("torch", "onnx")
+RUNTIMES = ("torch", "onnx", "openvino")
+
+
+@contextlib.contextmanager
+def _exported_onnx(checkpoint: Path) -> Iterator[Path]:
+    """The checkpoint exported at its own size to a temporary ONNX file (the graph `clvit
+    export` writes, so every runtime runs the same rewrites)."""
+    from .export import export_onnx
+
+    model, meta = load_model(checkpoint)
+    with tempfile.TemporaryDirectory(prefix="clvit-onnx-") as tmp:
+        yield export_onnx(model, Path(tmp) / "model.onnx", (meta.width, meta.height), meta=meta)
+
+
+def runtime_for(path: str | Path) -> str:
+    """The runtime a weights file is for, by its suffix: .onnx -> onnx, .xml -> openvino, else torch."""
+    return {".onnx": "onnx", ".xml": "openvino"}.get(Path(path).suffix.lower(), "torch")
 
 
 class Predictor:
@@ -31,6 +49,7 @@ class Predictor:
         self.meta = meta
         self.runtime = runtime
         self.last_latency_ms = 0.0  # model time of the last call, without pre/post-processing
+        self.precision = "fp32"  # what the model computes in (OpenVINO may run bf16 or int8)
 
     @classmethod
     def from_model(cls, model: torch.nn.Module, meta: ModelMeta) -> "Predictor":
@@ -48,22 +67,53 @@ class Predictor:
         return cls(run, meta, "torch")
 
     @classmethod
-    def from_weights(cls, path: str | Path, runtime: str = "torch", threads: int | None = None,
-                     device: str = "cpu", spin: bool = True) -> "Predictor":
-        """A .safetensors checkpoint (runtime torch) or an exported .onnx file (runtime onnx;
-        `spin`: see clvit.export.session_options)."""
+    def from_weights(cls, path: str | Path, runtime: str | None = None, threads: int | None = None,
+                     device: str = "cpu", spin: bool = True, precision: str = "auto") -> "Predictor":
+        """A .safetensors checkpoint, an exported .onnx file or an OpenVINO .xml IR.
+
+        `runtime`: torch, onnx (ONNX Runtime; `spin`: see clvit.export.session_options) or
+        openvino (`precision`: see clvit.openvino_ir); by default the one the file is for. A
+        checkpoint given to onnx or openvino is exported in memory first."""
+        path = Path(path)
+        runtime = runtime or runtime_for(path)
         if runtime not in RUNTIMES:
             raise ClvitError(f"runtime {runtime!r}: choose one of {', '.join(RUNTIMES)}")
-        path = Path(path)
-        if runtime == "onnx" or path.suffix == ".onnx":
+        if runtime != "openvino" and path.suffix == ".xml":
+            raise ClvitError(f"{path}: an OpenVINO IR runs with --runtime openvino")
+        if runtime == "openvino":
+            return cls._openvino(path, precision, threads)
+        if runtime == "onnx":
             from .export import load_onnx  # ONNX Runtime session with the checkpoint's metadata
 
-            runner = load_onnx(path, threads=threads, spin=spin)
+            if path.suffix == ".onnx":
+                runner = load_onnx(path, threads=threads, spin=spin)
+            else:
+                with _exported_onnx(path) as onnx_path:
+                    runner = load_onnx(onnx_path, threads=threads, spin=spin)
             return cls(lambda batch: torch.from_numpy(runner.run(batch.numpy())), runner.meta, "onnx")
         if threads:
             torch.set_num_threads(threads)
         model, meta = load_model(path, device=device)
         return cls.from_model(model, meta)
+
+    @classmethod
+    def _openvino(cls, path: Path, precision: str, threads: int | None) -> "Predictor":
+        from . import openvino_ir
+
+        if path.suffix == ".xml":
+            runner = openvino_ir.load_openvino(path, precision=precision, threads=threads)
+        elif path.suffix == ".onnx":
+            from .export import read_onnx_meta
+
+            runner = openvino_ir.compile_ir(openvino_ir.onnx_to_openvino(path), read_onnx_meta(path), path,
+                                            precision, threads)
+        else:
+            with _exported_onnx(path) as onnx_path:
+                ov_model = openvino_ir.onnx_to_openvino(onnx_path)
+            runner = openvino_ir.compile_ir(ov_model, read_meta(path), path, precision, threads)
+        predictor = cls(lambda batch: torch.from_numpy(runner.run(batch.numpy())), runner.meta, "openvino")
+        predictor.precision = runner.precision
+        return predictor
 
     def preprocess(self, frame: np.ndarray) -> torch.Tensor:
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import tempfile
 
 
 def add_commands(sub) -> None:
@@ -37,11 +36,15 @@ def add_commands(sub) -> None:
     )
     d.add_argument("input", metavar="INPUT",
                    help="image, folder of images, video file, camera index (e.g. 0), ROS 1 .bag or ROS 2 bag folder")
-    d.add_argument("--weights", required=True, help="checkpoint (.safetensors) or exported model (.onnx)")
+    d.add_argument("--weights", required=True, help="checkpoint (.safetensors), exported model (.onnx) or OpenVINO IR (.xml)")
     d.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    d.add_argument("--runtime", choices=("torch", "onnx"), default=None,
-                   help="torch or onnx (default: onnx for a .onnx file, else torch); onnx with a "
-                   ".safetensors checkpoint exports it to a temporary ONNX file first")
+    d.add_argument("--runtime", choices=("torch", "onnx", "openvino"), default=None,
+                   help="torch, onnx (ONNX Runtime) or openvino (default: the one the weights file is for: "
+                   ".onnx -> onnx, .xml -> openvino, else torch); onnx/openvino with a .safetensors "
+                   "checkpoint export it in memory first")
+    d.add_argument("--precision", choices=("auto", "fp32", "bf16", "int8"), default="auto",
+                   help="openvino: auto (int8 for a quantised IR, else bf16 where the CPU has it, else fp32), "
+                   "fp32, bf16, or int8 (a quantised IR from 'clvit export --int8')")
     d.add_argument("--topic", help="image topic of a bag (sensor_msgs/Image or CompressedImage); "
                    "needed when the bag has several")
     d.add_argument("--every", type=_positive_int, default=1, metavar="K", help="process every K-th frame (default 1)")
@@ -57,7 +60,7 @@ def add_commands(sub) -> None:
     d.set_defaults(handler=run_detect)
 
     e = sub.add_parser(
-        "export", help="export a checkpoint to ONNX (for ONNX Runtime or TensorRT)",
+        "export", help="export a checkpoint to ONNX (ONNX Runtime, TensorRT) or an OpenVINO IR (fp32 / int8)",
         description="Write an ONNX model that onnx.checker accepts, with the checkpoint's metadata "
         "(model, input size, normalisation, threshold) inside, so '--weights model.onnx' works on its "
         "own. The export is checked against PyTorch on a random input (max |logit difference|).",
@@ -70,6 +73,19 @@ def add_commands(sub) -> None:
                    help="free height and width, 64..1920 (torch.export-based exporter, opset >= 18; "
                    "a minute or more to export)")
     e.add_argument("--opset", type=int, help="ONNX opset (default 17, or 18 with --dynamic; 14 is the lowest)")
+    e.add_argument("--format", choices=("onnx", "openvino"), default=None,
+                   help="onnx (default) or openvino (an IR, OUT.xml + OUT.bin, for --runtime openvino); "
+                   "default: from the suffix of --out")
+    e.add_argument("--int8", action="store_true",
+                   help="openvino: quantise to int8 (NNCF post-training quantisation) calibrated on --calibrate")
+    e.add_argument("--calibrate", metavar="DIR", help="with --int8: your own frames (a folder, or ROOT/<site>/images)")
+    e.add_argument("--calibration-frames", type=int, default=100, metavar="N",
+                   help="with --int8: frames to calibrate on, spread over DIR (default %(default)s, at most 300)")
+    e.add_argument("--check-data", metavar="ROOT", help="with --int8: labelled dataset to check accuracy on")
+    e.add_argument("--check-sites", metavar="A,B", help="with --int8: held-out sites of --check-data")
+    e.add_argument("--max-iou-drop", type=float, default=1.0, metavar="POINTS",
+                   help="with --int8: refuse (write nothing) when int8 IoU falls more than this many "
+                   "points below fp32 on the check sites (default %(default)s)")
     e.add_argument("--json", action="store_true", help="print the result as JSON")
     e.set_defaults(handler=run_export)
 
@@ -172,16 +188,8 @@ def run_detect(args) -> int:
     from ..detect import run_detection
     from ..inference import Predictor
 
-    runtime = args.runtime or ("onnx" if Path(args.weights).suffix == ".onnx" else "torch")
-    with tempfile.TemporaryDirectory(prefix="clvit-detect-") as tmp:
-        weights = args.weights
-        if runtime == "onnx" and Path(weights).suffix != ".onnx":  # a checkpoint: export it first
-            from ..checkpoint import load_model
-            from ..export import export_onnx
-
-            model, meta = load_model(weights)
-            weights = export_onnx(model, Path(tmp) / "model.onnx", size=(meta.width, meta.height), meta=meta)
-        predictor = Predictor.from_weights(weights, runtime=runtime, threads=args.threads, spin=not args.no_spin)
+    predictor = Predictor.from_weights(args.weights, runtime=args.runtime, threads=args.threads,
+                                       spin=not args.no_spin, precision=args.precision)
     summary = run_detection(args.input, predictor, args.out, topic=args.topic, every=args.every,
                             max_frames=args.max_frames, line_params=line_params_from_args(args.param),
                             save_images=not args.no_frame_images, progress=True)
@@ -198,9 +206,15 @@ def run_export(args) -> int:
     from pathlib import Path
 
     from ..checkpoint import load_model
+    from ..errors import ClvitError
     from ..export import export_onnx, load_onnx, parity_max_abs_diff
     from ..io import parse_size
 
+    fmt = args.format or ("openvino" if Path(args.out).suffix == ".xml" else "onnx")
+    if fmt == "openvino":
+        return _run_export_openvino(args)
+    if args.int8:
+        raise ClvitError("--int8 is for --format openvino")
     model, meta = load_model(args.weights)
     size = parse_size(args.size) if args.size else (meta.width, meta.height)
     path = export_onnx(model, args.out, size=size, dynamic=args.dynamic, meta=meta, opset=args.opset)
@@ -215,4 +229,49 @@ def run_export(args) -> int:
         print(f"wrote {path} ({result['size_mb']} MB, {meta.model} at {size[0]}x{size[1]}"
               f"{', dynamic' if args.dynamic else ''}, opset {result['opset']}); "
               f"max |logit difference| vs PyTorch: {max_abs_diff:.2e}")
+    return 0
+
+
+def _run_export_openvino(args) -> int:
+    from pathlib import Path
+
+    from ..checkpoint import load_model
+    from ..errors import ClvitError
+    from ..export import parity_max_abs_diff
+    from ..io import parse_size
+    from ..openvino_ir import export_int8_checked, export_openvino, load_openvino
+
+    out = Path(args.out)
+    if out.suffix != ".xml":
+        raise ClvitError(f"{out}: an OpenVINO IR is written as NAME.xml (+ NAME.bin beside it)")
+    if args.dynamic:
+        raise ClvitError("--dynamic is for --format onnx")
+    size = parse_size(args.size) if args.size else None
+    result = {"openvino": str(out), "precision": "int8" if args.int8 else "fp32"}
+    if args.int8:
+        if not args.calibrate:
+            raise ClvitError("--int8 needs --calibrate DIR: frames of your own footage to calibrate on")
+        if bool(args.check_data) != bool(args.check_sites):
+            raise ClvitError("--check-data and --check-sites go together")
+        sites = [s for s in (args.check_sites or "").split(",") if s]
+        result.update(export_int8_checked(args.weights, out, size, args.calibrate, args.check_data, sites,
+                                          frames=args.calibration_frames, max_iou_drop=args.max_iou_drop / 100))
+        model, meta = load_model(args.weights)
+    else:
+        model, meta = load_model(args.weights)
+        export_openvino(model, out, size or (meta.width, meta.height), meta)
+        result["max_abs_diff"] = parity_max_abs_diff(model, load_openvino(out, precision="fp32"),
+                                                     size or (meta.width, meta.height))
+    runner_meta = load_openvino(out, precision="fp32").meta
+    result.update(model=meta.model, width=runner_meta.width, height=runner_meta.height,
+                  size_mb=round((out.stat().st_size + out.with_suffix(".bin").stat().st_size) / 1e6, 2))
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        checked = (f"; IoU on {args.check_sites}: fp32 {result['fp32_iou']}, int8 {result['int8_iou']}"
+                   if result.get("int8_iou") is not None else "")
+        diff = f"; max |logit difference| vs PyTorch: {result['max_abs_diff']:.2e}" if "max_abs_diff" in result else ""
+        unchecked = "; accuracy NOT checked (give --check-data/--check-sites)" if args.int8 and not checked else ""
+        print(f"wrote {out} + {out.with_suffix('.bin').name} ({result['size_mb']} MB, {meta.model} "
+              f"{result['precision']} at {result['width']}x{result['height']}){checked}{diff}{unchecked}")
     return 0
