@@ -9,6 +9,15 @@ latency, FPS at batch 1 and peak memory, for any registered models, in one proce
 Absolute figures drift on a shared machine; the FPS ratio to DeepLabv3+ measured in the same
 run does not (much), so `deeplabv3plus` is always measured too and every row carries its ratio.
 
+Each model runs in every requested runtime and precision (torch and onnx: fp32; openvino: fp32,
+bf16 and int8 where the CPU has them). Two ratios answer two questions:
+- `fps_ratio_vs_deeplabv3plus`: against DeepLabv3+ in the same runtime and precision;
+- `best_fps_ratio_vs_deeplabv3plus`: each model's fastest configuration against DeepLabv3+'s
+  fastest ("best vs best", what a user choosing a runtime for each model gets). Speed does not
+  depend on weights, so rows use random weights and int8 is calibrated on random frames;
+  whether a precision keeps accuracy is a separate measurement on a trained checkpoint
+  (`clvit eval --runtime openvino --precision ...`, `clvit export --int8 --check-data`).
+
 Conventions:
 - GFLOPs: torch.utils.flop_counter.FlopCounterMode over one forward, i.e. 2 x multiply-adds of
   the convolutions and matrix products (element-wise ops, norms and activations not counted).
@@ -39,7 +48,8 @@ import torch
 from .errors import ClvitError
 
 REFERENCE = "deeplabv3plus"
-RUNTIMES = ("torch", "onnx")
+RUNTIMES = ("torch", "onnx", "openvino")
+PRECISIONS = ("fp32", "bf16", "int8")
 # Paper Table II, FPS on a Core i9-12900 CPU at 960x540.
 PAPER_CPU_FPS = {"unet": 2.34, "dpt": 0.46, "deeplabv3plus": 2.41, "clvit-light": 20.21, "clvit-base": 0.77}
 DEFAULT_MODELS = ["clvit-light", "clvit-base", "unet", "dpt", "deeplabv3plus", "pan", "emanet"]
@@ -51,7 +61,8 @@ class BenchConfig:
     width: int = 960
     height: int = 540
     threads: int | None = None      # None: torch's default (all cores)
-    runtime: str = "torch"          # "torch" or "onnx" (onnxruntime, CPU)
+    runtimes: list[str] = field(default_factory=lambda: ["torch"])  # torch, onnx, openvino
+    precisions: list[str] = field(default_factory=lambda: ["fp32"])  # fp32, bf16, int8 (openvino)
     warmup: int = 2                 # untimed forwards first (allocator, caches, lazy init)
     runs: int = 20                  # timed forwards
     max_seconds: float | None = None  # stop a model's timed runs after this long (at least 3 runs)
@@ -66,13 +77,12 @@ def run_bench(cfg: BenchConfig, progress: bool = True) -> list[dict]:
     for name in cfg.models:
         if name not in known:
             raise ClvitError(f"unknown model {name!r}; choose from: {', '.join(known)}")
-    if cfg.runtime not in RUNTIMES:
-        raise ClvitError(f"runtime {cfg.runtime!r}: choose one of {', '.join(RUNTIMES)}")
+    combos = configurations(cfg.runtimes, cfg.precisions)
     if cfg.threads is not None and cfg.threads < 1:
         raise ClvitError(f"threads {cfg.threads}: must be at least 1")
     if cfg.runs < 1 or cfg.warmup < 0:
         raise ClvitError(f"runs {cfg.runs}, warmup {cfg.warmup}: need runs >= 1 and warmup >= 0")
-    if cfg.runtime == "onnx":
+    if any(runtime == "onnx" for runtime, _ in combos):
         try:
             import onnxruntime  # noqa: F401
         except ImportError:
@@ -88,21 +98,57 @@ def run_bench(cfg: BenchConfig, progress: bool = True) -> list[dict]:
     _prime_libraries()
     rows = []
     for name in names:
-        row = bench_model(name, cfg, threads, progress)
-        row["requested"] = name in cfg.models
-        rows.append(row)
-        _release_memory()
+        for runtime, precision in combos:
+            row = bench_model(name, cfg, threads, progress, runtime, precision)
+            row["requested"] = name in cfg.models
+            rows.append(row)
+            _release_memory()
 
-    reference_fps = next(r["fps"] for r in rows if r["model"] == REFERENCE)
+    reference = {(r["runtime"], r["precision"]): r["fps"] for r in rows if r["model"] == REFERENCE}
+    best = {}
     for row in rows:
-        row["fps_ratio_vs_deeplabv3plus"] = round(row["fps"] / reference_fps, 3)
+        if row["fps"] > best.get(row["model"], {"fps": 0})["fps"]:
+            best[row["model"]] = row
+    for row in rows:
+        row["fps_ratio_vs_deeplabv3plus"] = round(row["fps"] / reference[row["runtime"], row["precision"]], 3)
+        fastest = best[row["model"]]
+        row["best_configuration"] = f"{fastest['runtime']} {fastest['precision']}"
+        row["best_fps_ratio_vs_deeplabv3plus"] = round(fastest["fps"] / best[REFERENCE]["fps"], 3)
         paper = PAPER_CPU_FPS.get(row["model"])
         row["paper_cpu_fps"] = paper
         row["paper_fps_ratio_vs_deeplabv3plus"] = round(paper / PAPER_CPU_FPS[REFERENCE], 3) if paper else None
     return rows
 
 
-def bench_model(name: str, cfg: BenchConfig, threads: int, progress: bool = True) -> dict:
+def configurations(runtimes: list[str], precisions: list[str]) -> list[tuple[str, str]]:
+    """(runtime, precision) pairs to measure: torch and onnx run fp32; openvino runs each
+    requested precision the CPU supports. An impossible request is an error, not an empty run."""
+    from .openvino_ir import cpu_features
+
+    for runtime in runtimes:
+        if runtime not in RUNTIMES:
+            raise ClvitError(f"runtime {runtime!r}: choose from {', '.join(RUNTIMES)} or all")
+    for precision in precisions:
+        if precision not in PRECISIONS:
+            raise ClvitError(f"precision {precision!r}: choose from {', '.join(PRECISIONS)} or all")
+    features = cpu_features() if "openvino" in runtimes else {}
+    combos = []
+    for runtime in runtimes:
+        for precision in precisions:
+            if runtime != "openvino" and precision != "fp32":
+                continue
+            if runtime == "openvino" and precision != "fp32" and not features.get(precision):
+                print(f"bench: note: this CPU has no {precision} support, openvino {precision} skipped",
+                      file=sys.stderr)
+                continue
+            combos.append((runtime, precision))
+    if not combos:
+        raise ClvitError(f"nothing to measure: precisions {','.join(precisions)} need --runtime openvino")
+    return combos
+
+
+def bench_model(name: str, cfg: BenchConfig, threads: int, progress: bool = True, runtime: str = "torch",
+                precision: str = "fp32") -> dict:
     """Build `name` (random weights: speed does not depend on them) and time it at batch 1."""
     from .models import create_model
     from .optimize import optimize_for_cpu
@@ -110,8 +156,8 @@ def bench_model(name: str, cfg: BenchConfig, threads: int, progress: bool = True
     log = _logger(progress)
     x = torch.randn(1, 3, cfg.height, cfg.width, generator=torch.Generator().manual_seed(0))
     with tempfile.TemporaryDirectory(prefix="clvit-bench-") as tmp:
-        if cfg.runtime == "onnx":
-            # Export first, so that the memory figure is onnxruntime's own (session + weights).
+        if runtime != "torch":
+            # Export first, so that the memory figure is the runtime's own (session + weights).
             log(f"{name}: building and exporting to ONNX")
             model = create_model(name).eval()
             params, gflops = _count_params(model), count_flops(model, x) / 1e9
@@ -120,7 +166,7 @@ def bench_model(name: str, cfg: BenchConfig, threads: int, progress: bool = True
         _release_memory()
         baseline_mb = _proc_status_mb("VmRSS")
         peak_exact = _reset_peak_memory()
-        if cfg.runtime == "torch":
+        if runtime == "torch":
             log(f"{name}: building")
             model = create_model(name).eval()
             params = _count_params(model)  # before fusion removes the batch norms' parameters
@@ -130,16 +176,22 @@ def bench_model(name: str, cfg: BenchConfig, threads: int, progress: bool = True
             def forward():
                 with torch.inference_mode():
                     model(x)
-        else:
+        elif runtime == "onnx":
             session = _onnx_session(onnx_path, threads, cfg.spin)
             input_name, x_np = session.get_inputs()[0].name, x.numpy()
 
             def forward():
                 session.run(None, {input_name: x_np})
+        else:
+            ov_runner = _openvino_runner(onnx_path, precision, threads, x, log, name)
+            x_np = x.numpy()
+
+            def forward():
+                ov_runner.run(x_np)
 
         latencies_ms, cpu_ms = _time_runs(forward, cfg, name, progress)
         peak_mb = _proc_status_mb("VmHWM")
-    if cfg.runtime == "torch":
+    if runtime == "torch":
         log(f"{name}: counting FLOPs")
         gflops = count_flops(model, x) / 1e9
     median_ms = statistics.median(latencies_ms)
@@ -158,12 +210,14 @@ def bench_model(name: str, cfg: BenchConfig, threads: int, progress: bool = True
         "width": cfg.width,
         "height": cfg.height,
         "threads": threads,
-        "runtime": cfg.runtime,
+        "runtime": runtime,
+        "precision": precision,
         "warmup": cfg.warmup,
-        "spin": cfg.spin if cfg.runtime == "onnx" else None,
+        "spin": cfg.spin if runtime == "onnx" else None,
         "runs": len(latencies_ms),
         "cpu": cpu_model(),
         "cpu_count": os.cpu_count(),
+        "cpu_features": features_text(),
     }
 
 
@@ -236,6 +290,23 @@ def _onnx_session(path: Path, threads: int, spin: bool):
     return ort.InferenceSession(str(path), session_options(threads, spin), providers=["CPUExecutionProvider"])
 
 
+def _openvino_runner(onnx_path: Path, precision: str, threads: int, x: torch.Tensor, log, name: str):
+    """The runner `--runtime openvino --precision P` uses; int8 is quantised on random frames
+    (speed only: accuracy needs a trained model and real frames)."""
+    from .checkpoint import ModelMeta
+    from .openvino_ir import compile_ir, onnx_to_openvino, quantise_int8
+
+    ov_model = onnx_to_openvino(onnx_path)
+    meta = ModelMeta(model=name, width=x.shape[-1], height=x.shape[-2])
+    if precision == "int8":
+        log(f"{name}: quantising to int8 (NNCF, random calibration frames)")
+        frames = [torch.randn(x.shape, generator=torch.Generator().manual_seed(i)).numpy() for i in range(4)]
+        with _quiet_stdout():
+            ov_model = quantise_int8(ov_model, frames)
+        meta.extra["openvino"] = {"precision": "int8"}
+    return compile_ir(ov_model, meta, onnx_path, precision, threads)
+
+
 @contextlib.contextmanager
 def _quiet_stdout():
     """Send stdout to /dev/null at the file-descriptor level: C++ code writes to fd 1 directly."""
@@ -253,27 +324,31 @@ def _quiet_stdout():
 
 def format_table(rows: list[dict]) -> str:
     """A plain-text table like the paper's Table II, one line per model, plus the conventions."""
-    head = (f"{'model':<16}{'params M':>9}{'MB':>8}{'GFLOPs':>9}{'median ms':>11}{'p90 ms':>10}{'CPU ms':>10}"
-            f"{'FPS':>8}{'x DLv3+':>9}{'peak MB':>9}{'paper FPS':>11}{'paper x':>9}")
+    head = (f"{'model':<16}{'runtime':<16}{'params M':>9}{'MB':>8}{'GFLOPs':>9}{'median ms':>11}{'p90 ms':>10}{'CPU ms':>10}"
+            f"{'FPS':>8}{'x DLv3+':>9}{'best x':>8}{'peak MB':>9}{'paper FPS':>11}{'paper x':>9}")
     lines = [head, "-" * len(head)]
     for r in rows:
         name = r["model"] + ("*" if not r.get("requested", True) else "")
         paper = f"{r['paper_cpu_fps']:.2f}" if r.get("paper_cpu_fps") else "-"
         paper_ratio = f"{r['paper_fps_ratio_vs_deeplabv3plus']:.2f}" if r.get("paper_fps_ratio_vs_deeplabv3plus") else "-"
         peak = f"{r['peak_mem_mb']:.0f}" if r.get("peak_mem_mb") is not None else "-"
+        config = f"{r['runtime']} {r['precision']}"
         lines.append(
-            f"{name:<16}{r['params'] / 1e6:>9.2f}{r['size_mb']:>8.1f}{r['gflops']:>9.1f}"
+            f"{name:<16}{config:<16}{r['params'] / 1e6:>9.2f}{r['size_mb']:>8.1f}{r['gflops']:>9.1f}"
             f"{r['latency_ms_median']:>11.1f}{r['latency_ms_p90']:>10.1f}{r['cpu_ms_median']:>10.0f}{r['fps']:>8.2f}"
-            f"{r['fps_ratio_vs_deeplabv3plus']:>9.2f}{peak:>9}{paper:>11}{paper_ratio:>9}"
+            f"{r['fps_ratio_vs_deeplabv3plus']:>9.2f}{r['best_fps_ratio_vs_deeplabv3plus']:>8.2f}"
+            f"{peak:>9}{paper:>11}{paper_ratio:>9}"
         )
     r0 = rows[0]
-    runs = ", ".join(f"{r['model']} {r['runs']}" for r in rows)
+    runs = ", ".join(f"{r['model']} ({r['runtime']} {r['precision']}) {r['runs']}" for r in rows)
     lines += [
         "",
-        f"{r0['width']}x{r0['height']} px, batch 1, runtime {r0['runtime']}, {r0['threads']} threads, "
-        f"{r0['warmup']} warm-up runs per model; CPU: {r0['cpu']} ({r0['cpu_count']} logical cores).",
+        f"{r0['width']}x{r0['height']} px, batch 1, {r0['threads']} threads, "
+        f"{r0['warmup']} warm-up runs per model; CPU: {r0['cpu']} ({r0['cpu_count']} logical cores; "
+        f"{features_text()}).",
         f"Timed runs: {runs}.",
-        "x DLv3+: FPS / deeplabv3plus FPS in this run. paper: Table II, Core i9-12900 CPU.",
+        "x DLv3+: FPS / deeplabv3plus FPS in the same runtime and precision, this run. best x: the",
+        "model's fastest configuration / deeplabv3plus's fastest (best vs best). paper: Table II, i9-12900.",
         "GFLOPs = 2 x multiply-adds (convs, matmuls). MB = fp32 parameters. CPU ms = process CPU time",
         "per frame, all threads. peak MB = peak RSS growth while the model is loaded and run.",
     ]
@@ -311,6 +386,15 @@ def _release_memory() -> None:
     gc.collect()
     with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL("libc.so.6").malloc_trim(0)
+
+
+def features_text() -> str:
+    """The CPU's matrix features, for a benchmark header: e.g. 'AVX-512 yes, VNNI yes, AMX yes'."""
+    from .openvino_ir import cpu_features
+
+    features = cpu_features()
+    names = {"avx512": "AVX-512", "vnni": "VNNI", "amx": "AMX", "bf16": "bf16"}
+    return ", ".join(f"{label} {'yes' if features.get(key) else 'no'}" for key, label in names.items())
 
 
 def cpu_model() -> str:

@@ -56,7 +56,7 @@ def test_bench_json_is_well_formed(bench_rows):
 def test_bench_table_lists_every_model(bench_rows):
     table = format_table(bench_rows)
     lines = table.splitlines()
-    assert lines[0].split()[:2] == ["model", "params"]
+    assert lines[0].split()[:3] == ["model", "runtime", "params"]
     assert lines[2].startswith("deeplabv3plus*")  # marked: added as the reference
     assert lines[3].startswith("unet ") and lines[4].startswith("clvit-light ")
     assert "2.34" in lines[3] and "20.21" in lines[4]  # paper column
@@ -75,6 +75,9 @@ def test_flops_are_twice_the_multiply_adds():
     (["--threads", "0"], "threads 0"),
     (["--runs", "0"], "runs 0"),
     (["--models", ","], "at least one model"),
+    (["--runtime", "tensorrt"], "runtime 'tensorrt'"),
+    (["--precision", "fp16"], "precision 'fp16'"),
+    (["--precision", "bf16"], "need --runtime openvino"),
 ])
 def test_bad_input_is_one_error_line(capsys, argv, message):
     assert main(["bench", *argv]) == 2
@@ -85,8 +88,8 @@ def test_bad_input_is_one_error_line(capsys, argv, message):
 def test_onnx_runtime_keeps_stdout_clean(capfd):
     from clvit.bench import BenchConfig, bench_model
 
-    cfg = BenchConfig(models=["deeplabv3plus"], width=64, height=64, runtime="onnx", warmup=0, runs=1)
-    row = bench_model("deeplabv3plus", cfg, threads=1, progress=False)
+    cfg = BenchConfig(models=["deeplabv3plus"], width=64, height=64, warmup=0, runs=1)
+    row = bench_model("deeplabv3plus", cfg, threads=1, progress=False, runtime="onnx")
     assert row["runtime"] == "onnx" and row["runs"] == 1 and row["fps"] > 0
     assert row["params"] == 26677585 and row["gflops"] > 0  # counted on the torch model it came from
     assert capfd.readouterr().out == ""  # exporter chatter must not spoil `--json` output
@@ -104,6 +107,43 @@ def test_session_options_set_the_thread_count_and_spinning(spin):
 def test_bench_no_spin_is_recorded():
     from clvit.bench import BenchConfig, bench_model
 
-    cfg = BenchConfig(models=["clvit-light"], width=64, height=64, runtime="onnx", warmup=0, runs=1, spin=False)
-    row = bench_model("clvit-light", cfg, threads=1, progress=False)
+    cfg = BenchConfig(models=["clvit-light"], width=64, height=64, warmup=0, runs=1, spin=False)
+    row = bench_model("clvit-light", cfg, threads=1, progress=False, runtime="onnx")
     assert row["spin"] is False and row["fps"] > 0
+
+
+def test_every_runtime_and_precision_with_same_and_best_ratios(monkeypatch):
+    """Ratios by hand from made-up FPS: against the reference in the same configuration, and
+    best vs best (unet's fastest is openvino fp32, deeplabv3plus's is openvino bf16)."""
+    import clvit.bench as bench
+    from clvit.bench import BenchConfig, run_bench
+
+    fake_fps = {("deeplabv3plus", "torch", "fp32"): 2.0, ("deeplabv3plus", "openvino", "fp32"): 3.0,
+                ("deeplabv3plus", "openvino", "bf16"): 10.0,
+                ("unet", "torch", "fp32"): 1.0, ("unet", "openvino", "fp32"): 5.0, ("unet", "openvino", "bf16"): 4.0}
+
+    def fake_bench(name, cfg, threads, progress, runtime, precision):
+        return {"model": name, "runtime": runtime, "precision": precision, "fps": fake_fps[name, runtime, precision]}
+
+    monkeypatch.setattr(bench, "bench_model", fake_bench)
+    monkeypatch.setattr(bench, "_prime_libraries", lambda: None)
+    monkeypatch.setattr("clvit.openvino_ir.cpu_features", lambda: {"bf16": True})
+    rows = run_bench(BenchConfig(models=["unet"], runtimes=["torch", "openvino"], precisions=["fp32", "bf16"]))
+    got = {(r["model"], r["runtime"], r["precision"]): r for r in rows}
+    assert set(got) == set(fake_fps)  # torch runs fp32 only
+    assert got["unet", "torch", "fp32"]["fps_ratio_vs_deeplabv3plus"] == 0.5
+    assert got["unet", "openvino", "fp32"]["fps_ratio_vs_deeplabv3plus"] == round(5 / 3, 3)
+    assert got["unet", "openvino", "bf16"]["fps_ratio_vs_deeplabv3plus"] == 0.4
+    for key, row in got.items():
+        want = 0.5 if key[0] == "unet" else 1.0
+        assert row["best_fps_ratio_vs_deeplabv3plus"] == want
+        assert row["best_configuration"] == ("openvino fp32" if key[0] == "unet" else "openvino bf16")
+
+
+def test_precisions_the_cpu_lacks_are_skipped_with_a_note(monkeypatch, capsys):
+    from clvit.bench import configurations
+
+    monkeypatch.setattr("clvit.openvino_ir.cpu_features", lambda: {"bf16": False, "int8": True})
+    assert configurations(["onnx", "openvino"], ["fp32", "bf16", "int8"]) == [
+        ("onnx", "fp32"), ("openvino", "fp32"), ("openvino", "int8")]
+    assert "no bf16" in capsys.readouterr().err

@@ -21,8 +21,13 @@ def add_commands(sub) -> None:
     p.add_argument("--size", default="960x540", help="input WIDTHxHEIGHT in px (default: %(default)s, the paper's)")
     p.add_argument("--threads", type=int, default=None,
                    help="CPU threads for torch / onnxruntime (default: torch's default, all cores)")
-    p.add_argument("--runtime", choices=("torch", "onnx"), default="torch",
-                   help="torch (eager, inference mode) or onnx (export to a temporary file, onnxruntime CPU)")
+    p.add_argument("--runtime", default="torch", metavar="R[,R]",
+                   help="torch (eager, inference mode), onnx (ONNX Runtime CPU), openvino, a comma list, or "
+                   "all (default: %(default)s); onnx/openvino export to a temporary file first")
+    p.add_argument("--precision", default="fp32", metavar="P[,P]",
+                   help="fp32, bf16, int8 (openvino only; int8 calibrated on random frames: speed only), a comma "
+                   "list, or all (default: %(default)s). Every model is timed in every runtime x precision, "
+                   "and 'best x' compares each model's fastest configuration with deeplabv3plus's fastest")
     p.add_argument("--no-spin", action="store_true",
                    help="onnx runtime: idle worker threads sleep instead of spinning (use on a busy machine)")
     p.add_argument("--warmup", type=int, default=2, help="untimed forwards per model first (default: %(default)s)")
@@ -45,7 +50,13 @@ def run_bench_command(args) -> int:
     models = [m.strip() for m in (args.models or ",".join(DEFAULT_MODELS)).split(",") if m.strip()]
     if not models:
         raise ClvitError("--models: give at least one model name")
-    cfg = BenchConfig(models=models, width=width, height=height, threads=args.threads, runtime=args.runtime,
+    from ..bench import PRECISIONS, RUNTIMES
+
+    def choices(text: str, every: tuple[str, ...]) -> list[str]:
+        return list(every) if text == "all" else [v.strip() for v in text.split(",") if v.strip()]
+
+    cfg = BenchConfig(models=models, width=width, height=height, threads=args.threads,
+                      runtimes=choices(args.runtime, RUNTIMES), precisions=choices(args.precision, PRECISIONS),
                       warmup=args.warmup, runs=args.runs, max_seconds=args.max_seconds, spin=not args.no_spin)
     rows = run_bench(cfg)
     if args.save:
