@@ -56,9 +56,10 @@ def test_a_terminal_gets_the_redrawn_bar():
 
 
 def test_synth_and_training_write_no_carriage_return_to_a_pipe(synthetic_root, tmp_path, capsys):
+    from conftest import TINY_CLVIT
+
     from clvit.data.synth import write_dataset
     from clvit.train import TrainConfig, train
-    from conftest import TINY_CLVIT
 
     write_dataset(tmp_path / "d", ["spain"], per_site=3, size=(64, 48), seed=0, progress=True)
     err = capsys.readouterr().err

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import tempfile
-
 from ._common import add_line_param_flag, line_params_from_args, positive_int, report
 
 
@@ -19,15 +17,21 @@ def add_command(sub) -> None:
     )
     d.add_argument("input", metavar="INPUT",
                    help="image, folder of images, video file, camera index (e.g. 0), ROS 1 .bag or ROS 2 bag folder")
-    d.add_argument("--weights", required=True, help="checkpoint (.safetensors) or exported model (.onnx)")
+    d.add_argument("--weights", required=True,
+                   help="checkpoint (.safetensors), exported model (.onnx) or OpenVINO IR (.xml)")
     d.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    d.add_argument("--runtime", choices=("torch", "onnx"), default=None,
-                   help="torch or onnx (default: onnx for a .onnx file, else torch); onnx with a "
-                   ".safetensors checkpoint exports it to a temporary ONNX file first")
+    d.add_argument("--runtime", choices=("torch", "onnx", "openvino"), default=None,
+                   help="torch, onnx (ONNX Runtime) or openvino (default: the one the weights file is for: "
+                   ".onnx -> onnx, .xml -> openvino, else torch); onnx/openvino with a .safetensors "
+                   "checkpoint export it in memory first")
+    d.add_argument("--precision", choices=("auto", "fp32", "bf16", "int8"), default="auto",
+                   help="openvino: auto (int8 for a quantised IR, else bf16 where the CPU has it, else fp32), "
+                   "fp32, bf16, or int8 (a quantised IR from 'clvit export --int8')")
     d.add_argument("--topic", help="image topic of a bag (sensor_msgs/Image or CompressedImage); "
                    "needed when the bag has several")
     d.add_argument("--every", type=positive_int, default=1, metavar="K", help="process every K-th frame (default 1)")
-    d.add_argument("--max-frames", type=positive_int, metavar="N", help="stop after N processed frames (e.g. for a camera)")
+    d.add_argument("--max-frames", type=positive_int, metavar="N",
+                   help="stop after N processed frames (e.g. for a camera)")
     d.add_argument("--threads", type=positive_int, help="CPU threads for the model")
     d.add_argument("--no-spin", action="store_true",
                    help="onnx runtime: idle worker threads sleep instead of spinning (faster when other "
@@ -40,25 +44,16 @@ def add_command(sub) -> None:
 
 
 def run_detect(args) -> int:
-    from pathlib import Path
-
     from ..detect import run_detection
     from ..inference import Predictor
 
-    runtime = args.runtime or ("onnx" if Path(args.weights).suffix == ".onnx" else "torch")
-    with tempfile.TemporaryDirectory(prefix="clvit-detect-") as tmp:
-        weights = args.weights
-        if runtime == "onnx" and Path(weights).suffix != ".onnx":  # a checkpoint: export it first
-            from ..checkpoint import load_model
-            from ..export import export_onnx
-
-            model, meta = load_model(weights)
-            weights = export_onnx(model, Path(tmp) / "model.onnx", size=(meta.width, meta.height), meta=meta)
-        predictor = Predictor.from_weights(weights, runtime=runtime, threads=args.threads, spin=not args.no_spin)
+    predictor = Predictor.from_weights(args.weights, runtime=args.runtime, threads=args.threads,
+                                       spin=not args.no_spin, precision=args.precision)
     summary = run_detection(args.input, predictor, args.out, topic=args.topic, every=args.every,
                             max_frames=args.max_frames, line_params=line_params_from_args(args.param),
                             save_images=not args.no_frame_images, progress=True)
-    extra = "".join(f", {what} {path}" for what, path in (("video", summary.overlay_video), ("bag", summary.bag)) if path)
+    extra = "".join(f", {what} {path}" for what, path in (("video", summary.overlay_video), ("bag", summary.bag))
+                    if path)
     report(args, summary.to_dict(), f"{summary.frames} frames ({summary.frames_with_line} with a line), mean model "
            f"latency {summary.mean_latency_ms} ms: {summary.lines_jsonl}{extra}")
     return 0

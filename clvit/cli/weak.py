@@ -140,7 +140,8 @@ def add_command(sub) -> None:
     p.add_argument("--by", default=None, metavar="NAME", help="annotator name to record (default: your user name)")
     p.add_argument("--dry-run", action="store_true", help="check the file against the project, write nothing")
     p.add_argument("--json", action="store_true",
-                   help="print {imported, frames, unmatched, labels} as JSON")
+                   help="print {imported, frames, unmatched, labels, shapes, untouched_predictions, "
+                   "deleted_predictions} as JSON")
     p.set_defaults(handler=_import)
 
     p = weak_sub.add_parser(
@@ -181,6 +182,14 @@ def _sort_flags(p) -> None:
     p.add_argument("--expert", default="oracle", help="name recorded for the simulated expert's decisions")
 
 
+def _expert_policy(args):
+    from ..weak.expert import ExpertPolicy
+
+    return ExpertPolicy(accept_iou=args.accept_iou, auto_accept=args.auto_accept, auto_reject=args.auto_reject,
+                        auto_error=args.auto_error, check_share=args.check_share,
+                        budget_per_phase=getattr(args, "budget_per_phase", None), by=args.expert)
+
+
 def _train_overrides(args) -> dict:
     options = config_from_args(args, TrainConfig, only=TRAIN_OPTIONS)
     return {**options, "weak_weight": args.weak_weight} if args.weak_weight is not None else options
@@ -201,11 +210,11 @@ def _init(args) -> int:
 
 
 def _train(args) -> int:
-    from ..weak import loop
+    from ..weak import phases
     from ..weak.project import Project
 
     with work_output(args):
-        result = loop.train_phase(Project.open(args.project), **_train_overrides(args))
+        result = phases.train_phase(Project.open(args.project), **_train_overrides(args))
     report(args, result, f"phase {result['phase']}: trained on {result['samples']} samples "
            f"({result['seed_samples']} seed, {result['weak_samples']} weak, {result['hand_samples']} hand) "
            f"-> {result['checkpoint']}")
@@ -213,80 +222,75 @@ def _train(args) -> int:
 
 
 def _predict(args) -> int:
-    from ..weak import loop
+    from ..weak import phases
     from ..weak.project import Project
 
     with work_output(args):
-        result = loop.predict_phase(Project.open(args.project), threads=args.threads)
+        result = phases.predict_phase(Project.open(args.project), threads=args.threads)
     report(args, result, f"phase {result['phase']}: predicted {result['predicted']} frames "
            f"({result['skipped']} already done); mean score {result['mean_score']:.3f}")
     return 0
 
 
 def _sort(args) -> int:
-    from ..weak import oracle
+    from ..weak import expert
     from ..weak.project import Project
 
-    result = oracle.sort_predictions(Project.open(args.project), args.oracle, accept_iou=args.accept_iou,
-                                     auto_accept=args.auto_accept, auto_reject=args.auto_reject, by=args.expert,
-                                     auto_error=args.auto_error, check_share=args.check_share)
-    report(args, result, oracle.format_sort(result))
+    result = expert.sort_predictions(Project.open(args.project), args.oracle, _expert_policy(args))
+    report(args, result, expert.format_sort(result))
     return 0
 
 
 def _annotate(args) -> int:
-    from ..weak import oracle
+    from ..weak import expert
     from ..weak.project import Project
 
-    result = oracle.annotate(Project.open(args.project), args.oracle, budget=args.budget)
+    result = expert.annotate(Project.open(args.project), args.oracle, budget=args.budget)
     report(args, result, f"hand-labelled {result['hand_labelled']} frames "
            f"({result['rejected_left']} rejected frames left)")
     return 0
 
 
 def _run(args) -> int:
-    from ..weak import loop
+    from ..weak import phases
+    from ..weak import report as weak_report
     from ..weak.project import Project
 
+    policy = _expert_policy(args)
     with work_output(args):
-        result = loop.run_loop(Project.open(args.project), args.oracle, phases=args.phases,
-                               budget_per_phase=args.budget_per_phase, accept_iou=args.accept_iou,
-                               auto_accept=args.auto_accept, auto_reject=args.auto_reject, by=args.expert,
-                               auto_error=args.auto_error, check_share=args.check_share, threads=args.threads,
-                               **_train_overrides(args))
-    report(args, result, loop.format_status(result["status"]))
+        result = phases.run_loop(Project.open(args.project), args.oracle, phases=args.phases, policy=policy,
+                                 threads=args.threads, **_train_overrides(args))
+    report(args, result, weak_report.format_status(result["status"]))
     return 0
 
 
 def _status(args) -> int:
-    from ..weak import loop
+    from ..weak import report as weak_report
     from ..weak.project import Project
 
-    status = loop.project_status(Project.open(args.project))
-    report(args, status, loop.format_status(status))
+    status = weak_report.project_status(Project.open(args.project))
+    report(args, status, weak_report.format_status(status))
     return 0
 
 
 def _export(args) -> int:
-    from ..weak import loop
+    from ..weak.export import export_dataset
     from ..weak.project import Project
 
-    result = loop.export_dataset(Project.open(args.project), args.out)
+    result = export_dataset(Project.open(args.project), args.out)
     report(args, result, f"wrote {result['frames']} labelled frames ({result['weak']} weak, {result['hand']} hand) "
            f"to {result['site_dir']}")
     return 0
 
 
 def _import(args) -> int:
-    from ..weak.formats import import_hand_labels
+    from ..weak.formats import format_import, import_hand_labels
     from ..weak.project import Project
 
     with Project.open(args.project) as project:
         result = import_hand_labels(project, args.file, args.format, by=args.by or default_expert(),
                                     width_px=args.width_px, labels=args.label, dry_run=args.dry_run)
-    verb = "would import" if args.dry_run else "imported"
-    labels = ", ".join(f"{n} {name or '(no label)'}" for name, n in sorted(result["labels"].items()))
-    report(args, result, f"{verb} {len(result['frames'])} hand labels from {args.file} ({labels})")
+    report(args, result, format_import(result, args.file, dry_run=args.dry_run))
     return 0
 
 

@@ -77,8 +77,8 @@ class TrainConfig:
     data: str | None = setting(None, metavar="ROOT", help="dataset root: ROOT/<site>/images and ROOT/<site>/masks")
     train_sites: list[str] = setting(factory=lambda: ["florida", "spain"], metavar="A,B", item="site",
                                      help="training sites, comma-separated")
-    val_site: str | None = setting("mexico", metavar="SITE", help="held-out site for validation and the best checkpoint "
-                                   "('' for none)")
+    val_site: str | None = setting("mexico", metavar="SITE",
+                                   help="held-out site for validation and the best checkpoint ('' for none)")
     out: str = setting("runs/clvit", metavar="RUN", default_text="runs/<model>", help="run folder")
     recipe: Recipe = setting("cpu", help="cpu: AdamW + cosine at 320x180, trains from scratch on a CPU; "
                              "paper: RMSprop lr 1e-5 momentum 0.9 wd 1e-8 at 960x540, for pretrained backbones")
@@ -308,7 +308,8 @@ def git_revision() -> dict:
         if head.returncode != 0:
             return {"git_commit": None, "git_dirty": None}
         dirty = git("status", "--porcelain", "--untracked-files=no", "--", ".")
-        return {"git_commit": head.stdout.strip(), "git_dirty": bool(dirty.stdout.strip()) if dirty.returncode == 0 else None}
+        is_dirty = bool(dirty.stdout.strip()) if dirty.returncode == 0 else None
+        return {"git_commit": head.stdout.strip(), "git_dirty": is_dirty}
     except (OSError, subprocess.SubprocessError):  # no git installed, or it hung
         return {"git_commit": None, "git_dirty": None}
 

@@ -97,7 +97,8 @@ class Trainer:
             if self.resume and not self.state_path.is_file():
                 raise ClvitError(f"{self.out}: nothing to resume (no state.safetensors)")
             if not self.resume and self.state_path.is_file():
-                raise ClvitError(f"{self.out}: already holds a run; use --resume to continue it or choose another --out")
+                raise ClvitError(f"{self.out}: already holds a run; use --resume to continue it or choose "
+                                 "another --out")
             self.train_samples, self.val_samples = resolve_samples(cfg, self.train_samples, self.val_samples)
             self.amp = amp_dtype(cfg.amp, device)
             if cfg.compile and not _compile_supported():
@@ -344,10 +345,11 @@ def validate(model, loader, cfg: TrainConfig, device, amp: torch.dtype | None = 
         logits = logits.float()
         losses.append(caveline_loss(logits, y, None, cfg.lambda_ce, cfg.lambda_dice).item() * len(x))
         pred = (torch.sigmoid(logits) > cfg.threshold).cpu().numpy()
-        for p, t in zip(pred[:, 0], y.cpu().numpy()[:, 0]):
+        for p, t in zip(pred[:, 0], y.cpu().numpy()[:, 0], strict=True):
             scores.update(p, t)
     model.train()
-    return {"val_loss": sum(losses) / max(len(loader.dataset), 1), **{f"val_{k}": v for k, v in scores.result().items()}}
+    metrics = {f"val_{k}": v for k, v in scores.result().items()}
+    return {"val_loss": sum(losses) / max(len(loader.dataset), 1), **metrics}
 
 
 def _quiet_worker(_worker_id: int) -> None:
