@@ -32,6 +32,7 @@ import time
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -74,11 +75,12 @@ class Trainer:
     def __init__(self, cfg: TrainConfig, train_samples: list[Sample] | None = None,
                  val_samples: list[Sample] | None = None, resume: bool = False):
         self.cfg = cfg.resolved()
-        self.train_samples, self.val_samples, self.resume = train_samples, val_samples, resume
+        self.given_samples, self.resume = (train_samples, val_samples), resume
         self.out = Path(self.cfg.out)
         self.state_path = self.out / "state.safetensors"
         self.position = LoopPosition()
         self.last_loss: float | None = None
+        self.started = self.last_save = self.step_end = 0.0  # perf_counter() seconds, set by run()
 
     def setup(self) -> None:
         from torch.nn.parallel import DistributedDataParallel
@@ -87,6 +89,9 @@ class Trainer:
         from ..models import create_model
 
         cfg = self.cfg
+        size, lr, weight_decay = cfg.size, cfg.lr, cfg.weight_decay
+        assert size is not None and lr is not None and weight_decay is not None  # resolved() filled them in
+        self.lr = lr
         ctx = self.ctx = distributed.setup(cfg.device)
         device, self.rank0 = ctx.device, ctx.is_rank0
         self.device = device
@@ -99,7 +104,7 @@ class Trainer:
             if not self.resume and self.state_path.is_file():
                 raise ClvitError(f"{self.out}: already holds a run; use --resume to continue it or choose "
                                  "another --out")
-            self.train_samples, self.val_samples = resolve_samples(cfg, self.train_samples, self.val_samples)
+            self.train_samples, self.val_samples = resolve_samples(cfg, *self.given_samples)
             self.amp = amp_dtype(cfg.amp, device)
             if cfg.compile and not _compile_supported():
                 raise ClvitError(f"--compile: torch.compile does not support this Python/PyTorch "
@@ -117,14 +122,15 @@ class Trainer:
             torch.backends.cudnn.benchmark = True  # one input size for the whole run: let cuDNN pick kernels
 
         workers = data_workers(cfg.workers, device, ctx.local_world)
-        loader_options = dict(num_workers=workers, pin_memory=device.type == "cuda", persistent_workers=workers > 0,
-                              worker_init_fn=_quiet_worker if workers else None)
-        train_set = SeededDataset(CavelineDataset(self.train_samples, cfg.size, augment=True), cfg.seed)
+        loader_options: dict[str, Any] = dict(num_workers=workers, pin_memory=device.type == "cuda",
+                                              persistent_workers=workers > 0,
+                                              worker_init_fn=_quiet_worker if workers else None)
+        train_set = SeededDataset(CavelineDataset(self.train_samples, size, augment=True), cfg.seed)
         self.n = len(train_set)
         self.sampler = EpochSampler(self.n, cfg.seed, world=ctx.world, rank=ctx.rank)
         self.loader = DataLoader(train_set, batch_size=cfg.batch, sampler=self.sampler, drop_last=False,
                                  **loader_options)
-        self.val_loader = (DataLoader(CavelineDataset(self.val_samples, cfg.size), batch_size=cfg.batch,
+        self.val_loader = (DataLoader(CavelineDataset(self.val_samples, size), batch_size=cfg.batch,
                                       **loader_options) if self.rank0 and self.val_samples else None)
 
         net = create_model(cfg.model, pretrained=cfg.pretrained, **cfg.model_kwargs)
@@ -137,10 +143,10 @@ class Trainer:
             net = torch.nn.SyncBatchNorm.convert_sync_batchnorm(net)  # same state_dict keys as BatchNorm
         self.net = net.to(device).train()
         self.recipe = RECIPES[cfg.recipe]
-        self.optimizer = make_optimizer(self.recipe["optimizer"], net.parameters(), cfg.lr, cfg.weight_decay)
+        self.optimizer = make_optimizer(self.recipe["optimizer"], net.parameters(), lr, weight_decay)
         # fp16 needs loss scaling (small gradients underflow); bf16 has fp32's range and does not.
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp is torch.float16)
-        self.meta = ModelMeta(model=cfg.model, width=cfg.size[0], height=cfg.size[1], threshold=cfg.threshold,
+        self.meta = ModelMeta(model=cfg.model, width=size[0], height=size[1], threshold=cfg.threshold,
                               model_kwargs=cfg.model_kwargs,
                               extra={"train_sites": sorted({s.site for s in self.train_samples}),
                                      "val_sites": sorted({s.site for s in self.val_samples}), "recipe": cfg.recipe})
@@ -172,7 +178,7 @@ class Trainer:
         t0 = time.perf_counter()
         data_wait_s = t0 - self.step_end  # > 0 means the GPU waited for data: add --workers
         time_share = position.seconds / (cfg.max_minutes * 60) if cfg.max_minutes else 0.0
-        lr = cfg.lr * lr_factor(position.step, self.total_steps, self.recipe["schedule"], time_share=time_share)
+        lr = self.lr * lr_factor(position.step, self.total_steps, self.recipe["schedule"], time_share=time_share)
         for group in self.optimizer.param_groups:
             group["lr"] = lr
         x = batch["image"].to(self.device, non_blocking=True)
@@ -197,7 +203,7 @@ class Trainer:
         self.last_loss = loss.item()  # this process's batch; rank 0's is what gets logged
         self.step_end = time.perf_counter()
         images_per_s = len(x) * world / (self.step_end - t0 + data_wait_s)  # all processes together
-        if self.rank0:
+        if self.tb is not None:  # rank 0
             self.tb.add_scalar("train/loss", self.last_loss, position.step)
             self.tb.add_scalar("train/images_per_s", images_per_s, position.step)
             self.tb.add_scalar("train/data_wait_ms", 1000 * data_wait_s, position.step)
@@ -217,12 +223,12 @@ class Trainer:
         if self.val_loader is not None:  # rank 0 only; the others wait for its record
             record.update(validate(self.net, self.val_loader, cfg, self.device, self.amp))
         record = distributed.broadcast(record)
-        score = record.get("val_iou", -record["train_loss"])
+        score = float(record.get("val_iou", -record["train_loss"]))
         position.history.append(record)
         is_best = position.best_score is None or score > position.best_score
         if is_best:
             position.best_score = score
-        if self.rank0:
+        if self.tb is not None:  # rank 0
             for k, v in record.items():
                 if isinstance(v, float):
                     self.tb.add_scalar(k, v, position.step)
