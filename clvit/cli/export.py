@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ._common import comma_list, number_between, positive_int, report, size_arg
+from ._common import comma_list, positive_int, report, size_arg
 
 
 def add_command(sub) -> None:
@@ -33,7 +33,7 @@ def add_command(sub) -> None:
     e.add_argument("--check-data", metavar="ROOT", help="with --int8: labelled dataset to check accuracy on")
     e.add_argument("--check-sites", type=comma_list("site", "mexico"), metavar="A,B",
                    help="with --int8: held-out sites of --check-data")
-    e.add_argument("--max-iou-drop", type=number_between(0), default=1.0, metavar="POINTS",
+    e.add_argument("--max-iou-drop", type=float, default=1.0, metavar="POINTS",
                    help="with --int8: refuse (write nothing) when int8 IoU falls more than this many "
                    "points below fp32 on the check sites (default %(default)s)")
     e.add_argument("--json", action="store_true", help="print the result as JSON")
