@@ -6,10 +6,17 @@ Only .safetensors is accepted: a pickled checkpoint can run code when loaded.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
 
 import torch.nn as nn
 
 from ..errors import ClvitError
+
+if TYPE_CHECKING:
+    from timm.models import FeatureInfo
+
+Pretrained = str | Path | bool | None
+"""A local .safetensors file, True for the library's hub (where the machine has one), or None."""
 
 _PREFIXES = ("module.", "model.", "encoder.", "backbone.")
 
@@ -51,11 +58,21 @@ def load_pretrained(module: nn.Module, path: str | Path, min_match: float = 0.9)
     module.load_state_dict(matched, strict=False)
 
 
-def timm_backbone(name: str, pretrained: str | Path | bool | None, **kwargs) -> nn.Module:
+def load_weights_file(module: nn.Module, pretrained: Pretrained) -> None:
+    """Load `pretrained` into `module` where it names a file; True (the hub) is the library's job."""
+    if isinstance(pretrained, (str, Path)):
+        load_pretrained(module, pretrained)
+
+
+def timm_backbone(name: str, pretrained: Pretrained, **kwargs: Any) -> nn.Module:
     """A timm model (often features_only=True) with weights from a local file, the hub, or none."""
     import timm
 
     model = timm.create_model(name, pretrained=pretrained is True, **kwargs)
-    if pretrained not in (None, False, True):
-        load_pretrained(model, pretrained)
+    load_weights_file(model, pretrained)
     return model
+
+
+def feature_channels(encoder: nn.Module) -> list[int]:
+    """The channels of the maps a timm features_only model returns, shallow to deep."""
+    return cast("FeatureInfo", encoder.feature_info).channels()

@@ -3,11 +3,12 @@ next to their definition, and `create_model(name, **kw)` builds any of them."""
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Any, Callable
 
 import torch.nn as nn
 
 from ..errors import ClvitError
+from ._pretrained import Pretrained
 
 _MODELS: dict[str, Callable[..., nn.Module]] = {}
 
@@ -25,7 +26,7 @@ def list_models() -> list[str]:
     return sorted(_MODELS)
 
 
-def create_model(name: str, *, pretrained: str | bool | None = None, **kwargs) -> nn.Module:
+def create_model(name: str, *, pretrained: Pretrained = None, **kwargs: Any) -> nn.Module:
     """Build a registered model.
 
     Every model maps an RGB batch (B,3,H,W), normalised with ImageNet statistics, to caveline

@@ -8,42 +8,41 @@
 
 segmentation_models_pytorch provides DeepLabv3+, PAN and DPT (with a timm hybrid ViT); the
 original U-Net and EMANet's head are small enough to write here (EMANet in emanet.py). Every
-baseline is wrapped in `PadToStride`, so any input size works even where the architecture
-needs multiples of its output stride. `pretrained` is a local .safetensors file of the
-encoder's weights (timm / torchvision key names), True for the library's hub, or None.
+baseline is wrapped in `PadToStride` (an `AnySizeModel`, as CL-ViT is), so any input size works
+even where the architecture needs multiples of its output stride. `pretrained` is a local
+.safetensors file of the encoder's weights (timm / torchvision key names), True for the
+library's hub, or None.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
 from ..errors import ClvitError
-from ._pretrained import load_pretrained
+from ._pretrained import Pretrained, load_weights_file
 from ._registry import register_model
+from .base import AnySizeModel
 from .emanet import EMANet
+from .layers import ConvNormAct
 
 
-class PadToStride(nn.Module):
-    """Pad the input (bottom/right) to a multiple of `stride` px, run `net`, crop the logits back.
+class PadToStride(AnySizeModel):
+    """`net` on any input size: reflection-padded (bottom/right) to a multiple of `stride` px,
+    the logits cropped back."""
 
-    Reflection keeps the border content natural; for pads as large as the image itself (PAN
-    needs multiples of 128 px) it falls back to replicating the edge.
-    """
+    pad_mode = "reflect"
 
     def __init__(self, net: nn.Module, stride: int):
         super().__init__()
         self.net = net
-        self.stride = stride
+        self.output_stride = stride
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        height, width = x.shape[-2:]
-        pad_bottom, pad_right = -height % self.stride, -width % self.stride
-        if pad_bottom or pad_right:
-            mode = "reflect" if pad_bottom < height and pad_right < width else "replicate"
-            x = F.pad(x, (0, pad_right, 0, pad_bottom), mode=mode)
-        return self.net(x)[..., :height, :width]
+    def forward_padded(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
 
 
 class OneValueBatchNorm2d(nn.BatchNorm2d):
@@ -73,14 +72,7 @@ class DoubleConv(nn.Sequential):
     """(3x3 conv -> BN -> ReLU) twice: one U-Net level."""
 
     def __init__(self, in_channels: int, out_channels: int):
-        super().__init__(
-            nn.Conv2d(in_channels, out_channels, 3, padding=1, bias=False),
-            nn.BatchNorm2d(out_channels),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(out_channels, out_channels, 3, padding=1, bias=False),
-            nn.BatchNorm2d(out_channels),
-            nn.ReLU(inplace=True),
-        )
+        super().__init__(ConvNormAct(in_channels, out_channels, 3), ConvNormAct(out_channels, out_channels, 3))
 
 
 class UNet(nn.Module):
@@ -110,63 +102,58 @@ class UNet(nn.Module):
         return self.head(x)
 
 
-def _smp_encoder_weights(pretrained) -> str | None:
+def _smp_encoder_weights(pretrained: Pretrained) -> str | None:
     return "imagenet" if pretrained is True else None
 
 
-def _load_local(module: nn.Module, pretrained) -> None:
-    if pretrained not in (None, False, True):
-        load_pretrained(module, pretrained)
-
-
 @register_model
-def unet(pretrained=None, **kwargs) -> PadToStride:
+def unet(pretrained: Pretrained = None, **kwargs: Any) -> PadToStride:
     """Original U-Net, 31.0 M parameters (paper: 124.2 MB fp32). No ImageNet weights exist for
     it: `pretrained=PATH` loads a whole U-Net state dict (e.g. from an earlier run)."""
     if pretrained is True:
         raise ClvitError("unet: there are no hub weights for the original U-Net; pass a local .safetensors file or none")
     net = UNet(**kwargs)
-    _load_local(net, pretrained)
+    load_weights_file(net, pretrained)
     return PadToStride(net, 16)
 
 
 @register_model
-def deeplabv3plus(pretrained=None, **kwargs) -> PadToStride:
+def deeplabv3plus(pretrained: Pretrained = None, **kwargs: Any) -> PadToStride:
     """DeepLabv3+ with a ResNet-50 encoder at output stride 16 (smp), 26.7 M parameters (paper: 105 MB)."""
     import segmentation_models_pytorch as smp
 
     kwargs = {"encoder_name": "resnet50", "classes": 1, **kwargs}
     net = smp.DeepLabV3Plus(encoder_weights=_smp_encoder_weights(pretrained), **kwargs)
-    _load_local(net.encoder, pretrained)
+    load_weights_file(net.encoder, pretrained)
     return PadToStride(allow_batches_of_one(net), 16)
 
 
 @register_model
-def pan(pretrained=None, **kwargs) -> PadToStride:
+def pan(pretrained: Pretrained = None, **kwargs: Any) -> PadToStride:
     """Pyramid Attention Network with a ResNet-50 encoder (smp), 24.3 M parameters. Its feature
     pyramid attention halves the stride-16 map three more times, hence padding to 128 px."""
     import segmentation_models_pytorch as smp
 
     kwargs = {"encoder_name": "resnet50", "classes": 1, **kwargs}
     net = smp.PAN(encoder_weights=_smp_encoder_weights(pretrained), **kwargs)
-    _load_local(net.encoder, pretrained)
+    load_weights_file(net.encoder, pretrained)
     return PadToStride(allow_batches_of_one(net), 128)
 
 
 @register_model
-def dpt(pretrained=None, **kwargs) -> PadToStride:
+def dpt(pretrained: Pretrained = None, **kwargs: Any) -> PadToStride:
     """DPT-Hybrid: timm's ViT-B/16 on a ResNet-50 stem ('vit_base_r50_s16_384', 12 transformer
     layers) with smp's DPT decoder, 134.2 M parameters (paper: 496.2 MB = 124 M). The position
     embeddings are resized to each input's token grid (dynamic_img_size)."""
     import segmentation_models_pytorch as smp
 
     kwargs = {"encoder_name": "tu-vit_base_r50_s16_384", "classes": 1, "dynamic_img_size": True, **kwargs}
-    net = smp.DPT(encoder_weights="imagenet" if pretrained is True else None, **kwargs)
-    _load_local(net.encoder.model, pretrained)  # the timm ViT itself, so timm key names match
+    net = smp.DPT(encoder_weights=_smp_encoder_weights(pretrained), **kwargs)
+    load_weights_file(net.encoder.model, pretrained)  # the timm ViT itself, so timm key names match
     return PadToStride(net, 32)
 
 
 @register_model
-def emanet(pretrained=None, **kwargs) -> PadToStride:
+def emanet(pretrained: Pretrained = None, **kwargs: Any) -> PadToStride:
     """EMANet: dilated ResNet-101 (stride 8, timm) + EM attention head, 53.6 M parameters."""
     return PadToStride(EMANet(pretrained=pretrained, **kwargs), 8)

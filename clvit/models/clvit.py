@@ -22,12 +22,16 @@ The file reads top to bottom: decoder blocks, the refiner, the models, registere
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ._pretrained import timm_backbone
+from ._pretrained import Pretrained, feature_channels, timm_backbone
 from ._registry import register_model
+from .base import AnySizeModel
+from .layers import ConvNormAct, SeparableConvNormAct, TransformerBlock
 
 
 class UpSampleBN(nn.Module):
@@ -35,11 +39,8 @@ class UpSampleBN(nn.Module):
 
     def __init__(self, in_channels: int, out_channels: int):
         super().__init__()
-        layers = []
-        for c_in in (in_channels, out_channels):
-            layers += [nn.Conv2d(c_in, out_channels, 3, padding=1, bias=False),
-                       nn.BatchNorm2d(out_channels), nn.LeakyReLU()]
-        self.net = nn.Sequential(*layers)
+        self.net = nn.Sequential(ConvNormAct(in_channels, out_channels, 3, act=nn.LeakyReLU),
+                                 ConvNormAct(out_channels, out_channels, 3, act=nn.LeakyReLU))
 
     def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=True)
@@ -69,19 +70,6 @@ class MirroredDecoder(nn.Module):
         return self.head(x)
 
 
-class SeparableConvBN(nn.Sequential):
-    """Depthwise 3x3 conv-BN-LeakyReLU, then pointwise 1x1 conv-BN-LeakyReLU (MobileNet's block):
-    a 3x3 receptive field for 9 + C instead of 9 C multiply-adds per output channel and pixel."""
-
-    def __init__(self, channels: int, out_channels: int):
-        super().__init__(
-            nn.Conv2d(channels, channels, 3, padding=1, groups=channels, bias=False),
-            nn.BatchNorm2d(channels), nn.LeakyReLU(),
-            nn.Conv2d(channels, out_channels, 1, bias=False),
-            nn.BatchNorm2d(out_channels), nn.LeakyReLU(),
-        )
-
-
 class LightUpBlock(nn.Module):
     """UpSampleBN made cheap: ReLU(1x1 conv of [upsampled x, skip]) -> separable 3x3 conv.
 
@@ -97,10 +85,10 @@ class LightUpBlock(nn.Module):
 
     def __init__(self, in_channels: int, skip_channels: int, out_channels: int, conv: bool = True):
         super().__init__()
-        self.top = nn.Sequential(nn.Conv2d(in_channels, out_channels, 1, bias=False), nn.BatchNorm2d(out_channels))
-        self.lateral = nn.Sequential(nn.Conv2d(skip_channels, out_channels, 1, bias=False), nn.BatchNorm2d(out_channels))
+        self.top = ConvNormAct(in_channels, out_channels, 1, act=None)
+        self.lateral = ConvNormAct(skip_channels, out_channels, 1, act=None)
         self.act = nn.ReLU()
-        self.conv = SeparableConvBN(out_channels, out_channels) if conv else nn.Identity()
+        self.conv = SeparableConvNormAct(out_channels, out_channels) if conv else nn.Identity()
 
     def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         x = F.interpolate(self.top(x), scale_factor=2.0, mode="bilinear", align_corners=False)
@@ -148,8 +136,7 @@ class ViTRefiner(nn.Module):
         self.patch_embed = nn.Conv2d(in_channels, embed_dim, patch_px, stride=patch_px)
         self.pos_embed = nn.Parameter(torch.randn(1, embed_dim, *pos_grid) * 0.02)
         self.queries = nn.Parameter(torch.randn(1, n_queries, embed_dim) * 0.02)
-        layer = nn.TransformerEncoderLayer(embed_dim, heads, ff_dim, dropout=0.0, batch_first=True)
-        self.transformer = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+        self.blocks = nn.ModuleList([TransformerBlock(embed_dim, heads, ff_dim) for _ in range(layers)])
         self.conv3x3 = nn.Conv2d(in_channels, embed_dim, 3, padding=1)
 
     def patches(self, x: torch.Tensor) -> torch.Tensor:
@@ -165,7 +152,10 @@ class ViTRefiner(nn.Module):
 
     def embeddings(self, x: torch.Tensor) -> torch.Tensor:
         """The N output embeddings (B,N,E) of the transformer for feature maps x (B,C,H,W)."""
-        return self.transformer(self.sequence(x))[:, -self.queries.shape[1]:]
+        sequence = self.sequence(x)
+        for block in self.blocks:
+            sequence = block(sequence)
+        return sequence[:, -self.queries.shape[1]:]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """N attention maps (B,N,H,W): the 3x3 conv's features dotted with each embedding."""
@@ -182,7 +172,7 @@ class FastViTRefiner(ViTRefiner):
     from), for which a coarse look at the maps suffices.
     """
 
-    def __init__(self, in_channels: int, n_queries: int, token_pool: int = 1, **kwargs):
+    def __init__(self, in_channels: int, n_queries: int, token_pool: int = 1, **kwargs: Any):
         super().__init__(in_channels, n_queries, **kwargs)
         self.token_pool = token_pool
 
@@ -196,12 +186,10 @@ class FastViTRefiner(ViTRefiner):
         outputs are kept, so the last layer runs its attention and feed-forward for the queries
         alone (keys and values still come from the whole sequence). Same function."""
         sequence = self.sequence(x)
-        *layers, last = self.transformer.layers
-        for layer in layers:
-            sequence = layer(sequence)
-        q = sequence[:, -self.queries.shape[1]:]
-        q = last.norm1(q + last.dropout1(last.self_attn(q, sequence, sequence, need_weights=False)[0]))
-        return last.norm2(q + last.dropout2(last.linear2(last.dropout(last.activation(last.linear1(q))))))
+        *blocks, last = self.blocks
+        for block in blocks:
+            sequence = block(sequence)
+        return last(sequence[:, -self.queries.shape[1]:], context=sequence)
 
     def logits(self, x: torch.Tensor, head: nn.Conv2d) -> torch.Tensor:
         """head(self(x)) for a 1x1 conv `head` with one output, computed as one 3x3 conv.
@@ -213,6 +201,7 @@ class FastViTRefiner(ViTRefiner):
         The conv itself is a matrix product to 9 tap maps (one per kernel position) summed
         shifted: runtimes prepack constant conv weights only, and this kernel is not constant.
         """
+        assert self.conv3x3.bias is not None and head.bias is not None
         batch, channels, height, width = x.shape
         mix = torch.einsum("bne,n->be", self.embeddings(x), head.weight.flatten())  # B,E
         kernel = torch.einsum("be,eckl->bklc", mix, self.conv3x3.weight).reshape(batch, 9, channels)
@@ -228,10 +217,10 @@ class CLViT(nn.Module):
     -> bilinear upsampling to the input size. Works for any input size >= 64 px per side."""
 
     def __init__(self, encoder: str, n_maps: int, decoder_features: int,
-                 pretrained: str | bool | None = None, embed_dim: int = 128):
+                 pretrained: Pretrained = None, embed_dim: int = 128):
         super().__init__()
         self.encoder = timm_backbone(encoder, pretrained, features_only=True)
-        channels = self.encoder.feature_info.channels()
+        channels = feature_channels(self.encoder)
         self.decoder = MirroredDecoder(channels, decoder_features, n_maps)
         self.refiner = ViTRefiner(n_maps, n_maps, embed_dim=embed_dim)
         self.head = nn.Conv2d(n_maps, 1, 1)
@@ -242,38 +231,36 @@ class CLViT(nn.Module):
         return F.interpolate(logits, size=x.shape[-2:], mode="bilinear", align_corners=False)
 
 
-class FastCLViT(nn.Module):
+class FastCLViT(AnySizeModel):
     """CL-ViT made fast for CPUs: encoder (timm, features_only) -> LightDecoder (`n_maps` maps at
     1/2 res) -> ViT refiner with `n_queries` output embeddings -> 1x1 conv, computed together as
-    one image-dependent 3x3 conv -> bilinear upsampling to the input size."""
+    one image-dependent 3x3 conv -> 2x bilinear upsampling. Inputs are padded with zeros to a
+    multiple of the encoder's stride, so that every upsampling is exactly 2x."""
 
-    stride = 32  # the encoder's output stride: inputs are padded to a multiple of it
+    output_stride = 32
+    pad_mode = "zeros"
 
     def __init__(self, encoder: str, n_maps: int, decoder_features: int, n_queries: int = 48,
-                 pretrained: str | bool | None = None, embed_dim: int = 128, patch_px: int = 16,
+                 pretrained: Pretrained = None, embed_dim: int = 128, patch_px: int = 16,
                  token_pool: int = 1, half_res_conv: bool = True, channels_last: bool = True):
         super().__init__()
         self.encoder = timm_backbone(encoder, pretrained, features_only=True)
-        channels = self.encoder.feature_info.channels()
+        channels = feature_channels(self.encoder)
         self.decoder = LightDecoder(channels, decoder_features, n_maps, half_res_conv=half_res_conv)
         self.refiner = FastViTRefiner(n_maps, n_queries, token_pool=token_pool, embed_dim=embed_dim, patch_px=patch_px)
         self.head = nn.Conv2d(n_queries, 1, 1)
         # oneDNN runs depthwise and 1x1 convs several times faster on NHWC tensors
         self.channels_last = channels_last
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        height, width = x.shape[-2:]
-        # pad bottom/right (zeros) to a multiple of 32 px so that every upsampling is exactly 2x
-        x = F.pad(x, (0, -width % self.stride, 0, -height % self.stride))
+    def forward_padded(self, x: torch.Tensor) -> torch.Tensor:
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         logits = self.refiner.logits(self.decoder(self.encoder(x)), self.head)
-        logits = F.interpolate(logits, scale_factor=2.0, mode="bilinear", align_corners=False)
-        return logits[..., :height, :width].contiguous()
+        return F.interpolate(logits, scale_factor=2.0, mode="bilinear", align_corners=False)
 
 
 @register_model
-def clvit_light(pretrained=None, **kwargs) -> FastCLViT:
+def clvit_light(pretrained: Pretrained = None, **kwargs: Any) -> FastCLViT:
     """CL-ViT light, fast build: MobileNetV3-Large encoder, light decoder (256 channels at 1/16,
     halving to 64 at 1/4, separable 3x3 convs there; 32 maps at half resolution from 1x1 convs),
     the paper's ViT refiner with 48 output embeddings on 16 px patches of those maps pooled 2x
@@ -284,14 +271,14 @@ def clvit_light(pretrained=None, **kwargs) -> FastCLViT:
 
 
 @register_model
-def clvit_light_paper(pretrained=None, **kwargs) -> CLViT:
+def clvit_light_paper(pretrained: Pretrained = None, **kwargs: Any) -> CLViT:
     """CL-ViT light as in the paper: 48 maps at half resolution (paper: 12.67 M parameters)."""
     kwargs = {"n_maps": 48, "decoder_features": 784, **kwargs}
     return CLViT("mobilenetv3_large_100", pretrained=pretrained, **kwargs)
 
 
 @register_model
-def clvit_base(pretrained=None, **kwargs) -> CLViT:
+def clvit_base(pretrained: Pretrained = None, **kwargs: Any) -> CLViT:
     """CL-ViT base: EfficientNet-B5 encoder, 128 maps at half resolution (paper: 313.7 MB fp32, ~78 M)."""
     kwargs = {"n_maps": 128, "decoder_features": 2160, **kwargs}
     return CLViT("efficientnet_b5", pretrained=pretrained, **kwargs)

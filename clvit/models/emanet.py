@@ -17,15 +17,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ._pretrained import timm_backbone
-
-
-def conv_bn_relu(in_channels: int, out_channels: int, kernel_size: int) -> nn.Sequential:
-    return nn.Sequential(
-        nn.Conv2d(in_channels, out_channels, kernel_size, padding=kernel_size // 2, bias=False),
-        nn.BatchNorm2d(out_channels),
-        nn.ReLU(inplace=True),
-    )
+from ._pretrained import Pretrained, feature_channels, timm_backbone
+from .layers import ConvNormAct
 
 
 class EMAU(nn.Module):
@@ -43,6 +36,8 @@ class EMAU(nn.Module):
     receives no gradient at all).
     """
 
+    mu: torch.Tensor  # the bases (1,C,K), a buffer
+
     def __init__(self, channels: int, bases: int = 64, iterations: int = 3, momentum: float = 0.9):
         super().__init__()
         self.iterations = iterations
@@ -50,7 +45,7 @@ class EMAU(nn.Module):
         mu = torch.randn(1, channels, bases) * math.sqrt(2.0 / bases)
         self.register_buffer("mu", F.normalize(mu, dim=1))
         self.conv_in = nn.Conv2d(channels, channels, 1)
-        self.conv_out = nn.Sequential(nn.Conv2d(channels, channels, 1, bias=False), nn.BatchNorm2d(channels))
+        self.conv_out = ConvNormAct(channels, channels, 1, act=None)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         identity = x
@@ -75,15 +70,15 @@ class EMANet(nn.Module):
     """Dilated backbone (stride 8) -> 3x3 conv to 512 -> EMAU -> 3x3 conv 256 -> 1x1 logits ->
     bilinear upsampling to the input size. Feed it sizes divisible by 8 (baselines pads)."""
 
-    def __init__(self, backbone: str = "resnet101", pretrained: str | bool | None = None,
+    def __init__(self, backbone: str = "resnet101", pretrained: Pretrained = None,
                  head_channels: int = 512, bases: int = 64, iterations: int = 3):
         super().__init__()
         self.encoder = timm_backbone(backbone, pretrained, features_only=True, out_indices=(4,), output_stride=8)
-        encoder_channels = self.encoder.feature_info.channels()[-1]
-        self.reduce = conv_bn_relu(encoder_channels, head_channels, 3)
+        encoder_channels = feature_channels(self.encoder)[-1]
+        self.reduce = ConvNormAct(encoder_channels, head_channels, 3)
         self.emau = EMAU(head_channels, bases, iterations)
         self.head = nn.Sequential(
-            conv_bn_relu(head_channels, 256, 3),
+            ConvNormAct(head_channels, 256, 3),
             nn.Dropout2d(0.1),
             nn.Conv2d(256, 1, 1),
         )
