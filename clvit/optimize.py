@@ -16,7 +16,7 @@
   (NCHWc) layout; `export_onnx` applies it to every export.
 
 tests/test_speed_equivalence.py checks each against the unchanged model. What each is worth, and
-the int8/bf16 measurements that were not adopted, are in the README's speed section.
+the int8/bf16 measurements that were not adopted, are in BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -76,6 +76,11 @@ class _BlockedLayoutSqueezeExcite(nn.Module):
     (nearest, so copied) to x's size, every op has a blocked-layout kernel and no reorder is left
     (where the channel count is a multiple of the CPU's block, 16 with AVX-512).
     """
+
+    conv_reduce: nn.Module  # timm's submodules, which this class's forward reuses
+    act1: nn.Module
+    conv_expand: nn.Module
+    gate: nn.Module
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         gate = self.gate(self.conv_expand(self.act1(self.conv_reduce(nn.functional.adaptive_avg_pool2d(x, 1)))))

@@ -3,6 +3,7 @@ import torch
 
 from clvit.errors import ClvitError
 from clvit.models import create_model, list_models
+from clvit.models.base import AnySizeModel
 from conftest import TINY_CLVIT
 
 
@@ -80,3 +81,66 @@ def test_registry():
     assert {"clvit-light", "clvit-light-paper", "clvit-base"} <= set(list_models())
     with pytest.raises(ClvitError, match="unknown model"):
         create_model("no-such-model")
+
+
+def test_transformer_block_is_pytorchs_post_norm_encoder_layer():
+    # the reference: nn.TransformerEncoderLayer as AdaBins (and so the paper's refiner) uses it
+    from clvit.models.layers import TransformerBlock
+
+    torch.manual_seed(0)
+    reference = torch.nn.TransformerEncoderLayer(32, 4, 64, dropout=0.0, batch_first=True).eval()
+    block = TransformerBlock(dim=32, heads=4, mlp_dim=64).eval()
+    attn = reference.self_attn
+    with torch.no_grad():
+        for p in reference.parameters():  # non-trivial norms and biases
+            p.add_(torch.randn_like(p) * 0.1)
+        block.attn.query.weight.copy_(attn.in_proj_weight[:32])  # PyTorch packs q, k, v in that order
+        block.attn.query.bias.copy_(attn.in_proj_bias[:32])
+        block.attn.key_value.weight.copy_(attn.in_proj_weight[32:])
+        block.attn.key_value.bias.copy_(attn.in_proj_bias[32:])
+        block.attn.proj.load_state_dict(attn.out_proj.state_dict())
+        block.mlp[0].load_state_dict(reference.linear1.state_dict())
+        block.mlp[2].load_state_dict(reference.linear2.state_dict())
+        block.norm1.load_state_dict(reference.norm1.state_dict())
+        block.norm2.load_state_dict(reference.norm2.state_dict())
+    x = torch.randn(2, 9, 32)
+    with torch.no_grad():
+        expected = reference(x)
+        torch.testing.assert_close(block(x), expected, rtol=1e-5, atol=1e-5)
+        # the last 3 tokens alone, attending to the whole sequence: the same rows
+        torch.testing.assert_close(block(x[:, -3:], context=x), expected[:, -3:], rtol=1e-5, atol=1e-5)
+
+
+class _RecordsItsInput(AnySizeModel):
+    output_stride = 16
+
+    def forward_padded(self, x):
+        self.seen = x
+        return x[:, :1] * 2
+
+
+@pytest.mark.parametrize("pad_mode", ["zeros", "reflect"])
+@pytest.mark.parametrize("hw", [(67, 131), (64, 64), (20, 9)])
+def test_any_size_model_pads_bottom_right_to_the_stride_and_crops_back(pad_mode, hw):
+    model = _RecordsItsInput()
+    model.pad_mode = pad_mode
+    x = torch.randn(1, 3, *hw)
+    out = model(x)
+    height, width = hw
+    padded_hw = (-(-height // 16) * 16, -(-width // 16) * 16)
+    assert model.seen.shape[-2:] == padded_hw
+    assert torch.equal(model.seen[..., :height, :width], x)  # the image sits top-left
+    assert torch.equal(out, x[:, :1] * 2) and out.is_contiguous()
+    pad_bottom, pad_right = padded_hw[0] - height, padded_hw[1] - width
+    if pad_mode == "zeros":
+        assert model.seen[..., height:, :].abs().sum() == 0 and model.seen[..., width:].abs().sum() == 0
+    elif 0 < pad_bottom < height and pad_right < width:  # a mirror about the last row
+        assert torch.equal(model.seen[..., height, :width], x[..., height - 2, :])
+    elif pad_bottom >= height:  # pads larger than the image replicate the edge
+        assert torch.equal(model.seen[..., -1, :width], x[..., -1, :])
+
+
+def test_fast_light_pads_with_zeros_to_its_encoders_stride():
+    model = create_model("clvit-light", **TINY_CLVIT)
+    assert (model.output_stride, model.pad_mode) == (32, "zeros")
+    assert isinstance(model, AnySizeModel) and isinstance(create_model("unet"), AnySizeModel)

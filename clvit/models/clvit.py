@@ -10,7 +10,7 @@ Two builds of the light model:
 
 - `clvit-light-paper`: the architecture as the paper describes it (AdaBins decoder with 3x3
   convs up to half resolution, 48 maps at 480x270, 12.7 M parameters). Kept so that the
-  quality comparison stays runnable; at 960x540 on a CPU it is slow (README, speed section).
+  quality comparison stays runnable; at 960x540 on a CPU it is slow (BENCHMARKS.md).
 - `clvit-light`: the same CL-ViT (MobileNetV3-Large encoder, skip-connected decoder to half
   resolution, the same ViT refiner, full-resolution mask), made fast where a profiler found the
   time: a decoder of 1x1 + depthwise 3x3 convs with few channels at high resolution, tokens
@@ -264,8 +264,7 @@ def clvit_light(pretrained: Pretrained = None, **kwargs: Any) -> FastCLViT:
     """CL-ViT light, fast build: MobileNetV3-Large encoder, light decoder (256 channels at 1/16,
     halving to 64 at 1/4, separable 3x3 convs there; 32 maps at half resolution from 1x1 convs),
     the paper's ViT refiner with 48 output embeddings on 16 px patches of those maps pooled 2x
-    (64 px of input per token, the paper's 32 px: a quarter of the tokens). 5.87 M parameters;
-    the README's speed section has its speed and quality."""
+    (64 px of input per token, the paper's 32 px: a quarter of the tokens). 5.87 M parameters."""
     kwargs = {"n_maps": 32, "decoder_features": 256, "patch_px": 16, "token_pool": 2, "half_res_conv": False, **kwargs}
     return FastCLViT("mobilenetv3_large_100", pretrained=pretrained, **kwargs)
 
