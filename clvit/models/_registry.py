@@ -3,7 +3,8 @@ next to their definition, and `create_model(name, **kw)` builds any of them."""
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import torch.nn as nn
 
