@@ -69,7 +69,8 @@ def main() -> None:
             wall_s[label].append(time.perf_counter() - start)
     for label, times in wall_s.items():
         print(f"{label:9s} median {1000 * statistics.median(times):7.1f} ms   fastest {1000 * min(times):7.1f} ms")
-    print(f"ratio of medians (this / baseline): {statistics.median(wall_s['this']) / statistics.median(wall_s['baseline']):.3f}")
+    ratio = statistics.median(wall_s["this"]) / statistics.median(wall_s["baseline"])
+    print(f"ratio of medians (this / baseline): {ratio:.3f}")
 
 
 if __name__ == "__main__":

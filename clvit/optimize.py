@@ -15,8 +15,8 @@
 - `for_onnx_runtime`: squeeze-excite gates written as ops that ONNX Runtime keeps in its blocked
   (NCHWc) layout; `export_onnx` applies it to every export.
 
-tests/test_speed_equivalence.py checks each against the unchanged model. What each is worth, and
-the int8/bf16 measurements that were not adopted, are in BENCHMARKS.md.
+tests/test_speed_equivalence.py checks each against the unchanged model. Why each exists is in
+docs/speed.md; what each is worth, and the int8/bf16 measurements, in BENCHMARKS.md.
 """
 
 from __future__ import annotations

@@ -1,10 +1,10 @@
 import pytest
 import torch
+from conftest import TINY_CLVIT
 
 from clvit.errors import ClvitError
 from clvit.models import create_model, list_models
 from clvit.models.base import AnySizeModel
-from conftest import TINY_CLVIT
 
 
 @pytest.mark.parametrize("name, expected_m", [("clvit-light-paper", 12.67), ("clvit-base", 78.4)])

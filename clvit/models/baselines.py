@@ -86,7 +86,7 @@ class UNet(nn.Module):
     def __init__(self, in_channels: int = 3, widths: tuple[int, ...] = (64, 128, 256, 512, 1024)):
         super().__init__()
         self.down = nn.ModuleList(
-            [DoubleConv(c_in, c_out) for c_in, c_out in zip((in_channels,) + widths[:-1], widths)]
+            [DoubleConv(c_in, c_out) for c_in, c_out in zip((in_channels,) + widths[:-1], widths, strict=True)]
         )
         self.up = nn.ModuleList([nn.ConvTranspose2d(c, c // 2, 2, stride=2) for c in widths[:0:-1]])
         self.up_convs = nn.ModuleList([DoubleConv(c, c // 2) for c in widths[:0:-1]])
@@ -97,7 +97,7 @@ class UNet(nn.Module):
         for i, block in enumerate(self.down):
             x = block(x if i == 0 else F.max_pool2d(x, 2))
             skips.append(x)
-        for up, conv, skip in zip(self.up, self.up_convs, reversed(skips[:-1])):
+        for up, conv, skip in zip(self.up, self.up_convs, reversed(skips[:-1]), strict=True):
             x = conv(torch.cat([skip, up(x)], dim=1))
         return self.head(x)
 
@@ -111,7 +111,8 @@ def unet(pretrained: Pretrained = None, **kwargs: Any) -> PadToStride:
     """Original U-Net, 31.0 M parameters (paper: 124.2 MB fp32). No ImageNet weights exist for
     it: `pretrained=PATH` loads a whole U-Net state dict (e.g. from an earlier run)."""
     if pretrained is True:
-        raise ClvitError("unet: there are no hub weights for the original U-Net; pass a local .safetensors file or none")
+        raise ClvitError("unet: there are no hub weights for the original U-Net; "
+                         "pass a local .safetensors file or none")
     net = UNet(**kwargs)
     load_weights_file(net, pretrained)
     return PadToStride(net, 16)

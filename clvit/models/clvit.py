@@ -10,7 +10,7 @@ Two builds of the light model:
 
 - `clvit-light-paper`: the architecture as the paper describes it (AdaBins decoder with 3x3
   convs up to half resolution, 48 maps at 480x270, 12.7 M parameters). Kept so that the
-  quality comparison stays runnable; at 960x540 on a CPU it is slow (BENCHMARKS.md).
+  quality comparison stays runnable; at 960x540 on a CPU it is slow (docs/speed.md).
 - `clvit-light`: the same CL-ViT (MobileNetV3-Large encoder, skip-connected decoder to half
   resolution, the same ViT refiner, full-resolution mask), made fast where a profiler found the
   time: a decoder of 1x1 + depthwise 3x3 convs with few channels at high resolution, tokens
@@ -65,7 +65,7 @@ class MirroredDecoder(nn.Module):
 
     def forward(self, feats: list[torch.Tensor]) -> torch.Tensor:
         x = self.bottleneck(feats[4])
-        for block, skip in zip(self.up, reversed(feats[:4])):
+        for block, skip in zip(self.up, reversed(feats[:4]), strict=True):
             x = block(x, skip)
         return self.head(x)
 
@@ -112,7 +112,7 @@ class LightDecoder(nn.Module):
 
     def forward(self, feats: list[torch.Tensor]) -> torch.Tensor:
         x = feats[4]
-        for block, skip in zip(self.up, reversed(feats[:4])):
+        for block, skip in zip(self.up, reversed(feats[:4]), strict=True):
             x = block(x, skip)
         return x
 
