@@ -29,12 +29,12 @@ def evaluate_predictor(predictor: Predictor, samples: list[Sample], progress: bo
     return score_predictor(predictor, samples, progress)["all"].result()
 
 
-def evaluate(weights: str | Path, data: str | Path, sites: list[str], runtime: str = "torch",
-             threads: int | None = None, progress: bool = True) -> dict:
+def evaluate(weights: str | Path, data: str | Path, sites: list[str], runtime: str | None = None,
+             threads: int | None = None, progress: bool = True, precision: str = "auto") -> dict:
     """Per-site metrics, and (for several sites) the metrics over all their pixels together."""
-    predictor = Predictor.from_weights(weights, runtime=runtime, threads=threads)
+    predictor = Predictor.from_weights(weights, runtime=runtime, threads=threads, precision=precision)
     scores = score_predictor(predictor, find_samples(data, sites), progress)
-    result = {"weights": str(weights), "model": predictor.meta.model, "runtime": predictor.runtime,
+    result = {"weights": str(weights), "model": predictor.meta.model, "runtime": predictor.runtime, "precision": predictor.precision,
               "width": predictor.meta.width, "height": predictor.meta.height,
               "threshold": predictor.meta.threshold,
               "sites": {site: scores[site].result() for site in sites}}

@@ -114,3 +114,15 @@ def test_bad_inputs(tiny_checkpoint, tmp_path, capsys):
         read_ir_meta(tmp_path / "lone.xml")
     with pytest.raises(ClvitError, match="int8"):
         Predictor.from_weights(tiny_checkpoint, runtime="openvino", precision="int8")
+
+
+def test_eval_runs_in_openvino_from_the_cli(tiny_checkpoint, synthetic_root, capsys):
+    torch_status = main(["eval", "--weights", str(tiny_checkpoint), "--data", str(synthetic_root),
+                         "--sites", "mexico", "--json"])
+    reference = json.loads(capsys.readouterr().out)
+    status = main(["eval", "--weights", str(tiny_checkpoint), "--data", str(synthetic_root), "--sites", "mexico",
+                   "--runtime", "openvino", "--precision", "fp32", "--json"])
+    result = json.loads(capsys.readouterr().out)
+    assert torch_status == status == 0
+    assert (result["runtime"], result["precision"]) == ("openvino", "fp32")
+    assert result["sites"]["mexico"]["iou"] == pytest.approx(reference["sites"]["mexico"]["iou"], abs=1e-3)

@@ -176,6 +176,21 @@ def config_from_args(args, cls, only=None, exclude=()) -> dict:
 
 
 # -------------------------------------------------------------------- post-processing parameters
+def add_runtime_arguments(p, spin: bool = False) -> None:
+    """--runtime and --precision, the same on every command that runs a model (Predictor)."""
+    p.add_argument("--runtime", choices=("torch", "onnx", "openvino"), default=None,
+                   help="torch, onnx (ONNX Runtime) or openvino (default: the one the weights file is for: "
+                   ".onnx -> onnx, .xml -> openvino, else torch); onnx/openvino with a .safetensors "
+                   "checkpoint export it in memory first")
+    p.add_argument("--precision", choices=("auto", "fp32", "bf16", "int8"), default="auto",
+                   help="openvino: auto (int8 for a quantised IR, else bf16 where the CPU has it, else fp32), "
+                   "fp32, bf16, or int8 (a quantised IR from 'clvit export --int8')")
+    if spin:
+        p.add_argument("--no-spin", action="store_true",
+                       help="onnx runtime: idle worker threads sleep instead of spinning (faster when other "
+                       "processes share the CPU, slower when the model has it to itself)")
+
+
 def add_line_param_flag(p) -> None:
     """--param NAME=VALUE (repeatable) of `clvit lines` and `clvit detect`."""
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",

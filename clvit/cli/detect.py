@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ._common import add_line_param_flag, line_params_from_args, positive_int, report
+from ._common import add_line_param_flag, add_runtime_arguments, line_params_from_args, positive_int, report
 
 
 def add_command(sub) -> None:
@@ -20,22 +20,13 @@ def add_command(sub) -> None:
     d.add_argument("--weights", required=True,
                    help="checkpoint (.safetensors), exported model (.onnx) or OpenVINO IR (.xml)")
     d.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    d.add_argument("--runtime", choices=("torch", "onnx", "openvino"), default=None,
-                   help="torch, onnx (ONNX Runtime) or openvino (default: the one the weights file is for: "
-                   ".onnx -> onnx, .xml -> openvino, else torch); onnx/openvino with a .safetensors "
-                   "checkpoint export it in memory first")
-    d.add_argument("--precision", choices=("auto", "fp32", "bf16", "int8"), default="auto",
-                   help="openvino: auto (int8 for a quantised IR, else bf16 where the CPU has it, else fp32), "
-                   "fp32, bf16, or int8 (a quantised IR from 'clvit export --int8')")
+    add_runtime_arguments(d, spin=True)
     d.add_argument("--topic", help="image topic of a bag (sensor_msgs/Image or CompressedImage); "
                    "needed when the bag has several")
     d.add_argument("--every", type=positive_int, default=1, metavar="K", help="process every K-th frame (default 1)")
     d.add_argument("--max-frames", type=positive_int, metavar="N",
                    help="stop after N processed frames (e.g. for a camera)")
     d.add_argument("--threads", type=positive_int, help="CPU threads for the model")
-    d.add_argument("--no-spin", action="store_true",
-                   help="onnx runtime: idle worker threads sleep instead of spinning (faster when other "
-                   "processes share the CPU, slower when the model has it to itself)")
     d.add_argument("--no-frame-images", action="store_true",
                    help="skip masks/ and overlays/ (lines.jsonl, the video and the bag are still written)")
     d.add_argument("--json", action="store_true", help="print a JSON summary on stdout when done")

@@ -8,6 +8,7 @@ from __future__ import annotations
 from ..train.config import TrainConfig
 from ._common import (
     add_config_arguments,
+    add_runtime_arguments,
     comma_list,
     config_from_args,
     int_at_least,
@@ -70,6 +71,7 @@ def add_command(sub) -> None:
                             "Frames already predicted in this phase are skipped, so a killed run carries on.")
     p.add_argument("project", metavar="PROJ")
     p.add_argument("--threads", type=positive_int, default=None, help="CPU threads for inference")
+    add_runtime_arguments(p)
     p.add_argument("--json", action="store_true")
     p.set_defaults(handler=_predict)
 
@@ -226,7 +228,8 @@ def _predict(args) -> int:
     from ..weak.project import Project
 
     with work_output(args):
-        result = phases.predict_phase(Project.open(args.project), threads=args.threads)
+        result = phases.predict_phase(Project.open(args.project), threads=args.threads, runtime=args.runtime,
+                                      precision=args.precision)
     report(args, result, f"phase {result['phase']}: predicted {result['predicted']} frames "
            f"({result['skipped']} already done); mean score {result['mean_score']:.3f}")
     return 0

@@ -32,9 +32,10 @@ BATCH = 4  # frames per forward pass when predicting
 
 # -------------------------------------------------------------------- predict
 def predict_phase(project: Project, phase: int | None = None, threads: int | None = None,
-                  progress: bool = True) -> dict:
+                  progress: bool = True, runtime: str | None = None, precision: str = "auto") -> dict:
     """Predict every frame that is not accepted or hand-labelled with phase `phase`'s model
-    (default: the current one); frames already predicted in this phase are skipped."""
+    (default: the current one); frames already predicted in this phase are skipped. `runtime`
+    and `precision`: see Predictor.from_weights (the phase's checkpoint is exported in memory)."""
     from ..inference import Predictor
     from ..progress import progress_bar
 
@@ -49,7 +50,7 @@ def predict_phase(project: Project, phase: int | None = None, threads: int | Non
     start = time.perf_counter()
     scores = []
     if todo:
-        predictor = Predictor.from_weights(checkpoint, threads=threads)
+        predictor = Predictor.from_weights(checkpoint, threads=threads, runtime=runtime, precision=precision)
         threshold = predictor.meta.threshold
         for i in progress_bar(range(0, len(todo), BATCH), desc=f"predict phase {phase}", unit="batch",
                               enabled=progress):
