@@ -19,6 +19,9 @@ import numpy as np
 
 from .errors import ClvitError
 
+# 10^8 pixels: a 12000x8000 photo passes (its RGB array is 288 MB), a decompression bomb does not.
+MAX_IMAGE_PIXELS = 100_000_000
+
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 
@@ -100,6 +103,48 @@ def read_mask(path: str | os.PathLike) -> np.ndarray:
     if mask.shape[2] in (2, 4):
         caveline &= mask[..., -1] > 0
     return caveline.astype(np.uint8)
+
+
+def check_image_size(width: int, height: int, where: str, what: str = "image") -> None:
+    """The one size rule for outside images: ClvitError unless 1 <= width, height and
+    width * height <= MAX_IMAGE_PIXELS. `where` names the file or message."""
+    if width < 1 or height < 1:
+        raise ClvitError(f"{where}: {what} is {width}x{height} pixels (empty)")
+    if width * height > MAX_IMAGE_PIXELS:
+        raise ClvitError(f"{where}: {what} claims {width}x{height} pixels, more than the "
+                         f"{MAX_IMAGE_PIXELS:,} clvit reads (clvit.io.MAX_IMAGE_PIXELS)")
+
+
+def image_size(path: str | os.PathLike, what: str = "image") -> tuple[int, int]:
+    """(width, height) of an image file from its header alone, size-checked (check_image_size)."""
+    path = Path(path)
+    try:
+        empty = path.stat().st_size == 0
+    except OSError:
+        empty = False  # _read_file says why
+    if empty or not path.is_file():
+        _read_file(path)
+    return _header_size(str(path), path, what)
+
+
+def _header_size(where: str, data: bytes | Path, what: str) -> tuple[int, int]:
+    """Pillow opens lazily: only the header of `data` (bytes or a file) is read here."""
+    import warnings
+
+    from PIL import Image
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # our limit decides
+            with Image.open(BytesIO(data) if isinstance(data, bytes) else data) as image:
+                width, height = image.size
+    except Image.DecompressionBombError:
+        raise ClvitError(f"{where}: {what} claims more than the {MAX_IMAGE_PIXELS:,} pixels "
+                         "clvit reads (clvit.io.MAX_IMAGE_PIXELS)") from None
+    except Exception:  # Pillow raises many kinds for a broken header; all mean the same here
+        raise ClvitError(f"{where}: not a readable {what} (corrupt, truncated or unknown format)") from None
+    check_image_size(width, height, where, what)
+    return width, height
 
 
 def _is_palette_png(data: bytes) -> bool:
