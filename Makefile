@@ -27,6 +27,10 @@ test: venv browser
 test-fast: venv
 	$(BIN)/python -m pytest -q -m "not browser and not slow and not distributed"
 
+# The fuzz tests with many more examples (`make test` runs them with a few).
+fuzz: venv
+	HYPOTHESIS_PROFILE=long $(BIN)/python -m pytest -q -m fuzz
+
 # mypy starts with the modules that have clear types; $(wildcard) keeps the paths that exist, so the
 # list can name modules before they land (clvit/train.py becomes clvit/train/).
 MYPY_PATHS := $(wildcard clvit/models clvit/lines.py clvit/train clvit/train.py clvit/navigation.py)
@@ -44,4 +48,4 @@ docs: venv
 	$(BIN)/pip install -q -e '.[docs]'
 	$(BIN)/mkdocs serve
 
-.PHONY: venv browser demo test test-fast lint docs
+.PHONY: venv browser demo test test-fast fuzz lint docs

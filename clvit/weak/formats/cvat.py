@@ -16,7 +16,7 @@ import numpy as np
 
 from ...errors import ClvitError
 from ...io import atomic_open, read_mask
-from .labels import ImageLabel, ImportReport
+from .labels import ImageLabel, ImportReport, check_claimed_size
 from .shapes import DEFAULT_LINE_WIDTH_PX, mask_to_polygons, mask_to_rle_shape, validate_shapes
 
 
@@ -26,11 +26,14 @@ EXPORT_KEY = "cvat_export"  # project config: frame name -> shapes `export_cvat`
 
 # -------------------------------------------------------------------- in
 def read_cvat_xml(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH_PX,
-                  labels: set[str] | None = None, report: ImportReport | None = None) -> list[ImageLabel]:
+                  labels: set[str] | None = None, report: ImportReport | None = None,
+                  frame_size=None) -> list[ImageLabel]:
     """CVAT for images 1.1 XML: polylines (width: a numeric "width_px" or "width" attribute
     on the shape, else `width_px`), polygons, and masks. Each shape's `source` ("auto": made
     by a machine and not edited since; CVAT turns an edited one "semi-auto") is kept in
-    `ImageLabel.sources`; images without a kept shape go to `report.empty_images`."""
+    `ImageLabel.sources`; images without a kept shape go to `report.empty_images`. Each
+    image's size is checked (`check_claimed_size`, with `frame_size`) before its masks are
+    drawn."""
     path = Path(path)
     report = ImportReport() if report is None else report
     try:
@@ -46,10 +49,13 @@ def read_cvat_xml(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH_
     out = []
     for image in root.iter("image"):
         name = image.get("name")
+        if not name:
+            raise ClvitError(f"{path}: <image id={image.get('id')!r}> has no name attribute (the image file name)")
         try:
             width, height = int(image.get("width")), int(image.get("height"))
         except (TypeError, ValueError):
             raise ClvitError(f"{path}: <image name={name!r}> needs integer width and height") from None
+        check_claimed_size(str(path), name, width, height, frame_size)
         shapes, shape_labels, kinds, sources = [], [], [], []
         for el in image:
             label = el.get("label", "")

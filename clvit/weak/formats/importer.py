@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Iterable
 
 from ...errors import ClvitError
-from ...io import read_image
+from ...io import image_size, read_image
 from .coco import read_coco_json
 from .cvat import EXPORT_KEY, read_cvat_xml
 from .labelme import read_labelme_json
@@ -22,7 +22,8 @@ FORMATS = ("cvat", "coco", "labelme")
 
 
 def read_labels(path: str | os.PathLike, fmt: str, width_px: float = DEFAULT_LINE_WIDTH_PX,
-                labels: Iterable[str] | None = None, report: ImportReport | None = None) -> list[ImageLabel]:
+                labels: Iterable[str] | None = None, report: ImportReport | None = None,
+                frame_size=None) -> list[ImageLabel]:
     """Read an annotation file (or, for LabelMe, a folder of them) in format `fmt`.
 
     `width_px` is the drawn width of polylines that do not carry their own; `labels` keeps
@@ -30,6 +31,8 @@ def read_labels(path: str | os.PathLike, fmt: str, width_px: float = DEFAULT_LIN
     of the file carries is an error, naming the labels the file has. Images without any kept
     shape are left out: in CVAT and COCO an image without shapes usually means "not
     annotated". `report` collects what else the reader saw (clvit.weak.formats.labels).
+    `frame_size(name)` -> (width, height) of the frame an image goes to, or None: a file
+    that claims another size is refused before anything is drawn at the claimed size.
     """
     if fmt not in FORMATS:
         raise ClvitError(f"format {fmt!r}: expected one of {', '.join(FORMATS)}")
@@ -41,7 +44,7 @@ def read_labels(path: str | os.PathLike, fmt: str, width_px: float = DEFAULT_LIN
     keep = set(labels) if labels else None
     report = ImportReport() if report is None else report
     reader = {"cvat": read_cvat_xml, "coco": read_coco_json, "labelme": read_labelme_json}[fmt]
-    items = reader(path, width_px=width_px, labels=keep, report=report)
+    items = reader(path, width_px=width_px, labels=keep, report=report, frame_size=frame_size)
     found = {label for item in items for label in item.labels}
     for label in sorted(keep - found if keep else ()):
         has = ", ".join(sorted(report.labels_seen)) or "none"
@@ -65,8 +68,6 @@ def import_hand_labels(project, path: str | os.PathLike, fmt: str, by: str,
     "labels", "shapes": {"imported", "skipped"} (counts by kind), "untouched_predictions",
     "deleted_predictions"}.
     """
-    report = ImportReport()
-    items = read_labels(path, fmt, width_px=width_px, labels=labels, report=report)
     by_file, by_stem = {}, {}
     for frame in project.frames():
         image = Path(frame.image)
@@ -80,6 +81,19 @@ def import_hand_labels(project, path: str | os.PathLike, fmt: str, by: str,
             frame = by_stem[Path(base).stem][0]
         return frame
 
+    sizes: dict[int, tuple[int, int]] = {}
+
+    def frame_size(name: str) -> tuple[int, int] | None:
+        frame = frame_of(name)
+        if frame is not None and frame.id not in sizes:
+            image = project.image_path(frame)
+            image_size(image)  # the header first: a bomb among the frames is refused undecoded
+            height, width = read_image(image).shape[:2]  # as decoded: EXIF orientation applied
+            sizes[frame.id] = width, height
+        return sizes[frame.id] if frame is not None else None
+
+    report = ImportReport()
+    items = read_labels(path, fmt, width_px=width_px, labels=labels, report=report, frame_size=frame_size)
     matched, unmatched = [], []
     for item in items:
         frame = frame_of(item.name)
@@ -102,12 +116,8 @@ def import_hand_labels(project, path: str | os.PathLike, fmt: str, by: str,
                  if item.machine_made and len(item.shapes) >= exported.get(f.name, 0)]
     matched = [(f, item) for f, item in matched if f.name not in untouched]
     for k, (frame, item) in enumerate(matched):
-        h, w = read_image(project.image_path(frame)).shape[:2]
-        if item.width is None:
-            matched[k] = (frame, item.sized(w, h, f"{path}: {item.name}"))
-        elif (w, h) != (item.width, item.height):
-            raise ClvitError(f"{path}: image {item.name!r} is {item.width}x{item.height} in the file "
-                             f"but frame {frame.name} is {w}x{h}")
+        if item.width is None:  # sized ones were checked against their frame by the reader
+            matched[k] = (frame, item.sized(*frame_size(item.name), f"{path}: {item.name}"))
     if not dry_run:
         from tqdm import tqdm
 

@@ -7,7 +7,7 @@ import os
 from pathlib import Path
 
 from ...errors import ClvitError
-from .labels import ImageLabel, ImportReport, read_json
+from .labels import ImageLabel, ImportReport, check_claimed_size, read_json
 from .shapes import DEFAULT_LINE_WIDTH_PX
 
 _LABELME_LINES = ("linestrip", "line")
@@ -16,12 +16,14 @@ IGNORE_LABEL = "__ignore__"  # LabelMe's (and labelme2coco's) "leave this region
 
 
 def read_labelme_json(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH_PX,
-                      labels: set[str] | None = None, report: ImportReport | None = None) -> list[ImageLabel]:
+                      labels: set[str] | None = None, report: ImportReport | None = None,
+                      frame_size=None) -> list[ImageLabel]:
     """LabelMe JSON, one file per image (or a folder of them): linestrip and line shapes
     (drawn `width_px` wide), polygon and rectangle shapes (filled); other shape types
     (point, circle, mask, ...) and "__ignore__" regions are not cavelines and are skipped.
     Old files without imageWidth / imageHeight give labels of unknown size (`ImageLabel.sized`
-    sets it from the frame they are imported to)."""
+    sets it from the frame they are imported to). A claimed size is checked
+    (`check_claimed_size`, with `frame_size`)."""
     path = Path(path)
     report = ImportReport() if report is None else report
     files = sorted(path.glob("*.json")) if path.is_dir() else [path]
@@ -36,8 +38,10 @@ def read_labelme_json(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WI
             name = str(data["imagePath"])
             sized = data.get("imageWidth") is not None or data.get("imageHeight") is not None
             width, height = (int(data["imageWidth"]), int(data["imageHeight"])) if sized else (None, None)
-        except (KeyError, TypeError, ValueError):
+        except (KeyError, TypeError, ValueError, OverflowError):
             raise ClvitError(f"{file}: needs imagePath, and integer imageWidth and imageHeight (or neither)") from None
+        if sized:
+            check_claimed_size(str(file), name, width, height, frame_size)
         shapes, shape_labels, kinds = [], [], []
         for i, s in enumerate(data["shapes"]):
             if not isinstance(s, dict):

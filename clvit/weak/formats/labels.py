@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ...errors import ClvitError
+from ...io import check_image_size
 from .shapes import render_caveline_mask, validate_shapes
 
 
@@ -65,6 +66,17 @@ class ImportReport:
     def skip(self, kind: str, label: str) -> None:
         self.skipped[kind] += 1
         self.labels_seen[label] += 1
+
+
+def check_claimed_size(where: str, name: str, width: int, height: int, frame_size=None) -> None:
+    """An image size an annotation file claims, checked before anything is drawn at it: the one
+    pixel limit (clvit.io.check_image_size) and, when the caller knows the frame the image goes
+    to (`frame_size(name)` -> its (width, height), or None), that frame's size."""
+    check_image_size(width, height, f"{where}: image {name!r}")
+    size = frame_size(name) if frame_size is not None else None
+    if size is not None and tuple(size) != (width, height):
+        raise ClvitError(f"{where}: image {name!r} is {width}x{height} in the file "
+                         f"but the frame it matches is {size[0]}x{size[1]}")
 
 
 def read_json(path: Path):

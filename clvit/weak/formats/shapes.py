@@ -99,21 +99,88 @@ def polyline_pixels(points, width_px: float, width: int, height: int) -> np.ndar
 
 
 def decode_rle(shape: dict, width: int, height: int) -> np.ndarray:
+    """An "rle" shape as a uint8 {0, 1} HxW mask; its counts are checked first (`rle_runs`)."""
+    size = shape.get("size")
+    if size != [height, width]:
+        raise ClvitError(f"RLE of size {size!r} on an image of {width}x{height} (expected [{height}, {width}])")
+    runs = rle_runs(shape.get("counts"), width, height)
+    values = np.repeat((np.arange(len(runs)) % 2).astype(np.uint8), runs)  # runs alternate, from 0
+    return np.ascontiguousarray(values.reshape(width, height).T)  # COCO runs go down the columns
+
+
+def rle_runs(counts, width: int, height: int, where: str = "RLE") -> np.ndarray:
+    """COCO RLE counts as run lengths (int64), checked before anything is drawn from them:
+    each run non-negative, all of them adding up to width x height.
+
+    `counts` is either the uncompressed list of run lengths (background first, down the
+    columns) or COCO's compressed string: each number in 5-bit groups, low group first, one
+    character per group (value + 48; 0x20 set: another group follows; 0x10 in the last group:
+    negative), and from the fourth number on the difference to the number two before. So
+    "52" is 5 then 2, and "0;" is 0 then 11:
+    >>> rle_runs("52", 7, 1).tolist(), rle_runs([0, 11], 11, 1).tolist()
+    ([5, 2], [0, 11])
+    >>> rle_runs("55;", 2, 2)
+    Traceback (most recent call last):
+    clvit.errors.ClvitError: RLE: run lengths add up to 21, expected 4 (= 2x2)
+    """
+    if isinstance(counts, (str, bytes)):
+        runs = _compressed_rle_runs(counts, where)
+    elif isinstance(counts, list):
+        if not all(isinstance(v, int) and not isinstance(v, bool) for v in counts):
+            raise ClvitError(f"{where}: counts must be whole numbers")
+        if any(not 0 <= v <= width * height for v in counts):
+            raise ClvitError(f"{where}: a run length is negative or longer than the image")
+        runs = np.asarray(counts, np.int64)
+    else:
+        raise ClvitError(f"{where}: counts must be a COCO RLE string or a list of run lengths")
+    if (runs < 0).any():
+        raise ClvitError(f"{where}: a run length is negative")
+    total = int(runs.sum())
+    if total != width * height:
+        raise ClvitError(f"{where}: run lengths add up to {total}, expected {width * height} (= {width}x{height})")
+    return runs
+
+
+_MAX_RLE_GROUPS = 12  # 5 bits each: numbers up to 2^59, far beyond any image
+
+
+def _compressed_rle_runs(counts: str | bytes, where: str) -> np.ndarray:
+    try:
+        text = counts.encode("ascii") if isinstance(counts, str) else bytes(counts)
+    except UnicodeEncodeError:
+        raise ClvitError(f"{where}: compressed counts must be ASCII") from None
+    groups = np.frombuffer(text, np.uint8).astype(np.int64) - 48
+    if ((groups < 0) | (groups > 63)).any():
+        raise ClvitError(f"{where}: compressed counts hold a character outside '0'..'o'")
+    if len(groups) == 0:
+        return np.zeros(0, np.int64)
+    more = (groups & 0x20) != 0
+    if more[-1]:
+        raise ClvitError(f"{where}: compressed counts end in the middle of a number")
+    ends = np.flatnonzero(~more)
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    n_groups = ends - starts + 1
+    if n_groups.max() > _MAX_RLE_GROUPS:
+        raise ClvitError(f"{where}: compressed counts hold a number of more than {_MAX_RLE_GROUPS} groups")
+    position = np.arange(len(groups)) - np.repeat(starts, n_groups)
+    values = np.add.reduceat((groups & 0x1F) << (5 * position), starts)
+    negative = (groups[ends] & 0x10) != 0
+    values = np.where(negative, values - (np.int64(1) << (5 * n_groups)), values)
+    # Each stored number is a run, or from the fourth on a run minus the run two before: the
+    # even and the odd runs are running sums (the first run stands alone).
+    runs = values.copy()
+    runs[1::2] = np.cumsum(values[1::2])
+    runs[2::2] = np.cumsum(values[2::2])
+    return runs
+
+
+def rle_shape_from_runs(runs, width: int, height: int) -> dict:
+    """Checked run lengths (`rle_runs`) as an "rle" shape in COCO's compressed form, without
+    drawing the mask."""
     from pycocotools import mask as coco_mask
 
-    size = [int(v) for v in shape["size"]]
-    if size != [height, width]:
-        raise ClvitError(f"RLE of size {size[1]}x{size[0]} on an image of {width}x{height}")
-    counts = shape["counts"]
-    rle = {"size": size, "counts": counts}
-    if isinstance(counts, list):  # uncompressed COCO RLE
-        rle = coco_mask.frPyObjects(rle, height, width)
-    else:
-        rle["counts"] = counts.encode("ascii") if isinstance(counts, str) else counts
-    try:
-        return _coco_decode(rle)
-    except Exception as e:  # pycocotools raises plain exceptions on corrupt counts
-        raise ClvitError(f"RLE cannot be decoded ({e})") from None
+    rle = coco_mask.frPyObjects({"size": [height, width], "counts": [int(v) for v in runs]}, height, width)
+    return {"type": "rle", "size": [height, width], "counts": rle["counts"].decode("ascii")}
 
 
 def _coco_decode(rle: dict) -> np.ndarray:
@@ -156,9 +223,8 @@ def validate_shapes(shapes, width: int, height: int, where: str = "shapes") -> l
             size, counts = shape.get("size"), shape.get("counts")
             if size != [height, width]:
                 raise ClvitError(f"{at}: size must be [{height}, {width}]")
-            if not isinstance(counts, (str, list)):
-                raise ClvitError(f"{at}: counts must be a COCO RLE string or list")
-            out.append({"type": "rle", "size": size, "counts": counts, "erase": erase})
+            runs = rle_runs(counts, width, height, at)
+            out.append({**rle_shape_from_runs(runs, width, height), "erase": erase})
             continue
         points = shape.get("points")
         least = 1 if kind == "polyline" else 3
@@ -168,8 +234,8 @@ def validate_shapes(shapes, width: int, height: int, where: str = "shapes") -> l
         for p in points:
             if (not isinstance(p, (list, tuple)) or len(p) != 2
                     or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p)
-                    or not all(math.isfinite(v) and -margin <= v <= margin for v in p)):
-                raise ClvitError(f"{at}: bad point {p!r} (expected [x, y] numbers in pixels)")
+                    or not all(-margin <= v <= margin for v in p)):  # NaN fails too; no float(huge int)
+                raise ClvitError(f"{at}: bad point {repr(p)[:40]} (expected [x, y] numbers in pixels)")
             clean.append([float(p[0]), float(p[1])])
         item = {"type": kind, "points": clean, "erase": erase}
         if kind == "polyline":

@@ -59,11 +59,12 @@ from flask import Flask, abort, jsonify, redirect, render_template, request, sen
 from werkzeug.exceptions import HTTPException
 
 from ...errors import ClvitError
-from ...io import read_image, read_mask
+from ...io import image_size, read_image, read_mask
 from ..formats.shapes import render_caveline_mask, validate_shapes
 from ..project import STATUSES, Project
 
 MAX_BODY_BYTES = 4 * 1024 * 1024
+MAX_FRAME_ID = 2**63 - 1  # SQLite's INTEGER
 CSRF_HEADER = "X-Clvit-Review"
 LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")
 STATUS_FILTERS = {"labelled": ("accepted", "hand_labelled"), "all": STATUSES, **{s: (s,) for s in STATUSES}}
@@ -207,15 +208,13 @@ def create_app(project_path: str | os.PathLike, by: str = "expert",
             prediction = project.prediction(f)
             if prediction is None:
                 return _error(400, f"frame {f.name} has no prediction to start from")
-            base, geometry["base_phase"] = read_mask(project.path(prediction.mask)), prediction.phase
+            base, geometry["base_phase"] = _frame_sized_mask(project, f, prediction.mask), prediction.phase
         elif base_kind == "label":
             if f.status != "hand_labelled":
                 return _error(400, f"frame {f.name} has no hand label to start from")
-            base, geometry["base_label"] = read_mask(project.path(f.label)), f.label
+            base, geometry["base_label"] = _frame_sized_mask(project, f, f.label), f.label
         else:
             return _error(400, "base must be 'empty', 'prediction' or 'label'")
-        if base is not None and base.shape != (height, width):
-            return _error(400, f"frame {f.name}: stored mask is not the frame's size")
         mask = render_caveline_mask(shapes, width, height, base=base)
         geometry["shapes"] = shapes
         plain_lines = base is None and all(s["type"] == "polyline" and not s["erase"] for s in shapes)
@@ -240,6 +239,7 @@ def create_app(project_path: str | os.PathLike, by: str = "expert",
     def image(frame_id: int):
         f = _frame_or_404(project, frame_id)
         path = _inside_project(project, f.image)
+        image_size(path)  # from the header: a bomb is refused before the browser or we decode it
         width = request.args.get("w", type=int)
         if not width:
             return send_file(path, max_age=3600)
@@ -260,7 +260,9 @@ def create_app(project_path: str | os.PathLike, by: str = "expert",
             abort(404)
         if rel is None:
             abort(404, f"frame {f.name} has no {kind} mask")
-        mask = read_mask(_inside_project(project, rel))
+        path = _inside_project(project, rel)
+        image_size(path, "mask image")
+        mask = read_mask(path)
         return app.response_class(_overlay_png(mask, OVERLAY_RGB[kind], request.args.get("w", type=int)),
                                   mimetype="image/png")
 
@@ -293,7 +295,10 @@ def _error(status: int, message: str):
 
 
 def _json_body() -> dict:
-    body = request.get_json(silent=True)
+    try:
+        body = request.get_json(silent=True)
+    except RecursionError:  # the JSON parser recurses once per nesting level
+        abort(400, "JSON nested too deeply")
     if not isinstance(body, dict):
         abort(400, "expected a JSON object")
     return body
@@ -307,6 +312,8 @@ def _host_name(host: str) -> str:
 
 
 def _frame_or_404(project: Project, frame_id: int):
+    if not 0 <= frame_id <= MAX_FRAME_ID:
+        abort(400, f"frame id {str(frame_id)[:30]} out of range")
     try:
         return project.frame(int(frame_id))
     except ClvitError:
@@ -325,8 +332,19 @@ def _inside_project(project: Project, relpath: str) -> Path:
 
 
 def _image_size(project: Project, frame) -> tuple[int, int]:
-    """(height, width) of a frame's image."""
-    return read_image(_inside_project(project, frame.image)).shape[:2]
+    """(height, width) of a frame's image as decoded (EXIF orientation applied, which its header
+    does not say); the header's size is checked before anything is decoded."""
+    path = _inside_project(project, frame.image)
+    image_size(path)
+    return read_image(path).shape[:2]
+
+
+def _frame_sized_mask(project: Project, frame, relpath: str) -> np.ndarray:
+    """A stored mask of the frame, its size checked against the frame's before it is decoded."""
+    path = _inside_project(project, relpath)
+    if image_size(path, "mask image")[::-1] != _image_size(project, frame):
+        abort(400, f"frame {frame.name}: stored mask is not the frame's size")
+    return read_mask(path)
 
 
 def _frame_json(frame, prediction=None, geometry: bool = False) -> dict:
