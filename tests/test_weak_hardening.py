@@ -16,10 +16,10 @@ import zlib
 
 import numpy as np
 import pytest
+from _fuzz import FUZZ, memory_bound, result_or_clvit_error
 from hypothesis import example, given
 from hypothesis import strategies as st
 
-from _fuzz import FUZZ, memory_bound, result_or_clvit_error
 from clvit.errors import ClvitError
 from clvit.io import MAX_IMAGE_PIXELS, read_mask, write_image
 from clvit.weak import formats
@@ -38,7 +38,8 @@ def forged_png(width: int, height: int) -> bytes:
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
 
     header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
-    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(b"\0" * 64)) + chunk(b"IEND", b"")
+    body = chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(b"\0" * 64)) + chunk(b"IEND", b"")
+    return b"\x89PNG\r\n\x1a\n" + body
 
 
 def _cvat(image_attributes: str, shapes: str) -> bytes:
@@ -52,8 +53,9 @@ def _coco(width, height, segmentation) -> bytes:
 
 
 def _labelme(width, height) -> bytes:
+    shape = {"label": "caveline", "shape_type": "linestrip", "points": [[1, 1], [9, 9]]}
     return json.dumps({"imagePath": "frame_000.png", "imageWidth": width, "imageHeight": height,
-                       "shapes": [{"label": "caveline", "shape_type": "linestrip", "points": [[1, 1], [9, 9]]}]}).encode()
+                       "shapes": [shape]}).encode()
 
 
 HUGE = 100_000  # a side: 10^10 pixels claimed
@@ -75,6 +77,10 @@ CORPUS = {
     "coco_rle_wrong_total": ("coco", _coco(W, H, {"size": [H, W], "counts": "52"}), "add up to 7"),
     "coco_unhashable_ids": ("coco", b'{"images": [{"id": [1], "file_name": "a.png", "width": 4, "height": 4}],'
                                     b' "annotations": []}', "image id"),
+    "coco_deep_nesting": ("coco", b'{"images": [], "annotations": ' + b"[" * 100_000 + b"]" * 100_000 + b"}",
+                          "nested too deeply"),
+    "labelme_deep_nesting": ("labelme", b'{"imagePath": "a.png", "shapes": [' + b'{"a": ' * 50_000 + b"1"
+                             + b"}" * 50_000 + b"]}", "nested too deeply"),
     "labelme_huge": ("labelme", _labelme(HUGE, HUGE), "pixels"),
     "labelme_infinite": ("labelme", b'{"imagePath": "a.png", "imageWidth": -1e999, "imageHeight": 4,'
                                     b' "shapes": []}', "imageWidth"),
@@ -263,7 +269,7 @@ def cvat_files(draw) -> bytes:
                 shape.set("source", draw(st.sampled_from(["auto", "manual", "semi-auto"])))
             if tag == "mask":
                 box = [draw(st.integers(-1, 12)) for _ in range(4)]
-                for key, value in zip(("left", "top", "width", "height"), box):
+                for key, value in zip(("left", "top", "width", "height"), box, strict=True):
                     shape.set(key, str(value))
                 runs = draw(st.lists(st.integers(-2, 60), max_size=8))
                 if draw(st.booleans()) and box[2] > 0 and box[3] > 0:

@@ -86,5 +86,7 @@ def read_json(path: Path):
         raise ClvitError(f"{path}: no such file") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ClvitError(f"{path}: not valid JSON ({e})") from None
+    except RecursionError:  # the parser recurses once per nesting level
+        raise ClvitError(f"{path}: JSON nested too deeply") from None
     except OSError as e:
         raise ClvitError(f"{path}: cannot read ({e.strerror})") from None
