@@ -13,6 +13,7 @@ import struct
 import tracemalloc
 import xml.etree.ElementTree as ET
 import zlib
+from urllib.parse import urlencode
 
 import numpy as np
 import pytest
@@ -423,8 +424,12 @@ def test_fuzz_review_api_bodies(fuzz_client, endpoint, frame_id, body):
 @pytest.mark.fuzz
 @FUZZ
 @given(frame_id=FRAME_IDS, path=st.sampled_from(["", "/image", "/image?w={n}", "/overlay/prediction.png?w={n}",
-                                                 "/overlay/label.png", "/overlay/x.png"]),
-       n=st.one_of(st.integers(-5, 5000), st.just(2**70)))
-def test_fuzz_review_api_reads(fuzz_client, frame_id, path, n):
-    url = f"/api/frames/{frame_id}" if path == "" else f"/frames/{frame_id}{path.format(n=n)}"
+                                                 "/overlay/label.png", "/overlay/x.png", "list"]),
+       n=st.one_of(st.integers(-5, 5000), st.just(2**70)), query=st.dictionaries(
+           st.sampled_from(["status", "order", "w"]), SAFE_TEXT | st.sampled_from(["all", "name", "labelled,x"])))
+def test_fuzz_review_api_reads(fuzz_client, frame_id, path, n, query):
+    if path == "list":
+        url = "/api/frames?" + urlencode(query)
+    else:
+        url = f"/api/frames/{frame_id}" if path == "" else f"/frames/{frame_id}{path.format(n=n)}"
     result_or_clvit_error(_answer, fuzz_client, "get", url)
