@@ -21,6 +21,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +31,7 @@ from clvit.io import write_image
 from clvit.weak.project import Project
 from clvit.weak.review import CSRF_HEADER
 
-CLIENTS, FRAMES_PER_CLIENT, OPS_PER_CLIENT = 4, 6, 200
+CLIENTS, FRAMES_PER_CLIENT, OPS_PER_CLIENT = 4, 6, 400
 W, H = 32, 24
 STATUS_OF = {"accept": "accepted", "reject": "rejected", "hand_label": "hand_labelled"}
 SERVE = ("import sys\nfrom clvit.weak.review import make_server\n"
@@ -65,7 +66,7 @@ class Client(threading.Thread):
     def __init__(self, server: Server, frame_ids: list[int], seed: int, ops: list, inflight: list):
         super().__init__(daemon=True)
         self.server, self.rng = server, random.Random(seed)
-        self.active = list(frame_ids)                          # frames whose every outcome is known
+        self.active = list(frame_ids)                          # frames whose every outcome is known so far
         self.stack: dict[int, list] = {f: [] for f in frame_ids}  # its not-undone decisions, as answered
         self.answered: list[tuple] = []                        # (frame, action, at) that got a 200
         self.undone: list[tuple] = []                          # the decisions undone by a 200
@@ -170,29 +171,27 @@ def test_review_app_survives_concurrent_clients_a_restart_and_a_kill(tmp_path):
 
     db = sqlite3.connect(project_path / "project.db")
     assert db.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
-    rows = db.execute("SELECT id, frame_id, action, at, undone_at IS NOT NULL FROM decisions").fetchall()
-    logged: dict[tuple, list[bool]] = {}  # (frame, action, at) -> undone, for each row
-    order: dict[tuple, int] = {}
-    for row_id, frame, action, at, undone in rows:
-        logged.setdefault((frame, action, at), []).append(bool(undone))
-        order[(frame, action, at)] = row_id
+    rows = db.execute("SELECT frame_id, action, at, undone_at IS NOT NULL FROM decisions ORDER BY id").fetchall()
     status = dict(db.execute("SELECT id, status FROM frames").fetchall())
     labels = db.execute("SELECT label FROM frames WHERE label IS NOT NULL").fetchall()
     db.close()
 
+    # A decision is known by (frame, action, at); two in one millisecond count as two of one key.
     for c in clients:
-        for decision in c.answered:
-            assert len(logged.get(decision, [])) == 1, f"{decision} logged {len(logged.get(decision, []))} times"
-        for decision in c.undone:
-            assert logged[decision] == [True], f"{decision} answered as undone but is not"
         for frame in c.stack:
-            mine = {d for d in c.answered if d[0] == frame}
-            theirs = {d for d in logged if d[0] == frame}
+            logged = Counter((f, a, at) for f, a, at, _ in rows if f == frame)
+            logged_undone = Counter((f, a, at) for f, a, at, undone in rows if f == frame and undone)
+            answered = Counter(d for d in c.answered if d[0] == frame)
+            answered_undone = Counter(d for d in c.undone if d[0] == frame)
+            unanswered = c.unknown.get(frame, 0)
+            for decision, n in answered.items():
+                assert logged[decision] >= n, f"{decision}: answered 200 but not in the log"
             # Only a request that got no answer may have left a row nobody was told about.
-            assert len(theirs - mine) <= c.unknown.get(frame, 0), (frame, theirs - mine)
-            live = sorted((d for d in theirs if not logged[d][0]), key=order.get)
-            expected = STATUS_OF[live[-1][1]] if live else "predicted"
-            assert status[frame] == expected, (frame, status[frame], live[-1:])
-            if frame in c.active:
-                assert live == c.stack[frame]  # the client's view, in the order it was answered
+            assert sum((logged - answered).values()) <= unanswered, (frame, logged - answered)
+            assert not answered_undone - logged_undone, f"answered as undone but not: {answered_undone - logged_undone}"
+            live = [(f, a, at) for f, a, at, undone in rows if f == frame and not undone]
+            assert status[frame] == (STATUS_OF[live[-1][1]] if live else "predicted"), (frame, status[frame], live)
+            if not unanswered:  # every outcome known: the log is exactly what the client was told
+                assert logged == answered and logged_undone == answered_undone, frame
+                assert live == c.stack[frame]
     assert all((project_path / label).is_file() for (label,) in labels)
