@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, settings
 from clvit.errors import ClvitError
 
 PROFILE = os.environ.get("HYPOTHESIS_PROFILE", "fast")
-_EXAMPLES = {"fast": 12, "long": 1500}
+_EXAMPLES = {"fast": 50, "long": 1500}
 # Each example gets its own bounds below; hypothesis' deadline would call a slow, loaded build
 # machine "flaky".
 FUZZ = settings(max_examples=_EXAMPLES.get(PROFILE, _EXAMPLES["fast"]), deadline=None, derandomize=PROFILE != "long",
