@@ -125,6 +125,8 @@ def test_rle_counts_are_checked_by_hand_worked_strings():
         rle_runs("04O", 4, 1)   # the third number: -1 stands as it is
     with pytest.raises(ClvitError, match="middle of a number"):
         rle_runs("0_", 4, 1)
+    with pytest.raises(ClvitError, match="longer than the image"):
+        rle_runs([2**70, 2**64 - 2**70 + 4], 4, 1)  # adds up to 4 in 64-bit arithmetic
 
 
 def test_review_api_refuses_bad_rle_labels_deep_json_and_huge_ids(client):

@@ -116,25 +116,23 @@ def rle_runs(counts, width: int, height: int, where: str = "RLE") -> np.ndarray:
     columns) or COCO's compressed string: each number in 5-bit groups, low group first, one
     character per group (value + 48; 0x20 set: another group follows; 0x10 in the last group:
     negative), and from the fourth number on the difference to the number two before. So
-    "52" is 5 then 2, and "0;" is 0 then 11:
-    >>> rle_runs("52", 7, 1).tolist(), rle_runs([0, 11], 11, 1).tolist()
-    ([5, 2], [0, 11])
-    >>> rle_runs("55;", 2, 2)
+    "52" is 5 then 2 ("5" is 53 - 48), and ";" (59) is 11:
+    >>> rle_runs("52", 7, 1).tolist(), rle_runs("0;", 11, 1).tolist(), rle_runs([0, 11], 11, 1).tolist()
+    ([5, 2], [0, 11], [0, 11])
+    >>> rle_runs("12", 2, 2)
     Traceback (most recent call last):
-    clvit.errors.ClvitError: RLE: run lengths add up to 21, expected 4 (= 2x2)
+    clvit.errors.ClvitError: RLE: run lengths add up to 3, expected 4 (= 2x2)
     """
     if isinstance(counts, (str, bytes)):
         runs = _compressed_rle_runs(counts, where)
     elif isinstance(counts, list):
         if not all(isinstance(v, int) and not isinstance(v, bool) for v in counts):
             raise ClvitError(f"{where}: counts must be whole numbers")
-        if any(not 0 <= v <= width * height for v in counts):
-            raise ClvitError(f"{where}: a run length is negative or longer than the image")
-        runs = np.asarray(counts, np.int64)
+        runs = np.asarray([min(max(v, -1), width * height + 1) for v in counts], np.int64)  # no overflow
     else:
         raise ClvitError(f"{where}: counts must be a COCO RLE string or a list of run lengths")
-    if (runs < 0).any():
-        raise ClvitError(f"{where}: a run length is negative")
+    if ((runs < 0) | (runs > width * height)).any():  # also keeps the sum below from overflowing
+        raise ClvitError(f"{where}: a run length is negative or longer than the image")
     total = int(runs.sum())
     if total != width * height:
         raise ClvitError(f"{where}: run lengths add up to {total}, expected {width * height} (= {width}x{height})")
@@ -166,6 +164,8 @@ def _compressed_rle_runs(counts: str | bytes, where: str) -> np.ndarray:
     values = np.add.reduceat((groups & 0x1F) << (5 * position), starts)
     negative = (groups[ends] & 0x10) != 0
     values = np.where(negative, values - (np.int64(1) << (5 * n_groups)), values)
+    if (np.abs(values) > np.iinfo(np.int64).max // max(len(values), 1)).any():  # so the sums cannot overflow
+        raise ClvitError(f"{where}: compressed counts hold a number too large for any image")
     # Each stored number is a run, or from the fourth on a run minus the run two before: the
     # even and the odd runs are running sums (the first run stands alone).
     runs = values.copy()
