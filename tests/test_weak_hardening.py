@@ -100,6 +100,18 @@ def test_corpus_file_ends_in_one_error_naming_the_file(tmp_path, name):
     assert str(path) in message and says in message and "\n" not in message
 
 
+@pytest.mark.parametrize("name", sorted(CORPUS))
+def test_corpus_file_through_the_cli_is_one_error_line_and_exit_2(project_path, tmp_path, capsys, name):
+    from clvit.cli import main
+
+    fmt, data, says = CORPUS[name]
+    path = tmp_path / f"{name}.{'xml' if fmt == 'cvat' else 'json'}"
+    path.write_bytes(data)
+    status = main(["weak", "import", str(project_path), str(path), "--format", fmt])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert status == 2 and len(lines) == 1 and lines[0].startswith("error:") and says in lines[0], lines
+
+
 # ==================================================================== readers, one defect at a time
 def test_rle_runs_agree_with_pycocotools_on_random_masks():
     rng = np.random.default_rng(1)
