@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ...errors import ClvitError
+from ...io import check_image_size
 from .shapes import render_caveline_mask, validate_shapes
 
 
@@ -67,6 +68,17 @@ class ImportReport:
         self.labels_seen[label] += 1
 
 
+def check_claimed_size(where: str, name: str, width: int, height: int, frame_size=None) -> None:
+    """An image size an annotation file claims, checked before anything is drawn at it: the one
+    pixel limit (clvit.io.check_image_size) and, when the caller knows the frame the image goes
+    to (`frame_size(name)` -> its (width, height), or None), that frame's size."""
+    check_image_size(width, height, f"{where}: image {name!r}")
+    size = frame_size(name) if frame_size is not None else None
+    if size is not None and tuple(size) != (width, height):
+        raise ClvitError(f"{where}: image {name!r} is {width}x{height} in the file "
+                         f"but the frame it matches is {size[0]}x{size[1]}")
+
+
 def read_json(path: Path):
     try:
         return json.loads(path.read_text(encoding="utf-8-sig"))  # a BOM (Windows editors) is not JSON
@@ -74,5 +86,7 @@ def read_json(path: Path):
         raise ClvitError(f"{path}: no such file") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ClvitError(f"{path}: not valid JSON ({e})") from None
+    except RecursionError:  # the parser recurses once per nesting level
+        raise ClvitError(f"{path}: JSON nested too deeply") from None
     except OSError as e:
         raise ClvitError(f"{path}: cannot read ({e.strerror})") from None
