@@ -16,6 +16,12 @@ smoothed state is ignored, unless such jumps persist for `confirm_frames` frames
 line really moved, e.g. a turn at a junction), then the filter restarts from it. Frames without
 a line hold the last state; after `lost_after_frames` of them in a row the line is lost and the
 fields are None until the line is seen again.
+
+With a camera model (`NavigationFilter(camera=...)`, see clvit.camera) the state also carries
+the smoothed line on the floor in the vehicle's units: `heading_error_rad` and
+`cross_track_m`, signed by REP 103 (positive: the line turns / lies to the left, so the
+vehicle should yaw / move left). Without one those fields stay None and `to_dict` leaves
+them out, so the pixel signal is exactly what it was.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .camera import CameraModel, floor_line_from_signal
 from .lines import REFERENCE_SIZE, Line
 
 
@@ -41,13 +48,20 @@ class NavigationState:
     lateral_offset_px: float | None
     line_lost: bool
     outlier: bool = False  # this frame's line was rejected by the gate
+    heading_error_rad: float | None = None  # with a camera model: the line on the floor, REP 103
+    cross_track_m: float | None = None
+    metric: bool = False  # a camera model was given (the two fields above are part of the signal)
 
     def to_dict(self) -> dict:
-        return {
+        out = {
             "heading_error_deg": None if self.heading_error_deg is None else round(self.heading_error_deg, 2),
             "lateral_offset_px": None if self.lateral_offset_px is None else round(self.lateral_offset_px, 1),
             "line_lost": self.line_lost,
         }
+        if self.metric:
+            out["heading_error_rad"] = None if self.heading_error_rad is None else round(self.heading_error_rad, 4)
+            out["cross_track_m"] = None if self.cross_track_m is None else round(self.cross_track_m, 3)
+        return out
 
 
 def heading_error_deg(line: Line) -> float:
@@ -82,8 +96,9 @@ class NavigationFilter:
         True
     """
 
-    def __init__(self, params: NavigationParams | None = None):
+    def __init__(self, params: NavigationParams | None = None, camera: CameraModel | None = None):
         self.params = params or NavigationParams()
+        self.camera = camera
         self.reset()
 
     def reset(self) -> None:
@@ -93,6 +108,18 @@ class NavigationFilter:
         self._outliers_in_a_row = 0
 
     def update(self, line: Line | None, width: int, height: int) -> NavigationState:
+        state = self._update_px(line, width, height)
+        if self.camera is None:
+            return state
+        state.metric = True
+        if state.heading_error_deg is not None:
+            floor = floor_line_from_signal(self.camera, state.heading_error_deg, state.lateral_offset_px,
+                                           width, height)
+            if floor is not None:  # a line above the horizon is no line on the floor
+                state.heading_error_rad, state.cross_track_m = floor.heading_error_rad, floor.cross_track_m
+        return state
+
+    def _update_px(self, line: Line | None, width: int, height: int) -> NavigationState:
         p = self.params
         if line is None:
             self._frames_missing += 1

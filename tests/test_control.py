@@ -1,0 +1,109 @@
+"""The controller law and the metric navigation signal."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from clvit.camera import CameraModel
+from clvit.control import Command, ControlGains, ControllerState, control_step, load_gains
+from clvit.errors import ClvitError
+from clvit.lines import Line
+from clvit.navigation import NavigationFilter, NavigationParams, NavigationState
+
+
+def seen(heading_rad: float, cross_track_m: float) -> NavigationState:
+    return NavigationState(0.0, 0.0, False, heading_error_rad=heading_rad, cross_track_m=cross_track_m, metric=True)
+
+
+LOST = NavigationState(None, None, True, metric=True)
+CRUISING = ControllerState(Command(0.5, 0.0, 0.0, "follow"))
+
+
+def test_hand_worked_stanley_step():
+    command, _ = control_step(seen(0.0, 0.2), CRUISING, dt_s=1.0)
+    assert command.yaw_rate_rad_s == pytest.approx(math.atan(0.2 / 0.7))  # 0.278 rad/s, to the left
+    assert command.surge_m_s == pytest.approx(0.5 * math.cos(math.atan(0.2 / 0.7)))
+    assert command.mode == "follow"
+
+
+@pytest.mark.parametrize("heading,cross,sign", [(0.0, 0.3, 1), (0.0, -0.3, -1), (0.2, 0.0, 1), (-0.2, 0.0, -1)])
+def test_turns_towards_the_line(heading, cross, sign):
+    command, _ = control_step(seen(heading, cross), CRUISING, dt_s=1.0)
+    assert math.copysign(1, command.yaw_rate_rad_s) == sign
+
+
+def test_limits_on_command_and_its_rate():
+    gains = ControlGains()
+    command, _ = control_step(seen(1.2, 2.0), CRUISING, dt_s=10.0)
+    assert command.yaw_rate_rad_s == pytest.approx(gains.max_yaw_rate_rad_s)
+    command, _ = control_step(seen(1.2, 2.0), CRUISING, dt_s=0.1)
+    assert command.yaw_rate_rad_s == pytest.approx(gains.max_yaw_accel_rad_s2 * 0.1)
+    command, _ = control_step(seen(0.0, 0.0), ControllerState(), dt_s=0.1)
+    assert command.surge_m_s == pytest.approx(gains.max_surge_accel_m_s2 * 0.1)  # from rest
+
+
+def test_lost_line_holds_heading_then_stops_then_recovers():
+    gains = ControlGains(hold_heading_s=2.0)
+    state = ControllerState(Command(0.5, 0.0, 0.4, "follow"))
+    modes, surges, yaw = [], [], []
+    for _ in range(60):  # 6 s lost at 10 Hz
+        command, state = control_step(LOST, state, 0.1, gains)
+        modes.append(command.mode)
+        surges.append(command.surge_m_s)
+        yaw.append(command.yaw_rate_rad_s)
+    assert modes[:20] == ["hold"] * 20 and set(modes[20:]) == {"stopped"}
+    assert surges[19] == pytest.approx(0.5) and surges[-1] == 0.0
+    assert yaw[0] == pytest.approx(0.3) and yaw[19] == 0.0  # ramps to 0 at 1 rad/s^2
+    command, state = control_step(seen(0.0, 0.1), state, 0.1, gains)
+    assert command.mode == "follow" and state.lost_s == 0.0
+
+
+def test_closed_loop_converges_onto_the_line():
+    """Kinematic vehicle 1 m right of a line along x (so the line is 1 m to its left): in the
+    vehicle frame the line's heading is -psi and its cross-track -y."""
+    y, psi, state, dt = -1.0, 0.0, CRUISING, 0.1
+    for _ in range(300):
+        command, state = control_step(seen(-psi, -y), state, dt)
+        psi += command.yaw_rate_rad_s * dt
+        y += command.surge_m_s * math.sin(psi) * dt
+    assert abs(y) < 0.02 and abs(psi) < 0.02
+
+
+def test_gains_file(tmp_path):
+    path = tmp_path / "gains.yaml"
+    path.write_text("surge_m_s: 0.4\ncross_track_gain: 2\n")
+    gains = load_gains(path)
+    assert gains.surge_m_s == 0.4 and gains.cross_track_gain == 2.0 and gains.max_yaw_rate_rad_s == 0.5
+
+
+@pytest.mark.parametrize("text,problem", [
+    (None, "no such control gains file"),
+    ("surge: 1\n", "unknown gain 'surge'"),
+    ("surge_m_s: fast\n", "expected a number"),
+    ("max_yaw_rate_rad_s: 0\n", "must be positive"),
+    ("[1, 2]\n", "expected a YAML mapping"),
+])
+def test_bad_gains_files(tmp_path, text, problem):
+    path = tmp_path / "gains.yaml"
+    if text is not None:
+        path.write_text(text)
+    with pytest.raises(ClvitError, match=problem) as e:
+        load_gains(path)
+    assert str(path) in str(e.value)
+
+
+def test_navigation_with_a_camera_carries_the_floor_line():
+    camera = CameraModel(960, 540, 100.0, 100.0, 480.0, 270.0, height_m=1.0, pitch_rad=math.pi / 2)
+    nav = NavigationFilter(NavigationParams(smoothing=1.0), camera=camera)
+    state = nav.update(Line(580, 0, 580, 540, 90.0, 100.0, 500), 960, 540)  # 100 px right = 1 m right
+    assert state.cross_track_m == pytest.approx(-1.0) and state.heading_error_rad == pytest.approx(0.0, abs=1e-9)
+    assert state.to_dict()["cross_track_m"] == pytest.approx(-1.0)
+    lost = [nav.update(None, 960, 540) for _ in range(6)][-1]
+    assert lost.line_lost and lost.cross_track_m is None and "cross_track_m" in lost.to_dict()
+
+
+def test_navigation_without_a_camera_is_the_pixel_signal():
+    state = NavigationFilter().update(Line(580, 0, 580, 540, 90.0, 100.0, 500), 960, 540)
+    assert state.to_dict() == {"heading_error_deg": 0.0, "lateral_offset_px": 100.0, "line_lost": False}
