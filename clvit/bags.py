@@ -1,23 +1,15 @@
 """ROS 1 / ROS 2 bags with the pure-Python `rosbags` library (no ROS install needed): read the
 frames of an image topic, write the detections to a new bag a ROS user can replay next to it.
 
-Detections go on their own topics, stamped with the input message's header and written at the
-input message's bag time, so `rosbag play in.bag out.bag` (ROS 1) or
-`ros2 bag play in/ out/` (ROS 2) lines them up with the camera:
-
-- /clvit/mask      sensor_msgs/Image, mono8, 255 = caveline, the frame's resolution
-- /clvit/overlay   sensor_msgs/CompressedImage, JPEG of the overlay picture
-- /clvit/line      geometry_msgs/PolygonStamped: the dominant line as two points (x1, y1, 0) and
-                   (x2, y2, 0) in pixels of the input image, (x1, y1) -> (x2, y2) along angle_deg;
-                   an empty polygon when there is no line. A standard message any ROS install
-                   can decode, unlike a custom one.
-- /clvit/navigation geometry_msgs/Vector3Stamped: x = heading_error_deg, y = lateral_offset_px
-                   (smoothed), z = 1.0 when the line is lost else 0.0; x and y are NaN when lost.
+Detections go on their own topics (clvit.ros_topics: names relative to a namespace, by default
+`clvit` next to the camera's topic, e.g. /camera/clvit/mask), stamped with the input message's
+header and written at the input message's bag time, so `rosbag play in.bag out.bag` (ROS 1) or
+`ros2 bag play in/ out/` (ROS 2) lines them up with the camera. A ROS 2 bag is written with
+metadata version 8 (which ROS 2 Humble reads) in the input's storage (mcap stays mcap).
 """
 
 from __future__ import annotations
 
-import math
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,10 +19,10 @@ import cv2
 import numpy as np
 
 from .errors import ClvitError
+from .ros_topics import DEFAULT_NAMESPACE, RosMessages, resolve_topic
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
-TOPIC_MASK, TOPIC_OVERLAY = "/clvit/mask", "/clvit/overlay"
-TOPIC_LINE, TOPIC_NAVIGATION = "/clvit/line", "/clvit/navigation"
+HUMBLE_METADATA_VERSION = 8  # version 9 writes offered_qos_profiles as a list, which Humble cannot read
 
 
 def is_bag(path: Path) -> bool:
@@ -66,6 +58,7 @@ class BagSource:
         except Exception as e:  # rosbags raises several reader error classes
             raise ClvitError(f"{path}: not a readable ROS bag ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
         self.is_ros2 = self.reader.is2
+        self.is_mcap = self.is_ros2 and (path.suffix == ".mcap" or any(path.glob("*.mcap")))
         image_topics = sorted({c.topic for c in self.reader.connections if c.msgtype in IMAGE_TYPES})
         if topic is None:
             if len(image_topics) != 1:
@@ -148,74 +141,36 @@ class DetectionBagWriter:
     under a temporary name and renamed on close, also after an error, so the frames processed
     so far survive as a complete, indexed bag."""
 
-    def __init__(self, path: str | Path, ros2: bool):
-        from rosbags.typesys import Stores, get_typestore
-
+    def __init__(self, path: str | Path, ros2: bool, namespace: str = "/" + DEFAULT_NAMESPACE, mcap: bool = False):
         self.path = Path(path)
         self.ros2 = ros2
         self.tmp_path = self.path.with_name(f".{self.path.name}.partial")
         _remove(self.tmp_path)
-        self.typestore = get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC)
+        self.messages = RosMessages(ros2)
         if ros2:
-            from rosbags.rosbag2 import Writer
+            from rosbags.rosbag2 import StoragePlugin, Writer
 
-            self.writer = Writer(self.tmp_path, version=Writer.VERSION_LATEST)
+            self.writer = Writer(self.tmp_path, version=HUMBLE_METADATA_VERSION,
+                                 storage_plugin=StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3)
         else:
             from rosbags.rosbag1 import Writer
 
             self.writer = Writer(self.tmp_path)
         self.writer.open()
-        self.connections = {
-            topic: self.writer.add_connection(topic, msgtype, typestore=self.typestore)
-            for topic, msgtype in ((TOPIC_MASK, "sensor_msgs/msg/Image"),
-                                   (TOPIC_OVERLAY, "sensor_msgs/msg/CompressedImage"),
-                                   (TOPIC_LINE, "geometry_msgs/msg/PolygonStamped"),
-                                   (TOPIC_NAVIGATION, "geometry_msgs/msg/Vector3Stamped"))
-        }
-        self.seq = 0
-
-    def _header(self, stamp_ns: int, frame_id: str):
-        types = self.typestore.types
-        stamp = types["builtin_interfaces/msg/Time"](sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
-        if self.ros2:
-            return types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
-        return types["std_msgs/msg/Header"](seq=self.seq, stamp=stamp, frame_id=frame_id)
-
-    def _write(self, topic: str, msg, bag_time_ns: int) -> None:
-        connection = self.connections[topic]
-        if self.ros2:
-            data = self.typestore.serialize_cdr(msg, connection.msgtype)
-        else:
-            data = self.typestore.serialize_ros1(msg, connection.msgtype)
-        self.writer.write(connection, bag_time_ns, data)
+        self.namespace = namespace
+        self.connections: dict = {}
 
     def write(self, frame: BagFrame, mask: np.ndarray, overlay_rgb: np.ndarray, dominant,
               navigation: dict) -> None:
         """One frame's detections: mask (uint8 {0,1}), overlay (RGB), dominant Line or None,
-        navigation fields (heading_error_deg, lateral_offset_px, line_lost)."""
-        types = self.typestore.types
-        header = self._header(frame.stamp_ns, frame.frame_id)
-        h, w = mask.shape
-        mask_msg = types["sensor_msgs/msg/Image"](
-            header=header, height=h, width=w, encoding="mono8", is_bigendian=0, step=w,
-            data=(mask > 0).astype(np.uint8).ravel() * np.uint8(255))
-        ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(overlay_rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90])
-        overlay_msg = types["sensor_msgs/msg/CompressedImage"](header=header, format="jpeg", data=jpeg.ravel())
-        point = types["geometry_msgs/msg/Point32"]
-        points = [] if dominant is None else [point(x=dominant.x1, y=dominant.y1, z=0.0),
-                                              point(x=dominant.x2, y=dominant.y2, z=0.0)]
-        line_msg = types["geometry_msgs/msg/PolygonStamped"](
-            header=header, polygon=types["geometry_msgs/msg/Polygon"](points=points))
-        nan = math.nan
-        nav_msg = types["geometry_msgs/msg/Vector3Stamped"](
-            header=header, vector=types["geometry_msgs/msg/Vector3"](
-                x=nan if navigation["heading_error_deg"] is None else float(navigation["heading_error_deg"]),
-                y=nan if navigation["lateral_offset_px"] is None else float(navigation["lateral_offset_px"]),
-                z=1.0 if navigation["line_lost"] else 0.0))
-        for topic, msg in ((TOPIC_MASK, mask_msg), (TOPIC_OVERLAY, overlay_msg),
-                           (TOPIC_LINE, line_msg), (TOPIC_NAVIGATION, nav_msg)):
-            self._write(topic, msg, frame.bag_time_ns)
-        self.seq += 1
+        navigation fields (NavigationState.to_dict())."""
+        header = self.messages.header(frame.stamp_ns, frame.frame_id)
+        for topic, msg in self.messages.detection(header, mask, overlay_rgb, dominant, navigation):
+            if topic not in self.connections:  # the floor line only appears with a camera model
+                self.connections[topic] = self.writer.add_connection(
+                    resolve_topic(self.namespace, topic), topic.msgtype, typestore=self.messages.typestore)
+            self.writer.write(self.connections[topic], frame.bag_time_ns, self.messages.serialize(topic, msg))
+        self.messages.seq += 1
 
     def close(self) -> Path:
         self.writer.close()

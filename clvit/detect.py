@@ -270,10 +270,11 @@ class DetectSummary:
 def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLike, *,
                   topic: str | None = None, every: int = 1, max_frames: int | None = None,
                   line_params: LineParams | None = None, nav_params: NavigationParams | None = None,
-                  save_images: bool = True, progress: bool = True) -> DetectSummary:
+                  save_images: bool = True, progress: bool = True, namespace: str | None = None) -> DetectSummary:
     """Detect the caveline in every `every`-th frame of INPUT with `predictor`
     (clvit.inference.Predictor) and write the outputs listed in the module docstring to
-    `out_dir`. Raises ClvitError for bad input; what was processed before stays written."""
+    `out_dir`. A bag's detections go under `namespace` (default: clvit.ros_topics.default_namespace
+    of the image topic). Raises ClvitError for bad input; what was processed before stays written."""
     from tqdm import tqdm
 
     if every < 1:
@@ -290,10 +291,12 @@ def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLik
         video = OverlayVideo(out / "overlay.mp4", (source.fps or 30.0) / every)
     if source.kind == "bag":
         from .bags import DetectionBagWriter
+        from .ros_topics import default_namespace
 
         name = source.path.stem if source.path.is_file() else source.path.name
         bag_out = out / (f"{name}_clvit" + ("" if source.is_ros2 else ".bag"))
-        bag_writer = DetectionBagWriter(bag_out, ros2=source.is_ros2)
+        bag_writer = DetectionBagWriter(bag_out, ros2=source.is_ros2, mcap=source.bag.is_mcap,
+                                        namespace=namespace or default_namespace(source.topic))
 
     total = source.total
     if total is not None:

@@ -61,16 +61,18 @@ def write_video(path, frames_rgb, fps=10.0):
     return path
 
 
-def write_bag(path, frames_rgb, ros2, compressed, topics=("/camera/image",), t0_ns=1_700_000_000_000_000_000):
+def write_bag(path, frames_rgb, ros2, compressed, topics=("/camera/image",), t0_ns=1_700_000_000_000_000_000,
+              mcap=False):
     """A bag with image topics (+ an unrelated topic), one message per 100 ms on each."""
     from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC)
     types = store.types
     if ros2:
-        from rosbags.rosbag2 import Writer
+        from rosbags.rosbag2 import StoragePlugin, Writer
 
-        writer = Writer(path, version=Writer.VERSION_LATEST)
+        writer = Writer(path, version=Writer.VERSION_LATEST,
+                        storage_plugin=StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3)
         serialize = store.serialize_cdr
     else:
         from rosbags.rosbag1 import Writer
@@ -209,10 +211,12 @@ def test_camera_index_reads_frames_until_max_frames(tmp_path, bright_predictor, 
 
 # --- ROS bags --------------------------------------------------------------------------
 
-@pytest.mark.parametrize("ros2,compressed", [(False, False), (True, True)])
-def test_bag_in_bag_out(tmp_path, bright_predictor, ros2, compressed):
+@pytest.mark.parametrize("ros2,compressed,mcap", [(False, False, False), (True, True, False), (True, False, True)])
+def test_bag_in_bag_out(tmp_path, bright_predictor, ros2, compressed, mcap):
+    import yaml
+
     frames = [frame_with_line(90, 110)] * 3 + [np.full((H, W, 3), 25, np.uint8)]  # last: no line
-    bag = write_bag(tmp_path / ("in" if ros2 else "in.bag"), frames, ros2=ros2, compressed=compressed)
+    bag = write_bag(tmp_path / ("in" if ros2 else "in.bag"), frames, ros2=ros2, compressed=compressed, mcap=mcap)
     summary = run_detection(bag, bright_predictor, tmp_path / "out", progress=False)
     assert summary.kind == "bag" and summary.topic == "/camera/image" and summary.frames == 4
     records = read_jsonl(tmp_path / "out" / "lines.jsonl")
@@ -220,23 +224,34 @@ def test_bag_in_bag_out(tmp_path, bright_predictor, ros2, compressed):
     assert records[3]["dominant"] is None and records[3]["line_lost"] is False  # held, not yet lost
     out_bag = tmp_path / "out" / ("in_clvit" if ros2 else "in_clvit.bag")
     assert summary.bag == str(out_bag)
+    if ros2:  # what ROS 2 Humble reads: metadata version 8, QoS profiles as a YAML string; mcap stays mcap
+        info = yaml.safe_load((out_bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        assert info["version"] == 8
+        assert info["storage_identifier"] == ("mcap" if mcap else "sqlite3")
+        assert all(isinstance(t["topic_metadata"]["offered_qos_profiles"], str) for t in info["topics_with_message_count"])
     topics = read_bag(out_bag)
-    assert sorted(topics) == ["/clvit/line", "/clvit/mask", "/clvit/navigation", "/clvit/overlay"]
+    ns = "/camera/clvit"  # next to the camera's topic /camera/image
+    assert sorted(topics) == sorted(f"{ns}/{name}" for name in (
+        "mask", "overlay/compressed", "line", "navigation/heading_error", "navigation/lateral_offset",
+        "navigation/line_lost"))
     assert all(len(messages) == 4 for messages in topics.values())
-    t0, mask_msg = topics["/clvit/mask"][0]
+    t0, mask_msg = topics[f"{ns}/mask"][0]
     assert t0 == 1_700_000_000_000_000_000 and mask_msg.header.frame_id == "cam"
     assert (mask_msg.width, mask_msg.height, mask_msg.encoding) == (W, H, "mono8")
     mask = mask_msg.data.reshape(H, W)
     assert set(np.unique(mask)) == {0, 255}
-    overlay = cv2.imdecode(topics["/clvit/overlay"][0][1].data, cv2.IMREAD_COLOR)
+    overlay = cv2.imdecode(topics[f"{ns}/overlay/compressed"][0][1].data, cv2.IMREAD_COLOR)
     assert overlay.shape == (H, W, 3)
-    points = topics["/clvit/line"][0][1].polygon.points
+    marker = topics[f"{ns}/line"][0][1]
     d = records[0]["dominant"]
-    assert [(p.x, p.y) for p in points] == [pytest.approx((d["x1"], d["y1"]), abs=0.1),
-                                            pytest.approx((d["x2"], d["y2"]), abs=0.1)]
-    assert topics["/clvit/line"][3][1].polygon.points == []
-    nav = topics["/clvit/navigation"][0][1].vector
-    assert nav.x == pytest.approx(records[0]["heading_error_deg"], abs=0.01) and nav.z == 0.0
+    assert (marker.type, marker.action, marker.header.frame_id) == (1, 0, "cam")  # LINE_STRIP, ADD
+    assert [(p.x, p.y, p.z) for p in marker.points] == [pytest.approx((d["x1"], d["y1"], 0), abs=0.1),
+                                                        pytest.approx((d["x2"], d["y2"], 0), abs=0.1)]
+    assert topics[f"{ns}/line"][3][1].action == 1  # REMOVE: no line in the last frame
+    heading = topics[f"{ns}/navigation/heading_error"][0][1].data
+    assert heading == pytest.approx(math.radians(records[0]["heading_error_deg"]), abs=1e-3)
+    assert topics[f"{ns}/navigation/lateral_offset"][0][1].data == pytest.approx(records[0]["lateral_offset_px"], abs=0.1)
+    assert [m.data for _, m in topics[f"{ns}/navigation/line_lost"]] == [r["line_lost"] for r in records]
 
 
 def test_bag_topic_choice(tmp_path, capsys, tiny_checkpoint):
@@ -256,7 +271,7 @@ def test_bag_topic_choice(tmp_path, capsys, tiny_checkpoint):
     assert status == 0, err
     assert [r["frame"] for r in read_jsonl(tmp_path / "o2" / "lines.jsonl")] == [0]
     assert not (tmp_path / "o2" / "masks").exists()
-    assert len(read_bag(tmp_path / "o2" / "in_clvit.bag")["/clvit/mask"]) == 1
+    assert len(read_bag(tmp_path / "o2" / "in_clvit.bag")["/camera2/clvit/mask"]) == 1
 
 
 def test_bag_without_image_topics(tmp_path, capsys, tiny_checkpoint):
