@@ -85,6 +85,7 @@ class CapturedFrame:
     stamp_ns: int  # wall clock at capture, or the bag message's header stamp
     frame_id: str
     captured_s: float  # time.monotonic() when read
+    clock_s: float  # the recording's own time (video position, bag time), else captured_s: the controller's dt
 
 
 @dataclass
@@ -233,7 +234,9 @@ class FollowLoop:
                 bag = frame.bag_frame
                 stamp_ns = bag.stamp_ns if bag is not None else time.time_ns()
                 frame_id = bag.frame_id if bag is not None and bag.frame_id else self.frame_id
-                captured = CapturedFrame(index, frame.image, stamp_ns, frame_id, time.monotonic())
+                now = time.monotonic()
+                captured = CapturedFrame(index, frame.image, stamp_ns, frame_id, now,
+                                         media_s if media_s is not None else now)
                 self.last_frame_s = captured.captured_s
                 self.slot.put(captured, wait=self.params.as_fast_as_possible)
                 if self.params.max_frames is not None and index + 1 >= self.params.max_frames:
@@ -288,6 +291,7 @@ class FollowLoop:
         capture = threading.Thread(target=self._capture, name="clvit-capture", daemon=True)
         detect = threading.Thread(target=self._detect, name="clvit-detect", daemon=True)
         capture.start()
+        detect.start()
         failsafe: str | None = None
         last_detection_s: float | None = None
         first_s = None
@@ -303,7 +307,6 @@ class FollowLoop:
                                      "opened but sends nothing, or could not be reached)")
                 if self._stop.wait(0.02):
                     return summary
-            detect.start()
             self._send(NEUTRAL, "starting", time.monotonic())
             while not self._stop.is_set():
                 try:
@@ -331,8 +334,9 @@ class FollowLoop:
                     continue
                 detection: Detection = item
                 captured = detection.frame.captured_s
-                dt_s = 0.0 if last_detection_s is None else max(0.0, captured - last_detection_s)
-                last_detection_s = captured
+                clock = detection.frame.clock_s
+                dt_s = 0.0 if last_detection_s is None else max(0.0, clock - last_detection_s)
+                last_detection_s = clock
                 command = self.controller.step(detection.navigation, dt_s)
                 reason = "line lost" if command.mode == "stopped" and detection.navigation.line_lost else None
                 if reason:
@@ -377,9 +381,8 @@ class FollowLoop:
 
     def _stalled(self, now: float) -> str | None:
         p = self.params
-        if self.capture_done.is_set() and self.capture_error is None:
-            return None  # the input ended: the detector finishes what it has
-        if self.last_frame_s is not None and now - self.last_frame_s > p.camera_timeout_s:
+        ended = self.capture_done.is_set() and self.capture_error is None  # no more frames to wait for
+        if not ended and self.last_frame_s is not None and now - self.last_frame_s > p.camera_timeout_s:
             return f"camera stalled (no frame for {now - self.last_frame_s:.1f} s)"
         busy = self.detector_busy_since
         if busy is not None and now - busy > p.detector_timeout_s:

@@ -70,7 +70,7 @@ class MavlinkOutput:
                 self.mavlink.MAV_TYPE_ONBOARD_CONTROLLER, self.mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                 self.mavlink.MAV_STATE_ACTIVE))
             self.last_heartbeat_s = now_s
-        if not force and now_s - self.last_setpoint_s < self.period_s:
+        if not force and now_s - self.last_setpoint_s < self.period_s - 1e-6:  # 1e-6: float sums of ticks
             return
         time_boot_ms = int((now_s - self.boot_s) * 1000) & 0xFFFFFFFF
         self._try(lambda: self.link.mav.set_position_target_local_ned_send(

@@ -6,8 +6,9 @@ foxglove-sdk context to any of its sinks:
   after an error), readable by the `mcap` library (with mcap-ros2-support) and Foxglove.
 - `--foxglove [PORT]`: Foxglove's live WebSocket server on 127.0.0.1.
 
-Besides the ROS topics, `annotations` (foxglove.ImageAnnotations) draws the mask's outline, the
-dominant line and the navigation values over `image/compressed` in Foxglove's Image panel.
+The live view also has `annotations` (foxglove.ImageAnnotations, protobuf): the mask's outline,
+the dominant line and the navigation values drawn over `image/compressed` in Foxglove's Image
+panel. It stays out of the recording, which holds ROS 2 messages only (so ROS tools read it too).
 Messages are built once per frame whatever the number of sinks; with none, nothing is built.
 """
 
@@ -50,7 +51,8 @@ class FramePublisher:
             self.tmp_path = self.record_path.with_name(f".{self.record_path.name}.partial")
             try:
                 self.record_path.parent.mkdir(parents=True, exist_ok=True)
-                self.mcap = foxglove.open_mcap(self.tmp_path, allow_overwrite=True, context=self.context)
+                self.mcap = foxglove.open_mcap(self.tmp_path, allow_overwrite=True, context=self.context,
+                                               channel_filter=lambda channel: channel.message_encoding == "cdr")
             except (OSError, RuntimeError) as e:
                 self.close_server()
                 raise ClvitError(f"--record {self.record_path}: cannot write ({e})") from None
