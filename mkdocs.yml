@@ -16,6 +16,7 @@ nav:
   - Post-processing: postprocessing.md
   - Detection and export: detection.md
   - ROS: ros.md
+  - On the vehicle (follow): follow.md
   - Weak supervision: weak-supervision.md
   - Review app: review-app.md
   - Annotation formats: formats.md

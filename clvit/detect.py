@@ -279,6 +279,10 @@ def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLik
 
     if every < 1:
         raise ClvitError(f"--every {every}: must be 1 or more")
+    if namespace:
+        from .ros_topics import check_namespace
+
+        check_namespace(namespace)
     source = open_source(input, topic)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -100,11 +100,13 @@ def default_namespace(image_topic: str | None) -> str:
 
 def check_namespace(namespace: str) -> str:
     """The namespace if ROS accepts it (letters, digits, _ and / separators, no part starting
-    with a digit), else ValueError."""
+    with a digit), else ClvitError."""
+    from .errors import ClvitError
+
     parts = [p for p in namespace.strip("/").split("/")] if namespace.strip("/") else []
     for part in parts:
         if not part or not (part[0].isalpha() or part[0] == "_") or not all(c.isalnum() or c == "_" for c in part):
-            raise ValueError(f"namespace {namespace!r}: ROS names are letters, digits and _ separated by /, "
+            raise ClvitError(f"namespace {namespace!r}: ROS names are letters, digits and _ separated by /, "
                              "each part starting with a letter or _")
     return namespace
 

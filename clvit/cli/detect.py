@@ -29,8 +29,8 @@ def add_commands(sub) -> None:
         "detect", help="detect the caveline in images, folders, videos, a camera or ROS bags",
         description="Run a model on every frame of INPUT and write masks/, overlays/, lines.jsonl "
         "(one JSON object per frame, flushed as it goes), overlay.mp4 for videos, cameras and bags, "
-        "and for a ROS bag a new bag with the detections on /clvit/mask, /clvit/overlay, /clvit/line "
-        "and /clvit/navigation. Outputs keep each frame's resolution.",
+        "and for a ROS bag a new bag with the detections on the topics of docs/ros.md (under --ns, by default "
+        "clvit next to the image topic: /camera/clvit/mask, ...). Outputs keep each frame's resolution.",
         epilog="examples: clvit detect dive.mp4 --weights best.safetensors --out det/ ; "
         "clvit detect run.bag --topic /camera/image_raw --weights model.onnx --out det/",
     )
@@ -47,6 +47,7 @@ def add_commands(sub) -> None:
                    "fp32, bf16, or int8 (a quantised IR from 'clvit export --int8')")
     d.add_argument("--topic", help="image topic of a bag (sensor_msgs/Image or CompressedImage); "
                    "needed when the bag has several")
+    d.add_argument("--ns", help="ROS namespace of a bag's detection topics (default: clvit next to the image topic)")
     d.add_argument("--every", type=_positive_int, default=1, metavar="K", help="process every K-th frame (default 1)")
     d.add_argument("--max-frames", type=_positive_int, metavar="N", help="stop after N processed frames (e.g. for a camera)")
     d.add_argument("--threads", type=_positive_int, help="CPU threads for the model")
@@ -192,7 +193,7 @@ def run_detect(args) -> int:
                                        spin=not args.no_spin, precision=args.precision)
     summary = run_detection(args.input, predictor, args.out, topic=args.topic, every=args.every,
                             max_frames=args.max_frames, line_params=line_params_from_args(args.param),
-                            save_images=not args.no_frame_images, progress=True)
+                            save_images=not args.no_frame_images, progress=True, namespace=args.ns)
     if args.json:
         print(json.dumps(summary.to_dict(), indent=2))
     else:

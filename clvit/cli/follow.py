@@ -34,11 +34,12 @@ def _target(text: str) -> tuple[int, int]:
 
 
 def _namespace(text: str) -> str:
+    from ..errors import ClvitError
     from ..ros_topics import check_namespace
 
     try:
         return check_namespace(text)
-    except ValueError as e:
+    except ClvitError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
