@@ -134,9 +134,11 @@ def test_following_commands_are_the_controllers_and_the_end_sends_neutral():
     _, summary, (out,) = run_loop(FakeSource(10, fps=50.0), FakeDetector())
     assert summary.frames == 10 and summary.failsafe_events == []
     assert all(r.command.mode == "follow" and r.failsafe is None for r in out.frames)
-    # heading 0.1 rad on the line (cross-track 0): the yaw rate heads for +0.1 rad/s, limited by
-    # 1 rad/s^2 * 0.02 s per step
-    assert out.frames[-1].command.yaw_rate_rad_s == pytest.approx(0.1, abs=1e-9)
+    # heading 0.1 rad on the line (cross-track 0, so no cross-track term): steer = 0.1 rad, and
+    # the yaw rate reaches heading_gain * 0.1 within the acceleration limit's 10 steps
+    gains = ControlGains()
+    assert gains.heading_gain_per_s * 0.1 < gains.max_yaw_accel_rad_s2 * 0.02 * 9
+    assert out.frames[-1].command.yaw_rate_rad_s == pytest.approx(gains.heading_gain_per_s * 0.1, abs=1e-9)
     assert out.commands[-1] == (NEUTRAL, "stopping", True)
     assert set(out.frames[0].latency_ms) == {"capture", "inference", "lines", "control", "total"}
     assert all(r.latency_ms["total"] >= r.latency_ms["capture"] >= 0 for r in out.frames)
