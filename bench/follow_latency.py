@@ -229,12 +229,14 @@ def main() -> None:
               "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
     print(json.dumps(calls, indent=1))
     print("load average (1 min) during the runs:", [round(v, 1) for v in load])
-    print("| outputs | frames | fps | dropped | total ms median | total ms p95 | capture | inference | lines | control |")
+    print("| outputs | frames | fps | dropped | total ms median | total ms p95 | capture | inference | lines "
+          "| control |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in runs:
         s = r["stages_ms_median"]
         print(f"| {r['outputs']} | {r['frames']} | {r['fps']} | {r['dropped']} | {r['total_ms_median']:.1f} | "
-              f"{r['total_ms_p95']:.1f} | {s['capture']:.1f} | {s['inference']:.1f} | {s['lines']:.1f} | {s['control']:.1f} |")
+              f"{r['total_ms_p95']:.1f} | {s['capture']:.1f} | {s['inference']:.1f} | {s['lines']:.1f} "
+              f"| {s['control']:.1f} |")
     if args.save:
         Path(args.save).write_text(json.dumps(report, indent=1) + "\n")
 

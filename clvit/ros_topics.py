@@ -171,12 +171,14 @@ class RosMessages:
         line in base_link."""
         t = self.types
         heading_deg, offset_px = navigation.get("heading_error_deg"), navigation.get("lateral_offset_px")
-        out = [(HEADING, t["std_msgs/msg/Float64"](data=math.nan if heading_deg is None else math.radians(heading_deg))),
+        heading_rad = math.nan if heading_deg is None else math.radians(heading_deg)
+        out = [(HEADING, t["std_msgs/msg/Float64"](data=heading_rad)),
                (OFFSET, t["std_msgs/msg/Float64"](data=math.nan if offset_px is None else float(offset_px))),
                (LOST, t["std_msgs/msg/Bool"](data=bool(navigation["line_lost"])))]
-        heading_rad, cross_track_m = navigation.get("heading_error_rad"), navigation.get("cross_track_m")
-        if heading_rad is not None and cross_track_m is not None:
-            out.append((FLOOR_LINE, self.floor_line(self._restamped(header, BASE_FRAME), heading_rad, cross_track_m)))
+        floor_heading_rad, cross_track_m = navigation.get("heading_error_rad"), navigation.get("cross_track_m")
+        if floor_heading_rad is not None and cross_track_m is not None:
+            out.append((FLOOR_LINE, self.floor_line(self._restamped(header, BASE_FRAME), floor_heading_rad,
+                                                    cross_track_m)))
         return out
 
     def floor_line(self, header, heading_error_rad: float, cross_track_m: float):

@@ -53,7 +53,10 @@ def receive_all(link, seconds):
     return out
 
 
-def frame_result(index=0, command=Command(0.4, -0.1, 0.25, "follow"), failsafe=None, lost=False):
+FOLLOWING = Command(0.4, -0.1, 0.25, "follow")
+
+
+def frame_result(index=0, command=FOLLOWING, failsafe=None, lost=False):
     image = np.full((H, W, 3), 30, np.uint8)
     mask = np.zeros((H, W), np.uint8)
     mask[:, 30:34] = 1
@@ -165,7 +168,8 @@ def test_record_writes_ros2_messages_the_mcap_library_reads(tmp_path):
     q = pose.pose.orientation
     assert 2 * math.atan2(q.z, q.w) == pytest.approx(0.1) and pose.header.frame_id == "base_link"
     marker = decoded[f"{ns}/line"][0][2]
-    assert [(p.x, p.y) for p in marker.points] == [(32.0, 0.0), (32.0, 47.0)] and marker.header.frame_id == "cam_optical"
+    assert [(p.x, p.y) for p in marker.points] == [(32.0, 0.0), (32.0, 47.0)]
+    assert marker.header.frame_id == "cam_optical"
     assert decoded[f"{ns}/line"][1][2].action == 1  # REMOVE when lost
     image = decoded[f"{ns}/image/compressed"][0][2]
     assert cv2.imdecode(np.frombuffer(bytes(image.data), np.uint8), cv2.IMREAD_COLOR).shape == (H, W, 3)
@@ -321,7 +325,8 @@ def test_follow_records_and_outlives_a_vanished_mavlink_peer(scene, tmp_path):
     (lambda s, p: ["/dev/video99"], "camera /dev/video99: no such device"),
     (lambda s, p: ["99"], "camera 99: not available"),
     (lambda s, p: [f"http://127.0.0.1:{p}/stream.mjpg", "--first-frame-timeout", "2"], "no frame within 2 s"),
-    (lambda s, p: [s / "line.mp4", "--mavlink", "udpin:192.0.2.1:14550"], "--mavlink udpin:192.0.2.1:14550: cannot open"),
+    (lambda s, p: [s / "line.mp4", "--mavlink", "udpin:192.0.2.1:14550"],
+     "--mavlink udpin:192.0.2.1:14550: cannot open"),
     (lambda s, p: [s / "line.mp4", "--foxglove", str(p)], "cannot serve on 127.0.0.1 (Failed to bind port"),
 ])
 def test_follow_bad_input_is_one_error_line(scene, make_args, fragment):

@@ -41,7 +41,8 @@ class FakeDetector:
     """Takes `work_s` per frame; raises / hangs / loses the line on the frames given."""
 
     def __init__(self, work_s=0.0, fail_on=(), hang_on=(), lost_from=None, hang_s=0.6):
-        self.work_s, self.fail_on, self.hang_on, self.lost_from, self.hang_s = work_s, fail_on, hang_on, lost_from, hang_s
+        self.work_s, self.fail_on, self.hang_on = work_s, fail_on, hang_on
+        self.lost_from, self.hang_s = lost_from, hang_s
         self.seen = []
 
     def __call__(self, frame, taken_s):
@@ -74,8 +75,9 @@ class RecordingOutput:
 
 def run_loop(source, detector, params=None, controller=None, outputs=None, events=None):
     outputs = outputs if outputs is not None else [RecordingOutput()]
+    on_event = events.append if events is not None else lambda _: None
     loop = FollowLoop(lambda: source, detector, controller or LineFollower(), outputs,
-                      params or LoopParams(tick_s=0.02), on_event=(events.append if events is not None else lambda _: None))
+                      params or LoopParams(tick_s=0.02), on_event=on_event)
     return loop, loop.run(), outputs
 
 

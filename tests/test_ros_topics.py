@@ -8,7 +8,6 @@ import re
 from pathlib import Path
 
 import pytest
-
 from test_detect import bright_predictor, frame_with_line, read_bag, write_bag  # noqa: F401 (a fixture)
 
 from clvit.errors import ClvitError
@@ -72,7 +71,7 @@ def test_ros1_messages_serialise_too():
     assert m.typestore.deserialize_ros1(m.serialize(ALL_TOPICS[2], marker), ALL_TOPICS[2].msgtype).action == 1
 
 
-def test_detect_ns_and_old_layout_bags_are_still_input(tmp_path, bright_predictor):
+def test_detect_ns_and_old_layout_bags_are_still_input(tmp_path, bright_predictor):  # noqa: F811 (the fixture)
     from clvit.detect import run_detection
 
     old = write_bag(tmp_path / "old_clvit.bag", [frame_with_line(90, 110)] * 2, ros2=False, compressed=True,

@@ -58,7 +58,8 @@ def add_commands(sub) -> None:
     f.add_argument("source", metavar="SOURCE",
                    help="camera index (0) or device (/dev/video0), stream URL (rtsp://..., or a GStreamer "
                    "pipeline if OpenCV has GStreamer), video file, or ROS 1 .bag / ROS 2 bag folder")
-    f.add_argument("--weights", required=True, help="checkpoint (.safetensors), exported model (.onnx) or OpenVINO IR (.xml)")
+    f.add_argument("--weights", required=True,
+                   help="checkpoint (.safetensors), exported model (.onnx) or OpenVINO IR (.xml)")
     f.add_argument("--runtime", choices=("torch", "onnx", "openvino"), default=None,
                    help="default: the one the weights file is for (.onnx -> onnx, .xml -> openvino, else torch)")
     f.add_argument("--threads", type=_positive(int), help="CPU threads for the model")
@@ -165,7 +166,8 @@ class _Status:
             return
         self.last_s = now
         nav, c, lat = result.detection.navigation, result.command, result.latency_ms
-        signal = "line lost" if nav.line_lost else f"heading {nav.heading_error_deg:+.1f} deg offset {nav.lateral_offset_px:+.0f} px"
+        signal = ("line lost" if nav.line_lost else
+                  f"heading {nav.heading_error_deg:+.1f} deg offset {nav.lateral_offset_px:+.0f} px")
         state = f"NEUTRAL ({result.failsafe})" if result.failsafe else c.mode
         sys.stderr.write(f"frame {result.detection.frame.index}: {signal} | surge {c.surge_m_s:.2f} m/s sway "
                          f"{c.sway_m_s:+.2f} m/s yaw {c.yaw_rate_rad_s:+.2f} rad/s {state} | latency ms "

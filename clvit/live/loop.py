@@ -20,7 +20,8 @@
    `inference`, `lines`, `control` (result -> command sent), `total` (frame read -> command sent).
 
 Outputs are objects with `command(command, failsafe, now_s, force)` (called on every result and
-every tick; they rate-limit themselves unless `force`: the fail-safe and the last neutral), optionally `frame(result)` (after the command) and `close()`.
+every tick; they rate-limit themselves unless `force`: the fail-safe and the last neutral),
+optionally `frame(result)` (after the command) and `close()`.
 An output that fails is reported once and skipped from then on for that call; the loop goes on.
 
 The controller is injected: anything with `step(signal, dt_s) -> command` and `reset()`
@@ -33,8 +34,9 @@ import queue
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -164,6 +166,10 @@ class LatestFrame:
             self._cond.notify_all()
             return item
 
+    @property
+    def pending(self) -> bool:
+        return self._item is not None
+
     def close(self) -> None:
         with self._cond:
             self.closed = True
@@ -207,6 +213,7 @@ class FollowLoop:
         self.last_frame_s: float | None = None
         self.detector_busy_since: float | None = None
         self._failed_outputs: set[int] = set()
+        self._last_command = NEUTRAL  # repeated on ticks between results
 
     def stop(self, reason: str = "stopped") -> None:
         """Ask the loop to stop (from a signal handler or another thread); it sends neutral and returns."""
@@ -252,7 +259,7 @@ class FollowLoop:
         while not self._stop.is_set():
             frame = self.slot.take(0.1)
             if frame is None:
-                if self.capture_done.is_set() and self.slot._item is None:
+                if self.capture_done.is_set() and not self.slot.pending:
                     self.results.put(None)  # end of input
                     return
                 continue
@@ -376,8 +383,6 @@ class FollowLoop:
                     self.on_event(f"warning: {getattr(output, 'name', type(output).__name__)}: {e}")
             summary.dropped = self.slot.dropped
         return summary
-
-    _last_command: Command = NEUTRAL
 
     def _stalled(self, now: float) -> str | None:
         p = self.params

@@ -78,7 +78,8 @@ class FramePublisher:
         header = m.header(d.frame.stamp_ns, d.frame.frame_id)
         navigation = d.navigation.to_dict()
         messages: list[tuple[Topic, object]] = [(CAMERA, m.jpeg(header, d.frame.image, self.jpeg_quality)),
-                                                (MASK, m.mask(header, d.mask)), (LINE, m.line(header, d.lines.dominant)),
+                                                (MASK, m.mask(header, d.mask)),
+                                                (LINE, m.line(header, d.lines.dominant)),
                                                 *m.navigation(header, navigation),
                                                 *m.command(header, result.command, result.failsafe),
                                                 *m.latency(result.latency_ms)]
@@ -88,8 +89,15 @@ class FramePublisher:
         self.annotations.log(self._annotations(result), log_time=log_time)
 
     def _annotations(self, result):
-        from foxglove.messages import (Color, ImageAnnotations, Point2, PointsAnnotation, PointsAnnotationType,
-                                       TextAnnotation, Timestamp)
+        from foxglove.messages import (
+            Color,
+            ImageAnnotations,
+            Point2,
+            PointsAnnotation,
+            PointsAnnotationType,
+            TextAnnotation,
+            Timestamp,
+        )
 
         d = result.detection
         stamp = Timestamp(sec=d.frame.stamp_ns // 1_000_000_000, nsec=d.frame.stamp_ns % 1_000_000_000)
@@ -103,7 +111,8 @@ class FramePublisher:
             outline = contour[:budget, 0, :].astype(np.float64)
             budget -= len(outline)
             points.append(PointsAnnotation(timestamp=stamp, type=PointsAnnotationType.LineLoop, thickness=2.0,
-                                           outline_color=green, points=[Point2(x=float(x), y=float(y)) for x, y in outline]))
+                                           outline_color=green,
+                                           points=[Point2(x=float(x), y=float(y)) for x, y in outline]))
         line = d.lines.dominant
         if line is not None:
             points.append(PointsAnnotation(timestamp=stamp, type=PointsAnnotationType.LineStrip, thickness=4.0,
