@@ -7,8 +7,11 @@ simulator and the vehicle run exactly the same law:
    plus the angle that brings the vehicle back onto the line,
 
        steer = heading_error_rad + atan(cross_track_gain * cross_track_m / (speed + softening_m_s))
+               + integral_gain_per_s * integral of cross_track_m dt
 
-   Both terms are REP 103 (positive: the line turns / lies to the left), so a positive steer is
+   The integral (clipped to +-max_integral_rad) takes out the steady offset a side current
+   leaves: the vehicle must crab into it, and the plain law holds that heading error only with
+   a cross-track error. All terms are REP 103 (positive: the line turns / lies to the left), so a positive steer is
    a turn to the left. The cross-track term saturates at +-90 deg: far off the line the vehicle
    heads straight for it, close to it the correction is proportional.
 2. Commands: yaw rate = heading_gain_per_s * steer; sway = sway_gain_per_s * cross_track_m (0
@@ -22,9 +25,9 @@ simulator and the vehicle run exactly the same law:
    ramp to 0) and the command's `mode` says "stopped" until the line is seen again.
 
 Hand-worked example (default gains): cross-track 0.2 m to the left, heading error 0, speed
-0.5 m/s: steer = atan(1.0 * 0.2 / 0.7) = 0.278 rad, yaw rate 1.0 * 0.278 = 0.278 rad/s (a
-left turn), within the 0.5 rad/s limit; from rest the yaw rate rises by at most 1.0 rad/s^2 *
-dt per step.
+0.5 m/s, no integral yet, dt 1 s: steer = atan(0.6 * 0.2 / 0.7) + 0.05 * 0.2 * 1 = 0.180 rad,
+yaw rate 0.8 * 0.180 = 0.144 rad/s (a left turn), within the 0.5 rad/s limit; the yaw rate
+changes by at most 1.0 rad/s^2 * dt per step.
 
 Gains file (`--control gains.yaml`): a flat YAML mapping of `ControlGains` field names to
 numbers; fields left out keep their defaults.
@@ -45,9 +48,11 @@ MODES = ("follow", "hold", "stopped")
 @dataclass(frozen=True)
 class ControlGains:
     surge_m_s: float = 0.5  # cruise speed along the line
-    heading_gain_per_s: float = 1.0  # yaw rate per radian of steering angle
-    cross_track_gain: float = 1.0  # Stanley's k (per second, with the speed in m/s)
+    heading_gain_per_s: float = 0.8  # yaw rate per radian of steering angle
+    cross_track_gain: float = 0.6  # Stanley's k (per second, with the speed in m/s)
     softening_m_s: float = 0.2  # keeps the cross-track term finite at low speed
+    integral_gain_per_s: float = 0.05  # steering angle per metre-second of cross-track
+    max_integral_rad: float = 0.35  # anti-windup: the integral term's limit (about 20 deg of crab)
     sway_gain_per_s: float = 0.0  # sway speed per metre of cross-track; 0: steer by yaw only
     max_yaw_rate_rad_s: float = 0.5
     max_yaw_accel_rad_s2: float = 1.0
@@ -74,6 +79,7 @@ class Command:
 class ControllerState:
     command: Command = Command()  # the last command (its rates are limited from it)
     lost_s: float = 0.0  # how long the line has been lost
+    integral_rad: float = 0.0  # the integral term of the steering angle
 
 
 def control_step(signal, state: ControllerState, dt_s: float,
@@ -86,14 +92,16 @@ def control_step(signal, state: ControllerState, dt_s: float,
     if seen:
         lost_s = 0.0
         speed = max(last.surge_m_s, 0.0)
+        integral = _clip(state.integral_rad + g.integral_gain_per_s * signal.cross_track_m * dt_s,
+                         g.max_integral_rad)
         steer = signal.heading_error_rad + math.atan(g.cross_track_gain * signal.cross_track_m
-                                                     / (speed + g.softening_m_s))
+                                                     / (speed + g.softening_m_s)) + integral
         yaw_rate = g.heading_gain_per_s * steer
         sway = g.sway_gain_per_s * signal.cross_track_m
         surge = g.surge_m_s * max(0.25, math.cos(steer))
         mode = "follow"
     else:
-        lost_s = state.lost_s + dt_s
+        lost_s, integral = state.lost_s + dt_s, state.integral_rad  # held: the current is still there
         mode = "hold" if lost_s <= g.hold_heading_s + 1e-9 else "stopped"  # 1e-9: summed dt rounding
         yaw_rate, sway = 0.0, 0.0
         surge = g.surge_m_s if mode == "hold" else 0.0
@@ -101,7 +109,7 @@ def control_step(signal, state: ControllerState, dt_s: float,
     surge = _limited(surge, last.surge_m_s, g.max_surge_accel_m_s2 * dt_s)
     sway = _clip(sway, g.max_sway_m_s)
     command = Command(surge, sway, yaw_rate, mode)
-    return command, ControllerState(command, lost_s)
+    return command, ControllerState(command, lost_s, integral)
 
 
 def _clip(value: float, limit: float) -> float:

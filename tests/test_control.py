@@ -22,10 +22,12 @@ CRUISING = ControllerState(Command(0.5, 0.0, 0.0, "follow"))
 
 
 def test_hand_worked_stanley_step():
-    command, _ = control_step(seen(0.0, 0.2), CRUISING, dt_s=1.0)
-    assert command.yaw_rate_rad_s == pytest.approx(math.atan(0.2 / 0.7))  # 0.278 rad/s, to the left
-    assert command.surge_m_s == pytest.approx(0.5 * math.cos(math.atan(0.2 / 0.7)))
-    assert command.mode == "follow"
+    gains = ControlGains(heading_gain_per_s=1.0, cross_track_gain=1.0, integral_gain_per_s=0.15)
+    command, state = control_step(seen(0.0, 0.2), CRUISING, dt_s=1.0, gains=gains)
+    steer = math.atan(0.2 / 0.7) + 0.15 * 0.2 * 1.0  # 0.308 rad, to the left
+    assert command.yaw_rate_rad_s == pytest.approx(steer)
+    assert command.surge_m_s == pytest.approx(0.5 * math.cos(steer))
+    assert command.mode == "follow" and state.integral_rad == pytest.approx(0.03)
 
 
 @pytest.mark.parametrize("heading,cross,sign", [(0.0, 0.3, 1), (0.0, -0.3, -1), (0.2, 0.0, 1), (-0.2, 0.0, -1)])
@@ -64,11 +66,26 @@ def test_closed_loop_converges_onto_the_line():
     """Kinematic vehicle 1 m right of a line along x (so the line is 1 m to its left): in the
     vehicle frame the line's heading is -psi and its cross-track -y."""
     y, psi, state, dt = -1.0, 0.0, CRUISING, 0.1
-    for _ in range(300):
+    for _ in range(600):
         command, state = control_step(seen(-psi, -y), state, dt)
         psi += command.yaw_rate_rad_s * dt
         y += command.surge_m_s * math.sin(psi) * dt
     assert abs(y) < 0.02 and abs(psi) < 0.02
+
+
+def test_integral_removes_the_offset_a_current_leaves():
+    """A current of 0.1 m/s pushing the vehicle right: without the integral it settles off the
+    line (where the cross-track term balances the crab angle), with it on the line."""
+    def settle(gains):
+        y, psi, state, dt = 0.0, 0.0, CRUISING, 0.1
+        for _ in range(1500):
+            command, state = control_step(seen(-psi, -y), state, dt, gains)
+            psi += command.yaw_rate_rad_s * dt
+            y += (command.surge_m_s * math.sin(psi) - 0.1) * dt
+        return y
+
+    assert abs(settle(ControlGains(integral_gain_per_s=0.0))) > 0.1
+    assert abs(settle(ControlGains())) < 0.01
 
 
 def test_gains_file(tmp_path):

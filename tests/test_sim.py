@@ -1,0 +1,104 @@
+"""The closed-loop simulator: course, renderer against the camera model, the loop, the metrics."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from clvit.errors import ClvitError
+from clvit.lines import detect_lines
+from clvit.navigation import NavigationFilter, NavigationParams
+from clvit.sim import SimParams, default_camera, make_course, make_detector, run_course
+from clvit.sim.metrics import CourseLog
+from clvit.sim.render import CourseRenderer, look_from_style
+
+CAMERA = default_camera(320, 180)
+FIXED = SimParams(latency_ms=100.0)
+
+
+def test_course_is_reproducible_from_seed_and_length():
+    a, b, c = make_course(3, 40.0), make_course(3, 40.0), make_course(4, 40.0)
+    assert np.array_equal(a.line, b.line) and np.array_equal(a.centreline, b.centreline)
+    assert a.junction_s_m == b.junction_s_m and np.array_equal(a.current_m_s, b.current_m_s)
+    assert not np.array_equal(a.line[:100], c.line[:100]) or not np.array_equal(a.tie_offs, c.tie_offs)
+
+
+def test_course_line_stays_inside_the_passage_and_starts_on_it():
+    for seed in range(5):
+        course = make_course(seed, 60.0)
+        assert course.line_length_m >= 60.0
+        assert np.allclose(course.line[0, :2], course.centreline[0, :2])
+        for point in course.line[::10]:
+            i = course.nearest_centreline(point[:2])
+            assert np.linalg.norm(point[:2] - course.centreline[i, :2]) < course.width_m[i] / 2
+
+
+def test_locate_hand_case():
+    course = make_course(0, 20.0)
+    a, b = course.tie_offs[0, :2], course.tie_offs[1, :2]  # the first stretch is straight
+    along = (b - a) / np.linalg.norm(b - a)
+    point = a + 1.0 * along - 0.2 * np.array([-along[1], along[0]])  # 1 m along, 0.2 m right of it
+    s, cross, direction = course.locate(point, 0.0)
+    assert s == pytest.approx(1.0) and direction == pytest.approx(math.atan2(along[1], along[0]))
+    assert cross == pytest.approx(0.2)  # the line lies 0.2 m to the left
+
+
+@pytest.mark.parametrize("offset_m,yaw_deg", [(0.3, 0.0), (-0.3, 0.0), (0.0, 12.0), (0.0, -12.0)])
+def test_rendered_view_gives_the_true_signal(offset_m, yaw_deg):
+    """Render the straight start of a course from a known pose; the camera model's reading of
+    the oracle mask agrees with the pose (up to the line's height above the floor)."""
+    course = make_course(0, 20.0)
+    renderer = CourseRenderer(course, CAMERA, look_from_style("mexico", np.random.default_rng(0)), 0)
+    xy, direction = course.line_point(2.0)
+    left = np.array([-math.sin(direction), math.cos(direction)])
+    _, mask = renderer.render(xy - offset_m * left, direction + math.radians(yaw_deg), 0)
+    signal = NavigationFilter(NavigationParams(smoothing=1.0), camera=CAMERA).update(
+        detect_lines(mask).dominant, CAMERA.width, CAMERA.height)
+    # camera right of the line by offset: the line is offset to the left; turned left by
+    # yaw: the line heads yaw to the right
+    assert signal.cross_track_m == pytest.approx(offset_m, abs=0.08)
+    assert math.degrees(signal.heading_error_rad) == pytest.approx(-yaw_deg, abs=4.0)
+
+
+def test_oracle_follows_a_10_m_course_without_intervention():
+    result, track = run_course(make_course(0, 10.0), make_detector("oracle"), camera=CAMERA, params=FIXED)
+    assert result["finished"] and result["interventions"] == 0
+    assert result["distance_m"] == pytest.approx(10.0, abs=0.3)
+    assert result["cross_track_p95_m"] < 0.3
+    assert result["metres_before_first_intervention"] == result["distance_m"]
+
+
+def test_blind_detector_needs_interventions():
+    result, _ = run_course(make_course(0, 10.0), make_detector("blind"), camera=CAMERA, params=FIXED)
+    # it holds heading 3 s (1.5 m), stops, and is put back after 5 s unseen: every 1-2 m
+    assert result["interventions"] >= 4 and result["lost_time_share"] > 0.9
+    assert result["metres_before_first_intervention"] < 3.0
+
+
+def test_run_is_deterministic():
+    course = make_course(2, 6.0)
+    a, _ = run_course(course, make_detector("oracle"), camera=CAMERA, params=FIXED, seed=2)
+    b, _ = run_course(course, make_detector("oracle"), camera=CAMERA, params=FIXED, seed=2)
+    a.pop("_samples"), b.pop("_samples")
+    assert a == b
+
+
+def test_metrics_hand_case():
+    log = CourseLog(length_m=20.0, junction_s_m=[5.0, 12.0])
+    for k in range(20):
+        log.frame(cross_track_m=(-1) ** k * k / 100, heading_error_deg=2.0, lost=k in (3, 4, 9), latency_ms=10.0)
+    log.intervention(14.0)  # inside the second junction's window (11-16 m)
+    log.distance_m = 20.0
+    r = log.result()
+    assert r["interventions"] == 1 and r["interventions_per_100m"] == pytest.approx(5.0)
+    assert r["metres_before_first_intervention"] == 14.0
+    assert r["cross_track_mean_m"] == pytest.approx(0.095)  # mean of 0..19 cm
+    assert r["recoveries"] == 2 and r["lost_time_share"] == pytest.approx(3 / 20)
+    assert (r["junctions"], r["junctions_right_line"]) == (2, 1)
+
+
+def test_unknown_detector_name():
+    with pytest.raises(ClvitError, match="detector 'yolo'"):
+        make_detector("yolo")
