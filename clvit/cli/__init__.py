@@ -24,6 +24,7 @@ COMMAND_MODULES = [
     "clvit.cli.bench",     # bench                      (issue 3)
     "clvit.cli.detect",    # lines, detect, export      (issue 4)
     "clvit.cli.weak",      # weak ..., review, experiment (issue 5)
+    "clvit.cli.sim",       # sim
 ]
 
 

@@ -118,3 +118,31 @@ def summarise(results: list[dict]) -> dict:
 def public(result: dict) -> dict:
     """A result without its raw samples (for JSON)."""
     return {k: v for k, v in result.items() if not k.startswith("_")}
+
+
+_TABLE_COLUMNS = (("metres_before_first_intervention", "m to 1st", "{:.1f}"),
+                  ("interventions_per_100m", "interv/100m", "{:.2f}"),
+                  ("cross_track_mean_m", "xtrack m", "{:.3f}"),
+                  ("cross_track_p95_m", "xtrack p95", "{:.3f}"),
+                  ("heading_error_mean_deg", "head deg", "{:.1f}"),
+                  ("heading_error_p95_deg", "head p95", "{:.1f}"),
+                  ("lost_time_share", "lost", "{:.1%}"),
+                  ("recoveries", "recov", "{}"),
+                  ("junctions_right_line", "junct ok", "{}"))
+
+
+def format_table(summaries: dict[str, dict]) -> str:
+    """One row per detector, one column per metric (plain text, aligned)."""
+    header = ["detector", "km"] + [title for _, title, _ in _TABLE_COLUMNS]
+    rows = []
+    for name, s in summaries.items():
+        if not s:
+            rows.append([name, "-"] + ["-"] * len(_TABLE_COLUMNS))
+            continue
+        cells = [fmt.format(s[key]) for key, _, fmt in _TABLE_COLUMNS]
+        cells[-1] = f"{s['junctions_right_line']}/{s['junctions']}"
+        rows.append([name, f"{s['distance_m'] / 1000:.2f}"] + cells)
+    widths = [max(len(str(r[i])) for r in [header] + rows) for i in range(len(header))]
+    lines = ["  ".join(str(c).ljust(w) if i == 0 else str(c).rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+             for r in [header] + rows]
+    return "\n".join(lines)
