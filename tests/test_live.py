@@ -238,3 +238,26 @@ def test_line_follower_is_clvit_control_step():
     follower.reset()
     assert follower.step(SEEN, 0.1) == expected
     assert isinstance(expected, Command)
+
+
+class StandInPredictor:
+    """Its probability map is the frame's red channel / 255."""
+
+    class meta:
+        threshold = 0.5
+
+    def probability(self, image):
+        return image[..., 0].astype(np.float32) / 255
+
+
+def test_detector_finds_the_line_and_takes_a_flooded_mask_for_none():
+    from clvit.live.loop import CapturedFrame, Detector
+
+    detector = Detector(StandInPredictor())
+    image = np.zeros((108, 192, 3), np.uint8)
+    image[:, 94:99] = 255  # a vertical line through the centre (x 94..98)
+    d = detector(CapturedFrame(0, image, 0, "cam", 0.0, 0.0), 0.0)
+    assert d.lines.dominant is not None and abs(d.lines.dominant.angle_deg - 90) < 1
+    assert d.navigation.heading_error_deg == pytest.approx(0.0, abs=1) and d.mask.sum() == 108 * 5
+    flooded = np.full((108, 192, 3), 255, np.uint8)  # everything "caveline": the model failing
+    assert detector(CapturedFrame(1, flooded, 0, "cam", 0.0, 0.0), 0.0).lines.dominant is None

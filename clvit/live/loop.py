@@ -44,6 +44,7 @@ from ..control import Command, ControlGains, ControllerState, control_step
 from ..errors import ClvitError
 from ..lines import LineParams, LineResult, detect_lines
 from ..navigation import NavigationFilter, NavigationState
+from ..sim.run import MAX_MASK_SHARE
 from .sources import media_time_s
 
 NEUTRAL = Command(0.0, 0.0, 0.0, "stopped")
@@ -177,7 +178,9 @@ class LatestFrame:
 
 
 class Detector:
-    """A frame -> mask, lines and the smoothed navigation signal (with `camera`, in metres)."""
+    """A frame -> mask, lines and the smoothed navigation signal (with a camera model, in metres).
+    As in the simulator, a mask covering more than clvit.sim.run.MAX_MASK_SHARE of the frame is no
+    line (no caveline covers that much of the view; such a mask is the model failing)."""
 
     def __init__(self, predictor, line_params: LineParams | None = None, navigation: NavigationFilter | None = None):
         self.predictor = predictor
@@ -188,11 +191,14 @@ class Detector:
         start = time.perf_counter()
         probability = self.predictor.probability(frame.image)
         inferred = time.perf_counter()
-        lines = detect_lines(probability, self.line_params)
+        mask = (probability > self.line_params.probability_threshold).astype(np.uint8)
         h, w = probability.shape
+        if mask.mean() > MAX_MASK_SHARE:
+            lines = LineResult(w, h, None, [])
+        else:
+            lines = detect_lines(probability, self.line_params)
         navigation = self.navigation.update(lines.dominant, w, h)
         done = time.perf_counter()
-        mask = (probability > self.line_params.probability_threshold).astype(np.uint8)
         return Detection(frame, mask, lines, navigation, taken_s, (inferred - start) * 1000, (done - inferred) * 1000)
 
 
