@@ -329,18 +329,22 @@ def test_follow_records_and_outlives_a_vanished_mavlink_peer(scene, tmp_path):
      "--mavlink udpin:192.0.2.1:14550: cannot open"),
     (lambda s, p: [s / "line.mp4", "--foxglove", str(p)], "cannot serve on 127.0.0.1 (Failed to bind port"),
 ])
-def test_follow_bad_input_is_one_error_line(scene, make_args, fragment):
+def test_follow_bad_input_is_one_error_line(scene, make_args, fragment, capsys):
+    from clvit.cli import main
+
     silent = socket.socket()  # accepts connections, never says a word: a stream that sends nothing
     silent.bind(("127.0.0.1", 0))
     silent.listen(4)
     accepted = []
-    threading.Thread(target=lambda: accepted.append(silent.accept()), daemon=True).start()
+    threading.Thread(target=lambda: accepted.append(silent.accept()[0]), daemon=True).start()
     try:
-        proc = follow(*make_args(scene, silent.getsockname()[1]), "--weights", scene / "bright.onnx")
-        out, err = proc.communicate(timeout=60)
+        status = main(["follow", *map(str, make_args(scene, silent.getsockname()[1])),
+                       "--weights", str(scene / "bright.onnx")])
     finally:
-        silent.close()
+        for connection in [*accepted, silent]:  # the stream ends, so its reader gives up too
+            connection.close()
+    err = capsys.readouterr().err
     errors = [line for line in err.splitlines() if line.startswith("error:")]
-    assert proc.returncode == 2, err
+    assert status == 2, err
     assert len(errors) == 1 and fragment in errors[0], err
     assert "Traceback" not in err
