@@ -261,3 +261,29 @@ def test_detector_finds_the_line_and_takes_a_flooded_mask_for_none():
     assert d.navigation.heading_error_deg == pytest.approx(0.0, abs=1) and d.mask.sum() == 108 * 5
     flooded = np.full((108, 192, 3), 255, np.uint8)  # everything "caveline": the model failing
     assert detector(CapturedFrame(1, flooded, 0, "cam", 0.0, 0.0), 0.0).lines.dominant is None
+
+
+def test_a_bag_replays_at_its_recorded_rate_with_its_stamps(tmp_path):
+    from clvit.live.sources import open_live_source
+    from test_detect import frame_with_line, write_bag
+
+    t0_ns = 1_700_000_000_000_000_000
+    bag = write_bag(tmp_path / "dive", [frame_with_line(90, 110)] * 5, ros2=True, compressed=True, t0_ns=t0_ns)
+    detector, out = FakeDetector(), RecordingOutput()
+    loop = FollowLoop(lambda: open_live_source(str(bag)), detector, LineFollower(), [out], LoopParams(tick_s=0.02))
+    start = time.monotonic()
+    summary = loop.run()
+    assert time.monotonic() - start >= 0.4 - 0.02  # five messages 100 ms apart
+    assert summary.frames == 5 and summary.dropped == 0
+    assert [r.detection.frame.stamp_ns for r in out.frames] == [t0_ns + i * 100_000_000 for i in range(5)]
+    assert {r.detection.frame.frame_id for r in out.frames} == {"cam"}
+
+
+def test_follow_refuses_images(tmp_path):
+    import cv2
+
+    from clvit.live.sources import open_live_source
+
+    cv2.imwrite(str(tmp_path / "f.png"), np.zeros((8, 8, 3), np.uint8))
+    with pytest.raises(ClvitError, match="an image; follow needs a camera, stream, video or ROS bag"):
+        open_live_source(str(tmp_path / "f.png"))

@@ -30,7 +30,8 @@ def open_live_source(text: str, topic: str | None = None) -> FrameSource:
     source = open_source(text, topic)
     if source.kind in ("image", "folder"):
         source.close()
-        raise ClvitError(f"{Path(text)}: follow needs a camera, stream, video or ROS bag, not {source.kind} of images")
+        what = "an image" if source.kind == "image" else "a folder of images"
+        raise ClvitError(f"{Path(text)}: {what}; follow needs a camera, stream, video or ROS bag")
     return source
 
 
