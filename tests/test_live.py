@@ -264,8 +264,9 @@ def test_detector_finds_the_line_and_takes_a_flooded_mask_for_none():
 
 
 def test_a_bag_replays_at_its_recorded_rate_with_its_stamps(tmp_path):
-    from clvit.live.sources import open_live_source
     from test_detect import frame_with_line, write_bag
+
+    from clvit.live.sources import open_live_source
 
     t0_ns = 1_700_000_000_000_000_000
     bag = write_bag(tmp_path / "dive", [frame_with_line(90, 110)] * 5, ros2=True, compressed=True, t0_ns=t0_ns)
