@@ -189,6 +189,23 @@ def test_line_lost_beyond_the_hold_time_commands_neutral():
     assert summary.failsafe_events == ["line lost"]
 
 
+def test_no_line_yet_and_no_camera_model_command_neutral():
+    # lost from the first frame: the controller's hold would surge on blind; neutral instead
+    _, summary, (out,) = run_loop(FakeSource(10, fps=100.0), FakeDetector(lost_from=0),
+                                  params=LoopParams(tick_s=0.02, as_fast_as_possible=True))
+    assert all(r.command == NEUTRAL and r.failsafe == "no line yet" for r in out.frames)
+
+    class PixelsOnly(FakeDetector):  # what a filter without a camera model gives
+        def __call__(self, frame, taken_s):
+            d = super().__call__(frame, taken_s)
+            d.navigation = NavigationState(0.0, 0.0, False)
+            return d
+
+    _, summary, (out,) = run_loop(FakeSource(5, fps=100.0), PixelsOnly())
+    assert all(r.command == NEUTRAL and r.failsafe == "no camera model (watch only)" for r in out.frames)
+    assert summary.failsafe_events == ["no camera model (watch only)"]
+
+
 def test_stop_sends_neutral_and_returns():
     source = FakeSource(10_000, fps=100.0)
     out = RecordingOutput()

@@ -13,7 +13,10 @@
    - the camera sends no frame for `camera_timeout_s`           -> "camera stalled",
    - the detector raises, or is busy for `detector_timeout_s`   -> "detector failed" / "detector stalled",
    - the line is lost longer than the controller's hold time    -> "line lost" (the controller
-     says "stopped").
+     says "stopped"),
+   - the line has not been seen since the start or a stall      -> "no line yet" (the
+     controller's hold would otherwise drive on blind),
+   - the signal has no metres (no camera model)                 -> "no camera model (watch only)".
    The controller restarts from rest after a stall. The end of a recording, `stop()` (Ctrl-C,
    SIGTERM) and any error end with neutral sent to every output.
 4. Latency of each frame in ms: `capture` (frame read -> detector takes it: how stale it was),
@@ -220,6 +223,7 @@ class FollowLoop:
         self.detector_busy_since: float | None = None
         self._failed_outputs: set[int] = set()
         self._last_command = NEUTRAL  # repeated on ticks between results
+        self._followed = False  # the line was seen since the start or the last stall
 
     def stop(self, reason: str = "stopped") -> None:
         """Ask the loop to stop (from a signal handler or another thread); it sends neutral and returns."""
@@ -338,6 +342,7 @@ class FollowLoop:
                     if stalled:
                         failsafe = self._failsafe(failsafe, stalled, summary)
                         self.controller.reset()
+                        self._followed = False
                         last_detection_s = None
                         self._send(NEUTRAL, failsafe, now, force=True)
                     elif self.capture_error is not None:
@@ -351,7 +356,7 @@ class FollowLoop:
                 dt_s = 0.0 if last_detection_s is None else max(0.0, clock - last_detection_s)
                 last_detection_s = clock
                 command = self.controller.step(detection.navigation, dt_s)
-                reason = "line lost" if command.mode == "stopped" and detection.navigation.line_lost else None
+                reason = self._refusal(detection.navigation, command)
                 if reason:
                     failsafe = self._failsafe(failsafe, reason, summary)
                 elif failsafe is not None:
@@ -389,6 +394,16 @@ class FollowLoop:
                     self.on_event(f"warning: {getattr(output, 'name', type(output).__name__)}: {e}")
             summary.dropped = self.slot.dropped
         return summary
+
+    def _refusal(self, signal: NavigationState, command: Command) -> str | None:
+        """Why the controller's command must not go out: no metric signal at all, no line seen yet
+        (its hold would drive blind from the start), or the line lost beyond the hold."""
+        if not signal.metric:
+            return "no camera model (watch only)"
+        self._followed = self._followed or command.mode == "follow"
+        if not self._followed:
+            return "no line yet"
+        return "line lost" if command.mode == "stopped" else None
 
     def _stalled(self, now: float) -> str | None:
         p = self.params
