@@ -19,6 +19,7 @@ from clvit.navigation import NavigationState
 SEEN = NavigationState(0.0, 0.0, False, heading_error_rad=0.1, cross_track_m=0.0, metric=True)
 LOST = NavigationState(None, None, True, metric=True)
 LINE = Line(10.0, 0.0, 10.0, 31.0, 90.0, 0.0, 30.0)
+EVERY_FRAME = LoopParams(tick_s=0.02, as_fast_as_possible=True)  # none dropped, however loaded the machine
 
 
 class FakeSource:
@@ -120,20 +121,25 @@ def test_slow_detector_gets_the_newest_frame_and_stale_ones_are_dropped():
 def test_as_fast_as_possible_drops_nothing():
     source, detector = FakeSource(30, fps=5.0), FakeDetector(work_s=0.002)
     start = time.monotonic()
-    _, summary, _ = run_loop(source, detector, LoopParams(tick_s=0.02, as_fast_as_possible=True))
+    _, summary, _ = run_loop(source, detector, EVERY_FRAME)
     assert detector.seen == list(range(30)) and summary.dropped == 0
     assert time.monotonic() - start < 30 / 5.0 / 2  # not paced at 5 fps
 
 
 def test_video_is_paced_at_its_own_rate():
     start = time.monotonic()
-    _, summary, _ = run_loop(FakeSource(10, fps=20.0), FakeDetector())
+    _, summary, (out,) = run_loop(FakeSource(10, fps=20.0), FakeDetector())
     assert time.monotonic() - start >= 9 / 20.0 - 0.02
-    assert summary.frames == 10
+    # each frame was read no earlier than its time on the video's clock (a loaded machine may
+    # still drop one the detector was too slow to take)
+    read_s = [r.detection.frame.captured_s for r in out.frames]
+    times_s = [r.detection.frame.clock_s for r in out.frames]
+    assert all(b - read_s[0] >= (tb - times_s[0]) - 0.005 for b, tb in zip(read_s, times_s, strict=True))
+    assert summary.frames + summary.dropped == 10
 
 
 def test_following_commands_are_the_controllers_and_the_end_sends_neutral():
-    _, summary, (out,) = run_loop(FakeSource(10, fps=50.0), FakeDetector())
+    _, summary, (out,) = run_loop(FakeSource(10, fps=50.0), FakeDetector(), EVERY_FRAME)
     assert summary.frames == 10 and summary.failsafe_events == []
     assert all(r.command.mode == "follow" and r.failsafe is None for r in out.frames)
     # heading 0.1 rad on the line (cross-track 0, so no cross-track term): steer = 0.1 rad, and
@@ -159,8 +165,8 @@ def test_camera_stall_commands_neutral_then_follows_again():
 
 
 def test_detector_failure_commands_neutral_and_the_loop_goes_on():
-    _, summary, (out,) = run_loop(FakeSource(8, kind="camera", delays_s={i: 0.02 for i in range(8)}),
-                                  FakeDetector(fail_on={3}))
+    _, summary, (out,) = run_loop(FakeSource(8, kind="camera"), FakeDetector(fail_on={3}),
+                                  EVERY_FRAME)  # every frame: 3 fails
     failed = [(c, reason) for c, reason, force in out.commands if reason and reason.startswith("detector failed")]
     assert failed and failed[0] == (NEUTRAL, "detector failed (RuntimeError: model crashed)")
     assert summary.frames == 7 and 3 not in [r.detection.frame.index for r in out.frames]
@@ -178,7 +184,7 @@ def test_detector_stall_commands_neutral():
 def test_line_lost_beyond_the_hold_time_commands_neutral():
     gains = ControlGains(hold_heading_s=0.1)
     _, summary, (out,) = run_loop(FakeSource(30, fps=50.0), FakeDetector(lost_from=5), controller=LineFollower(gains),
-                                  params=LoopParams(tick_s=0.02, as_fast_as_possible=True))
+                                  params=EVERY_FRAME)
     modes = [(r.detection.frame.index, r.command.mode, r.failsafe) for r in out.frames]
     # frames are 20 ms apart on the video's clock (also as fast as possible): lost from frame 5,
     # the hold covers 5 frames (0.1 s), then neutral
@@ -192,7 +198,7 @@ def test_line_lost_beyond_the_hold_time_commands_neutral():
 def test_no_line_yet_and_no_camera_model_command_neutral():
     # lost from the first frame: the controller's hold would surge on blind; neutral instead
     _, summary, (out,) = run_loop(FakeSource(10, fps=100.0), FakeDetector(lost_from=0),
-                                  params=LoopParams(tick_s=0.02, as_fast_as_possible=True))
+                                  params=EVERY_FRAME)
     assert all(r.command == NEUTRAL and r.failsafe == "no line yet" for r in out.frames)
 
     class PixelsOnly(FakeDetector):  # what a filter without a camera model gives
@@ -219,7 +225,7 @@ def test_stop_sends_neutral_and_returns():
 def test_an_output_that_fails_never_stops_the_loop():
     events = []
     bad, good = RecordingOutput(fail_commands=True), RecordingOutput()
-    _, summary, _ = run_loop(FakeSource(10, fps=100.0), FakeDetector(), outputs=[bad, good], events=events)
+    _, summary, _ = run_loop(FakeSource(10, fps=100.0), FakeDetector(), EVERY_FRAME, outputs=[bad, good], events=events)
     assert summary.frames == 10 and len(good.frames) == 10
     assert [e for e in events if e.startswith("warning")] == ["warning: recorder: peer gone (the loop goes on)"]
 
