@@ -25,7 +25,8 @@
 Outputs are objects with `command(command, failsafe, now_s, force)` (called on every result and
 every tick; they rate-limit themselves unless `force`: the fail-safe and the last neutral),
 optionally `frame(result)` (after the command) and `close()`.
-An output that fails is reported once and skipped from then on for that call; the loop goes on.
+An output that fails is reported (the first time) and called again next time, so it recovers when
+its consumer comes back; the loop goes on.
 
 The controller is injected: anything with `step(signal, dt_s) -> command` and `reset()`
 (`LineFollower` wraps clvit.control's law).
@@ -323,6 +324,7 @@ class FollowLoop:
                     raise ClvitError(f"no frame within {p.first_frame_timeout_s:g} s (the camera or stream "
                                      "opened but sends nothing, or could not be reached)")
                 if self._stop.wait(0.02):
+                    summary.stopped_by = self._stop_reason
                     return summary
             self._send(NEUTRAL, "starting", time.monotonic())
             while not self._stop.is_set():
