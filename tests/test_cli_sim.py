@@ -70,3 +70,23 @@ def test_checkpoint_of_the_wrong_kind(tmp_path, capsys):
     assert main(TINY + ["--detector", str(path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error:") and str(path) in err[0] and "not a clvit checkpoint" in err[0]
+
+
+def test_ctrl_c_keeps_what_finished(tmp_path, capsys, monkeypatch):
+    import clvit.sim.run as sim_run
+
+    real, calls = sim_run.run_course, []
+
+    def interrupted_on_the_second(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(sim_run, "run_course", interrupted_on_the_second)
+    out = tmp_path / "out"
+    assert main(TINY + ["--courses", "3", "--detector", "oracle", "--json", "--out", str(out)]) == 130
+    results = json.loads(capsys.readouterr().out)
+    assert results["interrupted"] is True
+    assert [c["course_seed"] for c in results["detectors"]["oracle"]["courses"]] == [0]
+    assert json.loads((out / "results.json").read_text())["interrupted"] is True
