@@ -15,7 +15,8 @@ measurement that jumps more than `max_heading_jump_deg` / `max_offset_jump_px` f
 smoothed state is ignored, unless such jumps persist for `confirm_frames` frames in a row (the
 line really moved, e.g. a turn at a junction), then the filter restarts from it. Frames without
 a line hold the last state; after `lost_after_frames` of them in a row the line is lost and the
-fields are None until the line is seen again.
+fields are None until the line is seen again. Given all of a frame's lines, `select` picks the
+one that continues the line being followed (at a junction: not the branch).
 
 With a camera model (`NavigationFilter(camera=...)`, see clvit.camera) the state also carries
 the smoothed line on the floor in the vehicle's units: `heading_error_rad` and
@@ -119,6 +120,34 @@ class NavigationFilter:
                 state.heading_error_rad, state.cross_track_m = floor.heading_error_rad, floor.cross_track_m
         return state
 
+    def select(self, lines: list[Line], width: int, height: int) -> Line | None:
+        """The line to follow among a frame's lines (clvit.lines' survivors, dominant first):
+        the one nearest the line being followed, in units of the outlier gate, so at a
+        junction the follower keeps its line even when the branch is the stronger; the
+        dominant one when nothing is being followed yet."""
+        if not lines:
+            return None
+        if self._heading_deg is None:
+            return lines[0]
+        p = self.params
+        scale = math.hypot(width, height) / math.hypot(*REFERENCE_SIZE)
+
+        def distance(line: Line) -> float:
+            heading_jump, offset_jump = self._jumps(line)
+            return abs(heading_jump) / p.max_heading_jump_deg + abs(offset_jump) / (p.max_offset_jump_px * scale)
+
+        return min(lines, key=distance)
+
+    def _jumps(self, line: Line) -> tuple[float, float]:
+        """(heading, offset) change from the smoothed state to `line`, as the same line."""
+        heading, offset = heading_error_deg(line), line.offset_px
+        # a line near horizontal can wrap from -89 to +89: that is the same line with its
+        # direction flipped, and with it the sign of its offset
+        raw_diff = heading - self._heading_deg
+        if abs(raw_diff) > 90.0:
+            offset = -offset
+        return _wrap_heading_deg(raw_diff), offset - self._offset_px
+
     def _update_px(self, line: Line | None, width: int, height: int) -> NavigationState:
         p = self.params
         if line is None:
@@ -135,13 +164,7 @@ class NavigationFilter:
             self._heading_deg, self._offset_px = heading, offset
             return NavigationState(heading, offset, False)
 
-        # a line near horizontal can wrap from -89 to +89: that is the same line with its
-        # direction flipped, and with it the sign of its offset
-        raw_diff = heading - self._heading_deg
-        if abs(raw_diff) > 90.0:
-            offset = -offset
-        heading_jump = _wrap_heading_deg(raw_diff)
-        offset_jump = offset - self._offset_px
+        heading_jump, offset_jump = self._jumps(line)
         scale = math.hypot(width, height) / math.hypot(*REFERENCE_SIZE)
         if abs(heading_jump) > p.max_heading_jump_deg or abs(offset_jump) > p.max_offset_jump_px * scale:
             self._outliers_in_a_row += 1

@@ -109,3 +109,18 @@ def test_endpoint_order_does_not_change_the_signal():
             b = NavigationFilter().update(line_through(x_mid, lean, width, height, reverse=True), width, height)
             assert a.heading_error_deg == pytest.approx(b.heading_error_deg, abs=1e-9)
             assert a.lateral_offset_px == pytest.approx(b.lateral_offset_px, abs=1e-9)
+
+
+def test_select_keeps_the_followed_line_at_a_junction():
+    """Following a vertical line at x = 500; the frame shows a stronger branch leaning 45 deg
+    and the line itself a little to the right: the line is chosen, not the branch."""
+    width, height = 960, 540
+    nav = NavigationFilter()
+    main = line_through(500, 0.0, width, height)
+    nav.update(main, width, height)
+    branch = line_through(520, 45.0, width, height)
+    branch.votes = 5000.0
+    ahead = line_through(510, 3.0, width, height)
+    assert nav.select([branch, ahead], width, height) is ahead
+    assert NavigationFilter().select([branch, ahead], width, height) is branch  # nothing followed yet
+    assert nav.select([], width, height) is None

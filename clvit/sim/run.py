@@ -139,8 +139,9 @@ def run_course(course: Course, detector: Detector, look: str = "mexico", *, came
             else:
                 lines = detect_lines(perceived)
             latency_ms = params.latency_ms if params.latency_ms is not None else (time.perf_counter() - start) * 1000
-            signal = navigation.update(lines.dominant, camera.width, camera.height)
-            unseen_s = 0.0 if lines.dominant is not None else unseen_s + frame_period_s
+            followed = navigation.select(lines.lines, camera.width, camera.height)
+            signal = navigation.update(followed, camera.width, camera.height)
+            unseen_s = 0.0 if followed is not None else unseen_s + frame_period_s
             command, controller = control_step(signal, controller, frame_period_s, gains)
             pending.append((t_s + latency_ms / 1000, command))
             heading_error = (line_direction - state.yaw_rad + math.pi) % (2 * math.pi) - math.pi
