@@ -169,8 +169,9 @@ def run_course(course: Course, detector: Detector, look: str = "mexico", *, came
 
 
 def course_plan(courses: int, length_m: float, seed: int, looks=LOOKS) -> list[tuple[int, str]]:
-    """(course seed, look) of each course of a suite: seeds seed, seed+1, ...; looks in turn."""
-    return [(seed + i, looks[i % len(looks)]) for i in range(courses)]
+    """(course seed, look) of each course of a suite: seeds seed, seed+1, ...; the look follows
+    the course's seed, so a course is the same course in any suite."""
+    return [(seed + i, looks[(seed + i) % len(looks)]) for i in range(courses)]
 
 
 def run_suite(detectors: list[str], courses: int = 10, length_m: float = 100.0, seed: int = 0, *,
