@@ -31,12 +31,12 @@ class RunVideo:
         frame = draw_overlay(image, mask.astype(np.uint8), lines, signal)
         h, w = frame.shape[:2]
         scale = max(0.35, min(w, h) / 540)
-        text = (f"{command.mode}  surge {command.surge_m_s:+.2f} m/s  yaw {command.yaw_rate_rad_s:+.2f} rad/s")
+        text = f"{command.mode} {command.surge_m_s:.2f} m/s {command.yaw_rate_rad_s:+.2f} rad/s"
         if signal.cross_track_m is not None:
-            text += f"  xtrack {signal.cross_track_m:+.2f} m"
+            text += f" y {signal.cross_track_m:+.2f} m"
         origin = (round(10 * scale), h - round(12 * scale))
         for colour, extra in (((0, 0, 0), 2), ((255, 255, 255), 0)):
-            cv2.putText(frame, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.7 * scale, colour,
+            cv2.putText(frame, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.8 * scale, colour,
                         max(1, round(2 * scale)) + extra, cv2.LINE_AA)
         self.video.write(frame)
 
