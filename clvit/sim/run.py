@@ -139,8 +139,9 @@ def run_course(course: Course, detector: Detector, look: str = "mexico", *, came
             else:
                 lines = detect_lines(perceived)
             latency_ms = params.latency_ms if params.latency_ms is not None else (time.perf_counter() - start) * 1000
-            signal = navigation.update(lines.dominant, camera.width, camera.height)
-            unseen_s = 0.0 if lines.dominant is not None else unseen_s + frame_period_s
+            followed = navigation.select(lines.lines, camera.width, camera.height)
+            signal = navigation.update(followed, camera.width, camera.height)
+            unseen_s = 0.0 if followed is not None else unseen_s + frame_period_s
             command, controller = control_step(signal, controller, frame_period_s, gains)
             pending.append((t_s + latency_ms / 1000, command))
             heading_error = (line_direction - state.yaw_rad + math.pi) % (2 * math.pi) - math.pi
@@ -168,8 +169,9 @@ def run_course(course: Course, detector: Detector, look: str = "mexico", *, came
 
 
 def course_plan(courses: int, length_m: float, seed: int, looks=LOOKS) -> list[tuple[int, str]]:
-    """(course seed, look) of each course of a suite: seeds seed, seed+1, ...; looks in turn."""
-    return [(seed + i, looks[i % len(looks)]) for i in range(courses)]
+    """(course seed, look) of each course of a suite: seeds seed, seed+1, ...; the look follows
+    the course's seed, so a course is the same course in any suite."""
+    return [(seed + i, looks[(seed + i) % len(looks)]) for i in range(courses)]
 
 
 def run_suite(detectors: list[str], courses: int = 10, length_m: float = 100.0, seed: int = 0, *,
