@@ -167,7 +167,7 @@ def time_outputs(video: Path, repeats: int = 40) -> dict:
 
     def result(i):
         frame = CapturedFrame(i, image, time.time_ns(), "camera_optical_frame", 0.0, 0.0)
-        return FrameResult(Detection(frame, mask, LineResult(W, H, line, [line]), nav, 0.0, 1.0, 1.0),
+        return FrameResult(Detection(frame, mask, LineResult(W, H, line, [line]), line, nav, 0.0, 1.0, 1.0),
                            Command(0.4, 0.0, 0.1, "follow"), None,
                            {"capture": 1.0, "inference": 1.0, "lines": 1.0, "control": 1.0, "total": 4.0}, 0)
 

@@ -47,7 +47,8 @@ OVERLAY = Topic("overlay/compressed", "sensor_msgs/msg/CompressedImage", "px", "
 CAMERA = Topic("image/compressed", "sensor_msgs/msg/CompressedImage", "px", "image",
                "JPEG of the camera frame the detector ran on")
 LINE = Topic("line", "visualization_msgs/msg/ImageMarker", "px", "image",
-             "the dominant line as a LINE_STRIP of two image points (z = 0); action REMOVE when there is none")
+             "the line the signal follows (detect: the dominant one; follow: clvit.navigation's choice) as a "
+             "LINE_STRIP of two image points (z = 0); action REMOVE when there is none")
 HEADING = Topic("navigation/heading_error", "std_msgs/msg/Float64", "rad", "",
                 "smoothed heading error in the image, + = line leans right going up; NaN when lost")
 OFFSET = Topic("navigation/lateral_offset", "std_msgs/msg/Float64", "px", "",
@@ -151,8 +152,8 @@ class RosMessages:
         return self.types["sensor_msgs/msg/CompressedImage"](header=header, format="jpeg", data=jpeg.ravel())
 
     def line(self, header, dominant, width_px: float = 4.0):
-        """ImageMarker LINE_STRIP through the dominant line's ends (a clvit.lines.Line), or a
-        REMOVE marker when there is none, so viewers clear the last one."""
+        """ImageMarker LINE_STRIP through a line's ends (a clvit.lines.Line), or a REMOVE marker
+        when there is none, so viewers clear the last one."""
         t = self.types
         marker = t["visualization_msgs/msg/ImageMarker"]
         point, colour = t["geometry_msgs/msg/Point"], t["std_msgs/msg/ColorRGBA"]

@@ -64,7 +64,8 @@ def frame_result(index=0, command=FOLLOWING, failsafe=None, lost=False):
     navigation = (NavigationState(None, None, True, metric=True) if lost else
                   NavigationState(-12.0, 5.0, False, heading_error_rad=0.1, cross_track_m=0.2, metric=True))
     frame = CapturedFrame(index, image, 1_700_000_000_000_000_000 + index * 50_000_000, "cam_optical", 0.0, 0.0)
-    detection = Detection(frame, mask, LineResult(W, H, None if lost else line, []), navigation, 0.0, 10.0, 2.0)
+    followed = None if lost else line
+    detection = Detection(frame, mask, LineResult(W, H, followed, []), followed, navigation, 0.0, 10.0, 2.0)
     latency = {"capture": 1.0, "inference": 10.0, "lines": 2.0, "control": 0.5, "total": 13.5}
     return FrameResult(detection, command, failsafe, latency, 0)
 

@@ -53,7 +53,8 @@ class FakeDetector:
         time.sleep(self.hang_s if frame.index in self.hang_on else self.work_s)
         lost = self.lost_from is not None and frame.index >= self.lost_from
         lines = LineResult(32, 24, None if lost else LINE, [] if lost else [LINE])
-        return Detection(frame, np.zeros((24, 32), np.uint8), lines, LOST if lost else SEEN, taken_s, 1.0, 0.5)
+        return Detection(frame, np.zeros((24, 32), np.uint8), lines, lines.dominant, LOST if lost else SEEN, taken_s,
+                         1.0, 0.5)
 
 
 class RecordingOutput:
@@ -282,6 +283,7 @@ def test_detector_finds_the_line_and_takes_a_flooded_mask_for_none():
     d = detector(CapturedFrame(0, image, 0, "cam", 0.0, 0.0), 0.0)
     assert d.lines.dominant is not None and abs(d.lines.dominant.angle_deg - 90) < 1
     assert d.navigation.heading_error_deg == pytest.approx(0.0, abs=1) and d.mask.sum() == 108 * 5
+    assert d.followed == d.lines.dominant  # nothing followed yet: the dominant line
     flooded = np.full((108, 192, 3), 255, np.uint8)  # everything "caveline": the model failing
     assert detector(CapturedFrame(1, flooded, 0, "cam", 0.0, 0.0), 0.0).lines.dominant is None
 
@@ -311,3 +313,20 @@ def test_follow_refuses_images(tmp_path):
     cv2.imwrite(str(tmp_path / "f.png"), np.zeros((8, 8, 3), np.uint8))
     with pytest.raises(ClvitError, match="an image; follow needs a camera, stream, video or ROS bag"):
         open_live_source(str(tmp_path / "f.png"))
+
+
+def test_detector_keeps_the_followed_line_at_a_junction():
+    import cv2
+
+    from clvit.live.loop import CapturedFrame, Detector
+
+    detector = Detector(StandInPredictor())
+    line_only = np.zeros((108, 192, 3), np.uint8)
+    cv2.line(line_only, (96, 0), (96, 107), (255, 255, 255), 2)
+    junction = line_only.copy()
+    cv2.line(junction, (96, 60), (191, 0), (255, 255, 255), 4)  # a stronger branch leaving up-right
+    first = detector(CapturedFrame(0, line_only, 0, "cam", 0.0, 0.0), 0.0)
+    second = detector(CapturedFrame(1, junction, 0, "cam", 0.1, 0.1), 0.0)
+    assert abs(first.followed.angle_deg - 90) < 2
+    assert second.lines.dominant is not second.followed  # the branch is the stronger line ...
+    assert abs(second.followed.angle_deg - 90) < 2  # ... but the follower keeps its own

@@ -4,8 +4,9 @@
    has not taken when the next one arrives is dropped, never queued. Recordings are paced by
    their own clock (a video's frame rate, a bag's message times); `as_fast_as_possible` instead
    hands every frame over in turn, none dropped.
-2. Detect (a thread): the newest frame -> model probability (`inference`) -> lines and the
-   navigation filter (`lines`), handed to the control loop.
+2. Detect (a thread): the newest frame -> model probability (`inference`) -> lines, the one to
+   follow (`NavigationFilter.select`: at a junction the continuation, not the branch) and the
+   navigation filter (`lines`), handed to the control loop; as in the simulator.
 3. Control (the calling thread): the controller turns each result into a command (`control`),
    sent to every output at once; the pictures and values for viewers follow after it. Every
    `tick_s` it checks the watchdogs, and commands neutral (`NEUTRAL`: no surge, sway or yaw,
@@ -46,7 +47,7 @@ import numpy as np
 
 from ..control import Command, ControlGains, ControllerState, control_step
 from ..errors import ClvitError
-from ..lines import LineParams, LineResult, detect_lines
+from ..lines import Line, LineParams, LineResult, detect_lines
 from ..navigation import NavigationFilter, NavigationState
 from ..sim.run import MAX_MASK_SHARE
 from .sources import media_time_s
@@ -100,6 +101,7 @@ class Detection:
     frame: CapturedFrame
     mask: np.ndarray  # uint8 {0, 1}
     lines: LineResult
+    followed: Line | None  # the line the signal follows (clvit.navigation.select), None when none
     navigation: NavigationState
     taken_s: float
     inference_ms: float
@@ -121,6 +123,7 @@ class FrameResult:
         out: dict[str, Any] = {"frame": d.frame.index, "stamp_ns": d.frame.stamp_ns}
         out.update(d.navigation.to_dict())
         out["dominant"] = d.lines.dominant.to_dict() if d.lines.dominant is not None else None
+        out["followed"] = d.followed.to_dict() if d.followed is not None else None
         out["command"] = self.command.to_dict()
         out["failsafe"] = self.failsafe
         out["latency_ms"] = {k: round(v, 2) for k, v in self.latency_ms.items()}
@@ -201,9 +204,11 @@ class Detector:
             lines = LineResult(w, h, None, [])
         else:
             lines = detect_lines(probability, self.line_params)
-        navigation = self.navigation.update(lines.dominant, w, h)
+        followed = self.navigation.select(lines.lines, w, h)  # at a junction: not the branch
+        navigation = self.navigation.update(followed, w, h)
         done = time.perf_counter()
-        return Detection(frame, mask, lines, navigation, taken_s, (inferred - start) * 1000, (done - inferred) * 1000)
+        return Detection(frame, mask, lines, followed, navigation, taken_s, (inferred - start) * 1000,
+                         (done - inferred) * 1000)
 
 
 class FollowLoop:

@@ -79,7 +79,7 @@ class FramePublisher:
         navigation = d.navigation.to_dict()
         messages: list[tuple[Topic, object]] = [(CAMERA, m.jpeg(header, d.frame.image, self.jpeg_quality)),
                                                 (MASK, m.mask(header, d.mask)),
-                                                (LINE, m.line(header, d.lines.dominant)),
+                                                (LINE, m.line(header, d.followed)),
                                                 *m.navigation(header, navigation),
                                                 *m.command(header, result.command, result.failsafe),
                                                 *m.latency(result.latency_ms)]
@@ -113,7 +113,7 @@ class FramePublisher:
             points.append(PointsAnnotation(timestamp=stamp, type=PointsAnnotationType.LineLoop, thickness=2.0,
                                            outline_color=green,
                                            points=[Point2(x=float(x), y=float(y)) for x, y in outline]))
-        line = d.lines.dominant
+        line = d.followed
         if line is not None:
             points.append(PointsAnnotation(timestamp=stamp, type=PointsAnnotationType.LineStrip, thickness=4.0,
                                            outline_color=red, points=[Point2(x=line.x1, y=line.y1),
