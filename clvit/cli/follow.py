@@ -43,7 +43,7 @@ def _namespace(text: str) -> str:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
-def add_commands(sub) -> None:
+def add_command(sub) -> None:
     f = sub.add_parser(
         "follow", help="follow the caveline live: camera in; MAVLink, a Foxglove view and an MCAP recording out",
         description="Run the detector on the newest frame of SOURCE (stale frames are dropped), turn the "
@@ -92,6 +92,9 @@ def add_commands(sub) -> None:
     f.add_argument("--json", action="store_true",
                    help="JSON Lines on stdout: one object per processed frame, then {\"summary\": ...}")
     f.set_defaults(handler=run_follow)
+
+
+add_commands = add_command  # the registry's name for it before the one-module-per-command CLI
 
 
 def run_follow(args) -> int:
