@@ -18,7 +18,7 @@ from ._common import is_rank0
 
 # In the order `clvit --help` lists them; a new command is one new module and one new name here.
 COMMANDS = ["synth", "train", "eval", "demo", "models", "bench", "lines", "detect", "export", "weak", "review",
-            "experiment"]
+            "experiment", "sim", "follow"]
 
 
 class _Parser(argparse.ArgumentParser):

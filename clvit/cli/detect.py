@@ -10,8 +10,8 @@ def add_command(sub) -> None:
         "detect", help="detect the caveline in images, folders, videos, a camera or ROS bags",
         description="Run a model on every frame of INPUT and write masks/, overlays/, lines.jsonl "
         "(one JSON object per frame, flushed as it goes), overlay.mp4 for videos, cameras and bags, "
-        "and for a ROS bag a new bag with the detections on /clvit/mask, /clvit/overlay, /clvit/line "
-        "and /clvit/navigation. Outputs keep each frame's resolution.",
+        "and for a ROS bag a new bag with the detections on the topics of docs/ros.md (under --ns, by default "
+        "clvit next to the image topic: /camera/clvit/mask, ...). Outputs keep each frame's resolution.",
         epilog="examples: clvit detect dive.mp4 --weights best.safetensors --out det/ ; "
         "clvit detect run.bag --topic /camera/image_raw --weights model.onnx --out det/",
     )
@@ -23,6 +23,7 @@ def add_command(sub) -> None:
     add_runtime_arguments(d, spin=True)
     d.add_argument("--topic", help="image topic of a bag (sensor_msgs/Image or CompressedImage); "
                    "needed when the bag has several")
+    d.add_argument("--ns", help="ROS namespace of a bag's detection topics (default: clvit next to the image topic)")
     d.add_argument("--every", type=positive_int, default=1, metavar="K", help="process every K-th frame (default 1)")
     d.add_argument("--max-frames", type=positive_int, metavar="N",
                    help="stop after N processed frames (e.g. for a camera)")
@@ -42,7 +43,7 @@ def run_detect(args) -> int:
                                        spin=not args.no_spin, precision=args.precision)
     summary = run_detection(args.input, predictor, args.out, topic=args.topic, every=args.every,
                             max_frames=args.max_frames, line_params=line_params_from_args(args.param),
-                            save_images=not args.no_frame_images, progress=True)
+                            save_images=not args.no_frame_images, progress=True, namespace=args.ns)
     extra = "".join(f", {what} {path}" for what, path in (("video", summary.overlay_video), ("bag", summary.bag))
                     if path)
     report(args, summary.to_dict(), f"{summary.frames} frames ({summary.frames_with_line} with a line), mean model "
