@@ -100,3 +100,10 @@ def test_refuses_to_overwrite_a_run_and_checks_sites(synthetic_root, tmp_path):
         train(tiny_config(synthetic_root, tmp_path / "s", val_site="spain"))
     with pytest.raises(ClvitError, match="nothing to resume"):
         train(tiny_config(synthetic_root, tmp_path / "none"), resume=True)
+
+
+def test_epoch_lines_go_to_stderr_so_json_stdout_stays_one_document(synthetic_root, tmp_path, capsys):
+    train(tiny_config(synthetic_root, tmp_path / "r", epochs=1, val_site=None, progress=True))
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert json.loads(captured.err.strip().splitlines()[-1])["epoch"] == 1

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from contextlib import nullcontext
 from dataclasses import dataclass, field
@@ -240,7 +241,7 @@ class Trainer:
         if cfg.progress and self.rank0:  # one line per epoch, on a terminal and in a log alike
             shown = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in record.items()
                      if k in ("epoch", "train_loss", "val_loss", "val_iou", "val_f1")}
-            print(json.dumps(shown), flush=True)
+            print(json.dumps(shown), file=sys.stderr, flush=True)  # stdout holds only --json's document
 
     def save_state(self) -> None:
         """last.safetensors, then state.safetensors: whenever a state file exists, its
