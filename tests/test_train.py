@@ -107,3 +107,9 @@ def test_epoch_lines_go_to_stderr_so_json_stdout_stays_one_document(synthetic_ro
     captured = capsys.readouterr()
     assert captured.out == ""
     assert json.loads(captured.err.strip().splitlines()[-1])["epoch"] == 1
+
+
+def test_unknown_model_leaves_no_run_folder(synthetic_root, tmp_path):
+    with pytest.raises(ClvitError, match="unknown model"):
+        train(tiny_config(synthetic_root, tmp_path / "r", model="no-such-model"))
+    assert not (tmp_path / "r").exists()

@@ -113,8 +113,6 @@ class Trainer:
         except ClvitError as e:
             error = str(e)
         distributed.raise_if_any(error)
-        if self.rank0:
-            self.out.mkdir(parents=True, exist_ok=True)
         # Rank 0 seeds as a single process would, so a 1-process run is the run it always was;
         # DDP copies rank 0's initial weights to the others, the other seeds only drive their noise.
         torch.manual_seed(cfg.seed + ctx.rank)
@@ -137,6 +135,8 @@ class Trainer:
         net = create_model(cfg.model, pretrained=cfg.pretrained, **cfg.model_kwargs)
         if cfg.init_weights and not self.resume:  # on resume the saved state has the weights
             load_weights(net, read_safetensors(cfg.init_weights)[0], Path(cfg.init_weights))
+        if self.rank0:  # only now: a bad model name or weights file leaves no empty run folder behind
+            self.out.mkdir(parents=True, exist_ok=True)
         # Per-GPU batches at 960x540 are small: batch statistics over all GPUs' samples are steadier.
         # (SyncBatchNorm runs on CUDA only; CPU processes keep their own, DDP copies rank 0's buffers.)
         sync_bn = cfg.sync_bn and ctx.distributed and device.type == "cuda" and _has_batch_norm(net)
