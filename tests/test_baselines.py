@@ -19,7 +19,7 @@ BASELINES = ["unet", "deeplabv3plus", "pan", "dpt", "emanet"]
 EXPECTED_PARAMS_M = {
     "unet": 31.0,           # paper 124.2 MB
     "deeplabv3plus": 26.0,  # paper 105 MB
-    "dpt": 124.0,           # paper 496.2 MB; ours 134.2 M (smp's DPT decoder), see the README's baselines section
+    "dpt": 124.0,           # paper 496.2 MB; ours 134.2 M (smp's DPT decoder), see docs/models.md
     "pan": 24.26,           # smp PAN, ResNet-50 (paper gives no size)
     "emanet": 53.64,        # ResNet-101 + EMA head with 512 channels, 64 bases (paper gives no size)
 }

@@ -14,7 +14,7 @@ def test_parameter_counts_match_the_paper(name, expected_m):
 
 
 def test_fast_light_parameter_count():
-    # README speed section: encoder 2.97 M + light decoder 0.42 M + refiner 2.48 M (1.05 M of it
+    # docs/speed.md: encoder 2.97 M + light decoder 0.42 M + refiner 2.48 M (1.05 M of it
     # the 16x16 patch embedding of 32 pooled maps) + head; the paper build has 12.77 M.
     model = create_model("clvit-light")
     params = sum(p.numel() for p in model.parameters())

@@ -23,7 +23,7 @@ def add_command(sub) -> None:
         "clvit version, git commit), TensorBoard logs (tb/) and metrics.jsonl. A killed run\n"
         "continues with --resume. Settings come from --config FILE (YAML), overridden by the\n"
         "flags given. Runs unchanged on several GPUs or machines under torchrun\n"
-        "(README, 'clvit train').",
+        "(docs/training.md, 'Several GPUs, several machines').",
         epilog="examples:\n"
         "  clvit train --model clvit-light --data data --train-sites florida,spain --val-site mexico "
         "--out runs/light --epochs 20\n"

@@ -114,7 +114,8 @@ def add_command(sub) -> None:
     p = weak_sub.add_parser("status", help="per phase: accepted, rejected, hand-labelled, remaining",
                             description="What each phase did and where the project stands.")
     p.add_argument("project", metavar="PROJ")
-    p.add_argument("--json", action="store_true", help="machine-readable (fields: README, weak supervision)")
+    p.add_argument("--json", action="store_true",
+                   help="machine-readable (fields: docs/weak-supervision.md, JSON fields)")
     p.set_defaults(handler=_status)
 
     p = weak_sub.add_parser("export", help="write the labelled frames as a dataset",

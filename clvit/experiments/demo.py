@@ -135,7 +135,8 @@ def _report_markdown(summary: dict, history: list[dict]) -> str:
                      f"| {r['mean_iou']:.3f} | {r['tolerance_f1']:.3f} |")
     lines += [
         "",
-        "How the numbers are computed: see the README (caveline-class pixels summed over the site; the "
+        "How the numbers are computed: see docs/cli.md, 'How the metrics are computed' (caveline-class "
+        "pixels summed over the site; the "
         "2 px tolerance counts a predicted pixel as correct when a true pixel lies within 2 px).",
         "",
         "## Held-out frames",

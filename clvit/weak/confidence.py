@@ -17,7 +17,7 @@
 3. How well the score ranks: `spearman` (against IoU, with ground truth), `verdict_auc`
    (against the expert's verdicts, without).
 
-The README (weak supervision, the confidence score) records how well it ranks predictions by
+docs/weak-supervision.md (the confidence score) and BENCHMARKS.md record how well it ranks predictions by
 their true IoU on synthetic data.
 """
 

@@ -1,6 +1,6 @@
 """Where a labelling project stands: what `clvit weak status` prints.
 
-    status = project_status(Project.open("proj"))    # a dict; field names: README, weak supervision
+    status = project_status(Project.open("proj"))    # a dict; field names: docs/weak-supervision.md, JSON fields
     print(format_status(status))                      # the table a person reads
 
 Per phase: predicted, accepted, rejected, hand-labelled, remaining, the phase model's IoU
@@ -17,7 +17,7 @@ from .project import Project
 
 
 def project_status(project: Project) -> dict:
-    """Everything `clvit weak status --json` prints (field names: README, weak supervision)."""
+    """Everything `clvit weak status --json` prints (field names: docs/weak-supervision.md, JSON fields)."""
     config = project.config
     counts = project.status_counts()
     phases = project.phase_summary()
