@@ -79,6 +79,22 @@ def test_help_imports_no_torch():
     assert proc.returncode == 0 and proc.stdout.strip() == "False", proc.stderr
 
 
+def test_every_argument_of_every_command_has_help():
+    import argparse
+
+    from clvit.cli import build_parser
+
+    def undocumented(parser, name):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for sub, subparser in action.choices.items():
+                    yield from undocumented(subparser, f"{name} {sub}")
+            elif not action.help:
+                yield f"{name} {'/'.join(action.option_strings) or action.dest}"
+
+    assert list(undocumented(build_parser(), "clvit")) == []
+
+
 def test_every_training_setting_is_a_train_flag_and_weak_takes_a_few():
     from dataclasses import fields
 

@@ -19,7 +19,7 @@ def add_command(sub) -> None:
     p.add_argument("--size", type=size_arg, default="320x180", metavar="WxH",
                    help="render and training size WxH (default 320x180)")
     p.add_argument("--held-out", default="mexico", help="the test cave (default mexico)")
-    p.add_argument("--seed", type=int_at_least(0), default=0)
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="rendering and training seed (default 0)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(handler=run)
 

@@ -33,10 +33,11 @@ def add_command(sub) -> None:
     p.add_argument("--models", type=comma_list("model", "clvit-light,unet"), default=["clvit-light"],
                    help="comma-separated model names (default clvit-light)")
     p.add_argument("--phases", type=positive_int, default=3, help="training phases (default 3)")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for table1.md, table1.json and the projects")
     p.add_argument("--size", type=size_arg, default=None, metavar="WxH",
                    help="model input size (default 960x540, reduced 128x72)")
-    p.add_argument("--budget-per-phase", type=int_at_least(0), default=None, metavar="N")
+    p.add_argument("--budget-per-phase", type=int_at_least(0), default=None, metavar="N",
+                   help="hand labels per phase before the last (default: 8%% of the frames)")
     p.add_argument("--cases", type=comma_list("test site", "mexico,spain"), default=None,
                    help="subset of test sites, e.g. mexico,spain")
     p.add_argument("--accept-iou", type=number_between(0, 1), default=0.5,

@@ -24,6 +24,8 @@ from .review import default_expert
 # the rest (model, size, out, initial weights).
 TRAIN_OPTIONS = ("epochs", "batch", "lr", "recipe", "seed", "pretrained")
 
+_PROJECT_HELP = "labelling project folder (made by 'clvit weak init')"
+_JSON_HELP = "print the result as JSON (fields: docs/weak-supervision.md, JSON fields)"
 _ORACLE_HELP = ("ground truth for the simulated expert: a folder of <frame name>.png masks, or a dataset "
                 "site folder with masks/ (never shown to the model)")
 
@@ -60,7 +62,7 @@ def add_command(sub) -> None:
     p = weak_sub.add_parser("train", help="train the next phase's model",
                             description="Train phase k+1 on the seed data + accepted weak labels (weighted "
                             "--weak-weight) + hand labels. A killed run resumes from its last checkpoint.")
-    p.add_argument("project", metavar="PROJ")
+    p.add_argument("project", metavar="PROJ", help=_PROJECT_HELP)
     _train_flags(p)
     p.add_argument("--json", action="store_true", help="print the phase's training summary as JSON")
     p.set_defaults(handler=_train)
@@ -69,10 +71,10 @@ def add_command(sub) -> None:
                             description="Run the current phase's model over every frame that is not accepted or "
                             "hand-labelled; store the mask, the dominant line and a confidence score per frame. "
                             "Frames already predicted in this phase are skipped, so a killed run carries on.")
-    p.add_argument("project", metavar="PROJ")
+    p.add_argument("project", metavar="PROJ", help=_PROJECT_HELP)
     p.add_argument("--threads", type=positive_int, default=None, help="CPU threads for inference")
     add_runtime_arguments(p)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help=_JSON_HELP)
     p.set_defaults(handler=_predict)
 
     p = weak_sub.add_parser("sort", help="simulated expert: accept good predictions, reject bad ones",
@@ -80,27 +82,27 @@ def add_command(sub) -> None:
                             "model never saw: accept if IoU >= --accept-iou. With --auto-accept/--auto-reject, "
                             "confident predictions are decided by their score alone and only the middle band "
                             "reaches the expert; the output says how many looks that saved and at what error.")
-    p.add_argument("project", metavar="PROJ")
+    p.add_argument("project", metavar="PROJ", help=_PROJECT_HELP)
     p.add_argument("--oracle", required=True, metavar="GT_DIR", help=_ORACLE_HELP)
     _sort_flags(p)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help=_JSON_HELP)
     p.set_defaults(handler=_sort)
 
     p = weak_sub.add_parser("annotate", help="simulated expert: hand-label N rejected frames",
                             description="Hand-label --budget rejected frames from ground truth, picking the "
                             "challenging ones where the model failed (lowest IoU first).")
-    p.add_argument("project", metavar="PROJ")
+    p.add_argument("project", metavar="PROJ", help=_PROJECT_HELP)
     p.add_argument("--oracle", required=True, metavar="GT_DIR", help=_ORACLE_HELP)
     p.add_argument("--budget", type=int_at_least(0), required=True, metavar="N",
                    help="number of frames to label by hand")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help=_JSON_HELP)
     p.set_defaults(handler=_annotate)
 
     p = weak_sub.add_parser("run", help="the whole loop with the simulated expert",
                             description="train -> predict -> sort -> annotate, --phases times; the last phase "
                             "hand-labels every frame still rejected, so every frame ends labelled. Resumes "
                             "where a killed run stopped.")
-    p.add_argument("project", metavar="PROJ")
+    p.add_argument("project", metavar="PROJ", help=_PROJECT_HELP)
     p.add_argument("--oracle", required=True, metavar="GT_DIR", help=_ORACLE_HELP)
     p.add_argument("--phases", type=positive_int, default=3, help="training phases (default 3, as in the paper)")
     p.add_argument("--budget-per-phase", type=int_at_least(0), default=None, metavar="N",
@@ -108,12 +110,12 @@ def add_command(sub) -> None:
     _sort_flags(p)
     _train_flags(p)
     p.add_argument("--threads", type=positive_int, default=None, help="CPU threads for inference")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help=_JSON_HELP)
     p.set_defaults(handler=_run)
 
     p = weak_sub.add_parser("status", help="per phase: accepted, rejected, hand-labelled, remaining",
                             description="What each phase did and where the project stands.")
-    p.add_argument("project", metavar="PROJ")
+    p.add_argument("project", metavar="PROJ", help=_PROJECT_HELP)
     p.add_argument("--json", action="store_true",
                    help="machine-readable (fields: docs/weak-supervision.md, JSON fields)")
     p.set_defaults(handler=_status)
@@ -121,9 +123,9 @@ def add_command(sub) -> None:
     p = weak_sub.add_parser("export", help="write the labelled frames as a dataset",
                             description="Write OUT/<site>/images, OUT/<site>/masks and OUT/<site>/labels.jsonl "
                             "(one line per frame with its label's origin: weak phase k, hand, or import).")
-    p.add_argument("project", metavar="PROJ")
+    p.add_argument("project", metavar="PROJ", help=_PROJECT_HELP)
     p.add_argument("out", metavar="OUT", help="output dataset root")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help=_JSON_HELP)
     p.set_defaults(handler=_export)
 
     p = weak_sub.add_parser(
@@ -133,7 +135,7 @@ def add_command(sub) -> None:
         "--width-px wide, or as wide as a numeric 'width_px' attribute says), polygons and masks. COCO: "
         "polygons and RLE. LabelMe: a .json file or a folder of them, linestrip/line and polygon/rectangle "
         "shapes. Nothing is written unless every image matches a frame of the project.")
-    p.add_argument("project", metavar="PROJ")
+    p.add_argument("project", metavar="PROJ", help=_PROJECT_HELP)
     p.add_argument("file", metavar="FILE", help="annotation file (LabelMe: a file or a folder of .json files)")
     p.add_argument("--format", required=True, choices=("cvat", "coco", "labelme"), help="annotation format")
     p.add_argument("--width-px", type=number_between(0), default=5.0, metavar="W",
@@ -152,7 +154,7 @@ def add_command(sub) -> None:
         description="Write each frame's latest predicted mask as 'CVAT for images 1.1' XML (upload it to a CVAT "
         "task holding the frames with 'Upload annotations'); bring the corrections back with "
         "'clvit weak import PROJ FILE --format cvat'.")
-    p.add_argument("project", metavar="PROJ")
+    p.add_argument("project", metavar="PROJ", help=_PROJECT_HELP)
     p.add_argument("out", metavar="OUT.xml", help="XML file to write")
     p.add_argument("--status", type=comma_list("status", "predicted,rejected"), default=None, metavar="S,S",
                    help="only frames with these statuses, e.g. predicted,rejected (default: every predicted frame)")
