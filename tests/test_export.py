@@ -120,3 +120,11 @@ def test_bad_onnx_files(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert status == 2 and len(err) == 1 and err[0].startswith("error: ") and "w.safetensors" in err[0]
     assert not (tmp_path / "o.onnx").exists()
+
+
+def test_export_refuses_an_onnx_name_that_weights_would_not_recognise(tiny_checkpoint, tmp_path, capsys):
+    for name, argv in (("m.txt", []), ("m.xml", ["--format", "onnx"])):
+        status = main(["export", "--weights", str(tiny_checkpoint), "--out", str(tmp_path / name), *argv])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert status == 2 and len(err) == 1 and "NAME.onnx" in err[0], err
+        assert not (tmp_path / name).exists()

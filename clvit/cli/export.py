@@ -10,11 +10,12 @@ def add_command(sub) -> None:
         "export", help="export a checkpoint to ONNX (ONNX Runtime, TensorRT) or an OpenVINO IR (fp32 / int8)",
         description="Write an ONNX model that onnx.checker accepts, with the checkpoint's metadata "
         "(model, input size, normalisation, threshold) inside, so '--weights model.onnx' works on its "
-        "own. The export is checked against PyTorch on a random input (max |logit difference|).",
+        "own; with --out NAME.xml an OpenVINO IR instead (fp32, or int8 with --int8). The export is "
+        "checked against PyTorch on a random input (max |logit difference|).",
         epilog="example: clvit export --weights best.safetensors --out model.onnx --size 960x540",
     )
     e.add_argument("--weights", required=True, help="checkpoint (.safetensors)")
-    e.add_argument("--out", required=True, help="output .onnx file")
+    e.add_argument("--out", required=True, help="output NAME.onnx, or NAME.xml for an OpenVINO IR")
     e.add_argument("--size", type=size_arg, metavar="WxH",
                    help="input WxH (default: the size the checkpoint was trained at)")
     e.add_argument("--dynamic", action="store_true",
@@ -22,7 +23,7 @@ def add_command(sub) -> None:
                    "a minute or more to export)")
     e.add_argument("--opset", type=positive_int, help="ONNX opset (default 17, or 18 with --dynamic; 14 is the lowest)")
     e.add_argument("--format", choices=("onnx", "openvino"), default=None,
-                   help="onnx (default) or openvino (an IR, OUT.xml + OUT.bin, for --runtime openvino); "
+                   help="onnx or openvino (an IR, OUT.xml + OUT.bin, for --runtime openvino); "
                    "default: from the suffix of --out")
     e.add_argument("--int8", action="store_true",
                    help="openvino: quantise to int8 (NNCF post-training quantisation) calibrated on --calibrate")
@@ -52,6 +53,8 @@ def run_export(args) -> int:
         return _run_export_openvino(args)
     if args.int8:
         raise ClvitError("--int8 is for --format openvino")
+    if Path(args.out).suffix != ".onnx":  # --weights, detect and eval tell an ONNX model by its suffix
+        raise ClvitError(f"{args.out}: an ONNX model is written as NAME.onnx (an OpenVINO IR as NAME.xml)")
     model, meta = load_model(args.weights)
     size = args.size or (meta.width, meta.height)
     path = export_onnx(model, args.out, size=size, dynamic=args.dynamic, meta=meta, opset=args.opset)
