@@ -124,3 +124,9 @@ def test_every_training_setting_is_a_train_flag_and_weak_takes_a_few():
 ])
 def test_impossible_flag_values_are_one_error_line(argv, fragment):
     assert_one_line_error(clvit(*argv), fragment)
+
+
+def test_lines_with_a_missing_path_prints_only_the_error(tmp_path):
+    proc = clvit("lines", str(tmp_path / "missing"))
+    assert proc.stdout == ""
+    assert_one_line_error(proc, "no such file or folder")

@@ -56,9 +56,10 @@ def run_lines(args) -> int:
     from ..lines import detect_lines
 
     params = line_params_from_args(args.param)
+    paths = list(_mask_paths(args.paths))  # a missing path fails before the table's header is printed
     if not args.json:
         print(f"{'source':<40}{'angle_deg':>10}{'offset_px':>11}{'votes':>8}{'lines':>7}")
-    for path in _mask_paths(args.paths):
+    for path in paths:
         if args.probability:
             grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
             if grey is None:
