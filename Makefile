@@ -33,7 +33,7 @@ fuzz: venv
 
 # mypy starts with the modules that have clear types; $(wildcard) keeps the paths that exist, so the
 # list can name modules before they land (clvit/train.py becomes clvit/train/).
-MYPY_PATHS := $(wildcard clvit/models clvit/lines.py clvit/train clvit/train.py clvit/navigation.py)
+MYPY_PATHS := $(wildcard clvit/models clvit/lines.py clvit/train clvit/navigation.py)
 
 # All three checks run, so one report shows every finding; the target fails if any of them did.
 lint: venv

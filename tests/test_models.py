@@ -144,3 +144,14 @@ def test_fast_light_pads_with_zeros_to_its_encoders_stride():
     model = create_model("clvit-light", **TINY_CLVIT)
     assert (model.output_stride, model.pad_mode) == (32, "zeros")
     assert isinstance(model, AnySizeModel) and isinstance(create_model("unet"), AnySizeModel)
+
+
+@pytest.mark.parametrize("name", ["clvit-light", "clvit-light-paper"])
+@pytest.mark.parametrize("height,width", [(16, 16), (32, 32), (24, 40), (48, 64)])
+def test_clvit_runs_on_inputs_smaller_than_one_refiner_patch(name, height, width):
+    """Below ~64 px the refiner's (pooled) maps are smaller than its 16 px patch: they are padded
+    to one patch instead of failing with 'kernel size can't be greater than input size'."""
+    model = create_model(name, **({"decoder_features": 64, "n_maps": 8} if name == "clvit-light" else {})).eval()
+    with torch.inference_mode():
+        out = model(torch.randn(1, 3, height, width))
+    assert out.shape == (1, 1, height, width) and torch.isfinite(out).all()

@@ -117,6 +117,13 @@ class LightDecoder(nn.Module):
         return x
 
 
+def pad_to_at_least(x: torch.Tensor, size_px: int) -> torch.Tensor:
+    """Zero-pad maps (B,C,H,W) at the bottom and right to at least size_px on both sides, so a
+    map smaller than one patch (a tiny input) still gives one token instead of an error."""
+    pad_h, pad_w = max(0, size_px - x.shape[-2]), max(0, size_px - x.shape[-1])
+    return F.pad(x, (0, pad_w, 0, pad_h)) if pad_h or pad_w else x
+
+
 class ViTRefiner(nn.Module):
     """AdaBins' mini-ViT without its bin head (paper Sec. III-C.2).
 
@@ -141,7 +148,7 @@ class ViTRefiner(nn.Module):
 
     def patches(self, x: torch.Tensor) -> torch.Tensor:
         """Patch embeddings (B,E,h,w) of feature maps x (B,C,H,W)."""
-        return self.patch_embed(x)
+        return self.patch_embed(pad_to_at_least(x, self.patch_embed.kernel_size[0]))
 
     def sequence(self, x: torch.Tensor) -> torch.Tensor:
         """The transformer's input (B, h*w + N, E): patch tokens + positions, then the N queries."""
@@ -179,7 +186,7 @@ class FastViTRefiner(ViTRefiner):
     def patches(self, x: torch.Tensor) -> torch.Tensor:
         if self.token_pool > 1:
             x = F.avg_pool2d(x, self.token_pool)
-        return self.patch_embed(x)
+        return self.patch_embed(pad_to_at_least(x, self.patch_embed.kernel_size[0]))
 
     def embeddings(self, x: torch.Tensor) -> torch.Tensor:
         """ViTRefiner.embeddings without the work whose result is thrown away: only the N query
