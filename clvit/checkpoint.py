@@ -2,24 +2,38 @@
 
 The metadata (model name, input size, normalisation, threshold, package version) lives under the
 header key "clvit" as JSON, so `--weights FILE` is all that detect/eval/export ask for. Nothing
-here unpickles: a checkpoint from a stranger cannot run code.
+here unpickles: a checkpoint from a stranger cannot run code, nor make us allocate at will:
+
+1. the metadata is checked against a schema with bounds (`MetaSchema`: sizes 16..8192 px, three
+   means in [0, 1], three standard deviations in [1e-3, 10], a threshold strictly between 0 and
+   1, constructor arguments that are plain JSON values);
+2. the model is first built on PyTorch's "meta" device (shapes, no memory) and run once there at
+   the metadata's input size: unknown, negative or unworkable `model_kwargs` fail here, and a
+   model over `MAX_MODEL_PARAMETERS` is refused before a byte is allocated;
+3. only then is the real model built and the file's tensors loaded into it.
 """
 
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Annotated, Union
 
 import torch
 import torch.nn as nn
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from . import __version__
 from .data.dataset import IMAGENET_MEAN, IMAGENET_STD
-from .errors import ClvitError
+from .errors import ClvitError, quote_path
 from .io import write_bytes
 
 META_KEY = "clvit"
+# 500 M parameters = 2 GB of fp32 weights; the largest registered model (dpt) has 134 M.
+MAX_MODEL_PARAMETERS = 500_000_000
+MIN_SIZE_PX, MAX_SIZE_PX = 16, 8192
 
 
 @dataclass
@@ -39,10 +53,64 @@ class ModelMeta:
 
     @classmethod
     def from_json(cls, text: str) -> "ModelMeta":
-        d = json.loads(text)
-        d["mean"], d["std"] = tuple(d["mean"]), tuple(d["std"])
-        known = {f for f in cls.__dataclass_fields__}
-        return cls(**{k: v for k, v in d.items() if k in known})
+        """Parse and check against MetaSchema (pydantic.ValidationError when out of bounds)."""
+        return cls(**dict(MetaSchema.model_validate_json(text)))
+
+
+_Unit = Annotated[float, Field(ge=0.0, le=1.0)]
+_Spread = Annotated[float, Field(ge=1e-3, le=10.0)]
+_Side = Annotated[int, Field(ge=MIN_SIZE_PX, le=MAX_SIZE_PX)]
+_Scalar = Union[bool, int, float, str, None]
+
+
+class MetaSchema(BaseModel):
+    """What a ModelMeta read from a file may hold (JSON types exactly: "960" is not a width)."""
+
+    model_config = ConfigDict(strict=True, extra="ignore", protected_namespaces=(), allow_inf_nan=False)
+    model: str = Field(min_length=1, max_length=200)
+    width: _Side = 960
+    height: _Side = 540
+    mean: tuple[_Unit, _Unit, _Unit] = IMAGENET_MEAN
+    std: tuple[_Spread, _Spread, _Spread] = IMAGENET_STD
+    threshold: float = Field(0.5, gt=0.0, lt=1.0)
+    version: str = Field("unknown", max_length=200)
+    model_kwargs: dict[str, Union[_Scalar, list[_Scalar]]] = {}
+    extra: dict = {}
+
+
+def _schema_problem(e: ValidationError) -> str:
+    """'width: Input should be greater than or equal to 16 (got 0)' for the first problem."""
+    first = e.errors()[0]
+    names = [str(part) for part in first["loc"] if part not in ("int", "float", "str", "bool", "list[...]")]
+    where = ".".join(names[:2])
+    got = repr(first.get("input"))
+    got = got if len(got) <= 40 else got[:37] + "..."
+    return f"{where + ': ' if where else ''}{first['msg']}" + (f" (got {got})" if where else "")
+
+
+def check_model(name: str, kwargs: dict, size: tuple[int, int], where: str) -> int:
+    """Build model `name` with `kwargs` on the meta device and run it once at `size` = (width,
+    height), allocating nothing; return its parameter count. ClvitError (prefixed `where`) for
+    an unknown model, arguments the constructor refuses, a model that cannot run at that size,
+    or one over MAX_MODEL_PARAMETERS."""
+    from .models import create_model
+
+    try:
+        with torch.device("meta"), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # e.g. "zero-element tensors", for a size the run below refuses
+            model = create_model(name, **kwargs)
+            n_parameters = sum(p.numel() for p in model.parameters())
+            if n_parameters > MAX_MODEL_PARAMETERS:
+                raise ClvitError(f"model_kwargs {json.dumps(kwargs)} make {name} {n_parameters:,} parameters "
+                                 f"(at most {MAX_MODEL_PARAMETERS:,})")
+            model.eval()(torch.empty(1, 3, size[1], size[0]))
+    except ClvitError as e:
+        raise ClvitError(f"{where}: {e}") from None
+    except Exception as e:  # TypeError (unknown argument), RuntimeError (negative size), ...
+        detail = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise ClvitError(f"{where}: model {name!r} with model_kwargs {json.dumps(kwargs)} cannot be built "
+                         f"or run at {size[0]}x{size[1]} ({type(e).__name__}: {detail[:200]})") from None
+    return n_parameters
 
 
 def tensors_to_bytes(tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> bytes:
@@ -88,11 +156,11 @@ def read_meta(path: str | Path) -> ModelMeta:
 def meta_from_header(header: dict[str, str], path: Path, missing: str) -> ModelMeta:
     """The ModelMeta stored under META_KEY in a file's header (safetensors or ONNX metadata)."""
     if META_KEY not in header:
-        raise ClvitError(f"{path}: {missing} (no '{META_KEY}' metadata)")
+        raise ClvitError(f"{quote_path(path)}: {missing} (no '{META_KEY}' metadata)")
     try:
         return ModelMeta.from_json(header[META_KEY])
-    except (ValueError, TypeError, KeyError) as e:
-        raise ClvitError(f"{path}: damaged clvit metadata ({e})") from None
+    except ValidationError as e:
+        raise ClvitError(f"{quote_path(path)}: damaged clvit metadata ({_schema_problem(e)})") from None
 
 
 def load_model(path: str | Path, device: str | torch.device = "cpu", expect_model: str | None = None) -> tuple[nn.Module, ModelMeta]:
@@ -102,7 +170,8 @@ def load_model(path: str | Path, device: str | torch.device = "cpu", expect_mode
     path = Path(path)
     meta = read_meta(path)
     if expect_model is not None and meta.model != expect_model:
-        raise ClvitError(f"{path}: checkpoint is of model {meta.model!r}, not {expect_model!r}")
+        raise ClvitError(f"{quote_path(path)}: checkpoint is of model {meta.model!r}, not {expect_model!r}")
+    check_model(meta.model, meta.model_kwargs, (meta.width, meta.height), quote_path(path))
     tensors, _ = read_safetensors(path)
     model = create_model(meta.model, **meta.model_kwargs)
     load_weights(model, tensors, path)

@@ -1,0 +1,122 @@
+"""Hostile and broken files, impossible flags and failed writes: each ends in one ClvitError
+(one `error:` line, exit 2) that names the file, never a traceback, a hang or a huge allocation.
+Every file here is made by the test itself."""
+
+from __future__ import annotations
+
+import json
+import struct
+import zlib
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import save_file
+
+from clvit.checkpoint import META_KEY, load_model, read_meta
+from clvit.cli import main
+from clvit.errors import ClvitError, quote_path
+
+
+def run_cli(capsys, *argv):
+    status = main([str(a) for a in argv])
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
+
+
+def assert_one_error_line(status, err, *fragments):
+    assert status == 2, err
+    lines = [line for line in err.strip().splitlines() if line.strip()]
+    assert lines and lines[-1].startswith("error: "), err
+    assert sum(line.startswith("error:") for line in lines) == 1, err
+    assert "Traceback" not in err
+    for fragment in fragments:
+        assert fragment in lines[-1], lines[-1]
+
+
+def png_header_only(width: int, height: int, colour_type: int = 0) -> bytes:
+    """A PNG whose IHDR claims width x height, with one tiny IDAT: a few dozen bytes."""
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, colour_type, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 64)) + chunk(b"IEND", b"")
+
+
+# --- checkpoint and ONNX metadata ----------------------------------------------------------
+
+GOOD_META = {"model": "clvit-light", "width": 64, "height": 64, "mean": [0.5, 0.5, 0.5],
+             "std": [0.25, 0.25, 0.25], "threshold": 0.5, "version": "0", "model_kwargs": {}, "extra": {}}
+
+BAD_META = [
+    ({"model_kwargs": {"no_such_argument": 1}}, "no_such_argument"),
+    ({"model_kwargs": {"n_maps": -3}}, "n_maps"),
+    ({"model_kwargs": {"n_maps": 200_000_000}}, "parameters"),     # would be 27 TB of weights
+    ({"model_kwargs": {"n_maps": 2e8}}, "n_maps"),                 # a float where an int goes
+    ({"model_kwargs": {"patch_px": 0}}, "patch_px"),                # builds, but cannot run
+    ({"model_kwargs": {"n_maps": {"deep": 1}}}, "model_kwargs"),
+    ({"width": 0}, "width"),
+    ({"height": -540}, "height"),
+    ({"width": 10**9}, "width"),
+    ({"width": "960"}, "width"),
+    ({"width": 960.5}, "width"),
+    ({"threshold": "0.5"}, "threshold"),
+    ({"threshold": 1.0}, "threshold"),
+    ({"mean": [0.5]}, "mean"),
+    ({"std": [0, 0, 0]}, "std"),
+    ({"model": "no-such-model"}, "no-such-model"),
+]
+
+
+@pytest.mark.parametrize("change,fragment", BAD_META, ids=[json.dumps(c) for c, _ in BAD_META])
+def test_checkpoint_metadata_out_of_bounds_is_one_error_naming_the_file(tmp_path, change, fragment):
+    path = tmp_path / "hostile.safetensors"
+    save_file({"x": torch.zeros(1)}, path, metadata={META_KEY: json.dumps({**GOOD_META, **change})})
+    with pytest.raises(ClvitError) as caught:
+        load_model(path)
+    message = str(caught.value)
+    assert str(path) in message and fragment in message, message
+    assert "\n" not in message
+
+
+def test_metadata_that_is_not_json_or_nested_too_deep(tmp_path):
+    for i, text in enumerate(["{not json", "[" * 100_000, json.dumps({**GOOD_META, "extra": {}})[:-1]]):
+        path = tmp_path / f"m{i}.safetensors"
+        save_file({"x": torch.zeros(1)}, path, metadata={META_KEY: text})
+        with pytest.raises(ClvitError, match="damaged clvit metadata"):
+            read_meta(path)
+
+
+def test_good_metadata_still_reads(tmp_path):
+    path = tmp_path / "ok.safetensors"
+    save_file({"x": torch.zeros(1)}, path, metadata={META_KEY: json.dumps({**GOOD_META, "future_key": 1})})
+    meta = read_meta(path)
+    assert (meta.width, meta.height, meta.mean, meta.threshold) == (64, 64, (0.5, 0.5, 0.5), 0.5)
+
+
+def tiny_onnx(path, metadata: str):
+    import onnx
+    from onnx import TensorProto, helper
+
+    graph = helper.make_graph([helper.make_node("Identity", ["image"], ["logits"])], "g",
+                              [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, 64, 64])],
+                              [helper.make_tensor_value_info("logits", TensorProto.FLOAT, [1, 3, 64, 64])])
+    proto = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    helper.set_model_props(proto, {META_KEY: metadata})
+    onnx.save(proto, str(path))
+    return path
+
+
+@pytest.mark.parametrize("change,fragment", [({"std": [0, 0, 0]}, "std"), ({"width": "wide"}, "width"),
+                                             ({"mean": [0.1]}, "mean"), ({"threshold": None}, "threshold")])
+def test_onnx_metadata_out_of_bounds(tmp_path, capsys, change, fragment):
+    from clvit.export import read_onnx_meta
+
+    path = tiny_onnx(tmp_path / "hostile.onnx", json.dumps({**GOOD_META, **change}))
+    with pytest.raises(ClvitError) as caught:
+        read_onnx_meta(path)
+    assert str(path) in str(caught.value) and fragment in str(caught.value)
+    cv2.imwrite(str(tmp_path / "frame.png"), np.zeros((64, 64, 3), np.uint8))
+    status, _, err = run_cli(capsys, "detect", tmp_path / "frame.png", "--weights", path, "--out", tmp_path / "o")
+    assert_one_error_line(status, err, str(path), fragment)
