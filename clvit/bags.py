@@ -26,7 +26,8 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from .errors import ClvitError
+from .errors import ClvitError, quote_path
+from .io import check_image_size, decode_image_bytes
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 TOPIC_MASK, TOPIC_OVERLAY = "/clvit/mask", "/clvit/overlay"
@@ -120,23 +121,22 @@ def image_message_to_rgb(msg) -> np.ndarray:
     """RGB uint8 HxWx3 from a sensor_msgs/Image (8-bit colour/grey/Bayer, 16-bit grey) or a
     sensor_msgs/CompressedImage (JPEG/PNG)."""
     if hasattr(msg, "format"):  # CompressedImage
-        image = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_COLOR)
-        if image is None:
-            raise ClvitError(f"compressed image ({msg.format!r}) cannot be decoded")
-        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+        return decode_image_bytes(bytes(msg.data), f"compressed image ({msg.format!r})")
     encoding, height, width, step = msg.encoding, msg.height, msg.width, msg.step
+    check_image_size(width, height, "image message")
     data = np.frombuffer(bytes(msg.data), np.uint8)
-    if encoding in ("mono16", "16UC1"):
-        rows = data[: height * step].reshape(height, step)[:, : width * 2]
-        grey16 = rows.copy().view(">u2" if msg.is_bigendian else "<u2").reshape(height, width)
-        grey = cv2.normalize(grey16.astype(np.float32), None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-        return cv2.cvtColor(grey, cv2.COLOR_GRAY2RGB)
-    if encoding not in _DIRECT:
+    grey16 = encoding in ("mono16", "16UC1")
+    if encoding not in _DIRECT and not grey16:
         raise ClvitError(f"image encoding {encoding!r} not supported (use one of "
                          f"{', '.join(list(_DIRECT) + ['mono16', '16UC1'])})")
-    channels = 4 if encoding in ("rgba8", "bgra8") else 3 if encoding in ("rgb8", "bgr8", "8UC3") else 1
+    channels = 2 if grey16 else 4 if encoding in ("rgba8", "bgra8") else 3 if encoding in ("rgb8", "bgr8", "8UC3") else 1
     if step < width * channels or data.size < height * step:
         raise ClvitError(f"image message is truncated ({data.size} bytes for {width}x{height} {encoding})")
+    if grey16:
+        rows = data[: height * step].reshape(height, step)[:, : width * 2]
+        grey = rows.copy().view(">u2" if msg.is_bigendian else "<u2").reshape(height, width)
+        grey = cv2.normalize(grey.astype(np.float32), None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+        return cv2.cvtColor(grey, cv2.COLOR_GRAY2RGB)
     rows = data[: height * step].reshape(height, step)[:, : width * channels]
     image = rows.reshape(height, width, channels) if channels > 1 else rows.reshape(height, width)
     code = _DIRECT[encoding]

@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 
 from .errors import ClvitError
-from .io import IMAGE_SUFFIXES, list_images, read_image, write_image
+from .io import IMAGE_SUFFIXES, MAX_IMAGE_PIXELS, check_image_size, list_images, read_image, write_image
 from .lines import LineParams, LineResult, detect_lines
 from .navigation import NavigationFilter, NavigationParams, NavigationState
 
@@ -97,6 +97,10 @@ class CaptureSource(FrameSource):
             if kind == "camera":
                 raise ClvitError(f"camera {target}: not available (no such device, or it is busy)")
             raise ClvitError(f"{label}: not a readable video (unknown format, corrupt, or no codec)")
+        width, height = (int(self.capture.get(p) or 0) for p in (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT))
+        if width * height > MAX_IMAGE_PIXELS:  # a size of 0 is unknown until the first frame
+            self.capture.release()
+            check_image_size(width, height, label, "video frame")
         count = int(self.capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
         self.total = count if kind == "video" and count > 0 else None
         fps = self.capture.get(cv2.CAP_PROP_FPS) or 0.0

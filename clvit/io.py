@@ -2,6 +2,11 @@
 
 Everything that matters is written to a temporary file in the same folder and then renamed,
 so a killed command never leaves a half-written file behind.
+
+Every image from outside (a file, a bag message, an annotation's claimed size) passes one size
+check before it is decoded: at least 1x1 and at most MAX_IMAGE_PIXELS pixels, read from the
+header (Pillow reads only the header on open), so a 100000x100000 PNG of a few bytes is refused
+instead of allocating 30 GB. `check_image_size` is that rule for sizes known another way.
 """
 
 from __future__ import annotations
@@ -17,7 +22,10 @@ from typing import IO, Iterator
 import cv2
 import numpy as np
 
-from .errors import ClvitError
+from .errors import ClvitError, quote_path
+
+# 10^8 pixels: a 12000x8000 photo passes (its RGB array is 288 MB), a decompression bomb does not.
+MAX_IMAGE_PIXELS = 100_000_000
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -66,7 +74,7 @@ def write_image(path: str | os.PathLike, image: np.ndarray, jpeg_quality: int = 
     params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if path.suffix.lower() in (".jpg", ".jpeg") else []
     ok, buf = cv2.imencode(path.suffix or ".png", image, params)
     if not ok:
-        raise ClvitError(f"{path}: could not encode image")
+        raise ClvitError(f"{quote_path(path)}: could not encode image")
     write_bytes(path, buf.tobytes())
 
 
@@ -92,7 +100,7 @@ def read_mask(path: str | os.PathLike) -> np.ndarray:
     data = _read_file(path)
     if _is_palette_png(data):
         return _palette_indices(path, data)
-    mask = _decode_bytes(path, data, cv2.IMREAD_UNCHANGED, "mask image")
+    mask = _decode_bytes(quote_path(path), data, cv2.IMREAD_UNCHANGED, "mask image")
     if mask.ndim == 2:
         return (mask > 0).astype(np.uint8)
     colour = mask[..., :3] if mask.shape[2] >= 3 else mask[..., :1]
@@ -100,6 +108,48 @@ def read_mask(path: str | os.PathLike) -> np.ndarray:
     if mask.shape[2] in (2, 4):
         caveline &= mask[..., -1] > 0
     return caveline.astype(np.uint8)
+
+
+def check_image_size(width: int, height: int, where: str, what: str = "image") -> None:
+    """The one size rule for outside images: ClvitError unless 1 <= width, height and
+    width * height <= MAX_IMAGE_PIXELS. `where` names the file or message."""
+    if width < 1 or height < 1:
+        raise ClvitError(f"{where}: {what} is {width}x{height} pixels (empty)")
+    if width * height > MAX_IMAGE_PIXELS:
+        raise ClvitError(f"{where}: {what} claims {width}x{height} pixels, more than the "
+                         f"{MAX_IMAGE_PIXELS:,} clvit reads (clvit.io.MAX_IMAGE_PIXELS)")
+
+
+def image_size(path: str | os.PathLike, what: str = "image") -> tuple[int, int]:
+    """(width, height) of an image file from its header alone, size-checked (check_image_size)."""
+    path = Path(path)
+    try:
+        empty = path.stat().st_size == 0
+    except OSError:
+        empty = False  # _read_file says why
+    if empty or not path.is_file():
+        _read_file(path)
+    return _header_size(quote_path(path), path, what)
+
+
+def _header_size(where: str, data: bytes | Path, what: str) -> tuple[int, int]:
+    """Pillow opens lazily: only the header of `data` (bytes or a file) is read here."""
+    import warnings
+
+    from PIL import Image
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # our limit decides
+            with Image.open(BytesIO(data) if isinstance(data, bytes) else data) as image:
+                width, height = image.size
+    except Image.DecompressionBombError:
+        raise ClvitError(f"{where}: {what} claims more than the {MAX_IMAGE_PIXELS:,} pixels "
+                         "clvit reads (clvit.io.MAX_IMAGE_PIXELS)") from None
+    except Exception:  # Pillow raises many kinds for a broken header; all mean the same here
+        raise ClvitError(f"{where}: not a readable {what} (corrupt, truncated or unknown format)") from None
+    check_image_size(width, height, where, what)
+    return width, height
 
 
 def _is_palette_png(data: bytes) -> bool:
@@ -110,36 +160,54 @@ def _is_palette_png(data: bytes) -> bool:
 def _palette_indices(path: Path, data: bytes) -> np.ndarray:
     from PIL import Image
 
+    _header_size(quote_path(path), data, "mask image")
     try:
         with Image.open(BytesIO(data)) as image:
             indices = np.asarray(image)
     except Exception:  # Pillow raises many kinds for a broken file; all mean the same here
-        raise ClvitError(f"{path}: not a readable mask image (corrupt or truncated palette PNG)") from None
+        raise ClvitError(f"{quote_path(path)}: not a readable mask image (corrupt or truncated palette PNG)") from None
     return (indices > 0).astype(np.uint8)
 
 
 def _decode(path: Path, flags: int, what: str) -> np.ndarray:
-    return _decode_bytes(path, _read_file(path), flags, what)
+    return _decode_bytes(quote_path(path), _read_file(path), flags, what)
 
 
-def _decode_bytes(path: Path, data: bytes, flags: int, what: str) -> np.ndarray:
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
-    if image is None:
-        raise ClvitError(f"{path}: not a readable {what} (corrupt, truncated or unknown format)")
+def _decode_bytes(where: str, data: bytes, flags: int, what: str) -> np.ndarray:
+    _header_size(where, data, what)
+    try:
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    except cv2.error:
+        image = None
+    if image is None or image.size == 0:
+        raise ClvitError(f"{where}: not a readable {what} (corrupt, truncated or unknown format)")
     return image
+
+
+def read_grey(path: str | os.PathLike, what: str = "mask image") -> np.ndarray:
+    """Read an image file as grey uint8 HxW (colour converted), or raise ClvitError naming the file."""
+    return _decode(Path(path), cv2.IMREAD_GRAYSCALE, what)
+
+
+def decode_image_bytes(data: bytes, where: str, what: str = "image") -> np.ndarray:
+    """Decode an encoded image (PNG, JPEG, ...) held in memory, e.g. a ROS CompressedImage,
+    as RGB uint8 HxWx3 after the size check; `where` names it in errors."""
+    if not data:
+        raise ClvitError(f"{where}: {what} is empty")
+    return cv2.cvtColor(_decode_bytes(where, data, cv2.IMREAD_COLOR, what), cv2.COLOR_BGR2RGB)
 
 
 def _read_file(path: Path) -> bytes:
     try:
         data = path.read_bytes()
     except FileNotFoundError:
-        raise ClvitError(f"{path}: no such file") from None
+        raise ClvitError(f"{quote_path(path)}: no such file") from None
     except IsADirectoryError:
-        raise ClvitError(f"{path}: is a folder, expected an image file") from None
+        raise ClvitError(f"{quote_path(path)}: is a folder, expected an image file") from None
     except OSError as e:
-        raise ClvitError(f"{path}: cannot read ({e.strerror})") from None
+        raise ClvitError(f"{quote_path(path)}: cannot read ({e.strerror})") from None
     if not data:
-        raise ClvitError(f"{path}: file is empty")
+        raise ClvitError(f"{quote_path(path)}: file is empty")
     return data
 
 

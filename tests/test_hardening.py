@@ -120,3 +120,104 @@ def test_onnx_metadata_out_of_bounds(tmp_path, capsys, change, fragment):
     cv2.imwrite(str(tmp_path / "frame.png"), np.zeros((64, 64, 3), np.uint8))
     status, _, err = run_cli(capsys, "detect", tmp_path / "frame.png", "--weights", path, "--out", tmp_path / "o")
     assert_one_error_line(status, err, str(path), fragment)
+
+
+# --- decompression bombs and impossible sizes ------------------------------------------------
+
+def test_readers_refuse_a_bomb_from_its_header(tmp_path):
+    from clvit.io import MAX_IMAGE_PIXELS, image_size, read_grey, read_image, read_mask
+
+    bomb = tmp_path / "bomb.png"
+    bomb.write_bytes(png_header_only(100_000, 100_000))  # 10^10 pixels claimed in 80 bytes
+    assert 100_000 * 100_000 > MAX_IMAGE_PIXELS
+    for read in (read_image, read_mask, read_grey, image_size):
+        with pytest.raises(ClvitError, match="MAX_IMAGE_PIXELS") as caught:
+            read(bomb)
+        assert str(bomb) in str(caught.value)
+    palette_bomb = tmp_path / "palette.png"
+    palette_bomb.write_bytes(png_header_only(20_000, 20_000, colour_type=3))
+    with pytest.raises(ClvitError, match="MAX_IMAGE_PIXELS"):
+        read_mask(palette_bomb)
+
+
+def test_just_over_the_limit_is_refused_and_a_normal_image_is_not(tmp_path, monkeypatch):
+    import clvit.io
+    from clvit.io import read_image
+
+    cv2.imwrite(str(tmp_path / "a.png"), np.zeros((10, 20, 3), np.uint8))
+    assert read_image(tmp_path / "a.png").shape == (10, 20, 3)
+    monkeypatch.setattr(clvit.io, "MAX_IMAGE_PIXELS", 199)  # one limit: changing it changes every reader
+    with pytest.raises(ClvitError, match="20x10"):
+        read_image(tmp_path / "a.png")
+
+
+def test_dataset_checks_sizes_before_decoding_and_names_the_mask(tmp_path):
+    from clvit.data.dataset import find_samples
+
+    site = tmp_path / "cave"
+    (site / "images").mkdir(parents=True)
+    (site / "masks").mkdir()
+    cv2.imwrite(str(site / "images" / "a.jpg"), np.zeros((8, 8, 3), np.uint8))
+    (site / "masks" / "a.png").write_bytes(b"")  # zero-byte mask
+    with pytest.raises(ClvitError) as caught:
+        find_samples(tmp_path, ["cave"])
+    assert str(site / "masks" / "a.png") in str(caught.value) and "a.jpg" not in str(caught.value)
+    (site / "masks" / "a.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    with pytest.raises(ClvitError, match="not a readable mask") as caught:
+        find_samples(tmp_path, ["cave"])
+    assert str(site / "masks" / "a.png") in str(caught.value)
+    (site / "images" / "a.jpg").unlink()
+    (site / "images" / "a.png").write_bytes(png_header_only(100_000, 100_000))
+    with pytest.raises(ClvitError, match="MAX_IMAGE_PIXELS") as caught:
+        find_samples(tmp_path, ["cave"])
+    assert str(site / "images" / "a.png") in str(caught.value)
+
+
+def test_lines_and_detect_refuse_a_bomb_in_one_line(tmp_path, capsys, tiny_checkpoint):
+    bomb = tmp_path / "bomb.png"
+    bomb.write_bytes(png_header_only(100_000, 100_000))
+    for flags in ([], ["--probability"]):
+        status, _, err = run_cli(capsys, "lines", bomb, *flags)
+        assert_one_error_line(status, err, str(bomb), "MAX_IMAGE_PIXELS")
+    status, _, err = run_cli(capsys, "detect", bomb, "--weights", tiny_checkpoint, "--out", tmp_path / "o")
+    assert_one_error_line(status, err, str(bomb), "MAX_IMAGE_PIXELS")
+
+
+def image_message(store, width, height, data=b"", encoding="rgb8"):
+    types = store.types
+    header = types["std_msgs/msg/Header"](stamp=types["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id="cam")
+    return types["sensor_msgs/msg/Image"](header=header, height=height, width=width, encoding=encoding,
+                                          is_bigendian=0, step=width * 3, data=np.frombuffer(data, np.uint8))
+
+
+def test_bag_messages_of_impossible_size(tmp_path):
+    from rosbags.typesys import Stores, get_typestore
+
+    from clvit.bags import image_message_to_rgb
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    for width, height, fragment in [(0, 0, "0x0"), (0, 10, "0x10"), (200_000, 100_000, "MAX_IMAGE_PIXELS")]:
+        with pytest.raises(ClvitError, match=fragment):
+            image_message_to_rgb(image_message(store, width, height))
+    with pytest.raises(ClvitError, match="truncated"):
+        image_message_to_rgb(image_message(store, 4, 4, b"\0" * 10, encoding="mono16"))
+    compressed = store.types["sensor_msgs/msg/CompressedImage"](
+        header=image_message(store, 1, 1).header, format="png",
+        data=np.frombuffer(png_header_only(100_000, 100_000), np.uint8))
+    with pytest.raises(ClvitError, match="MAX_IMAGE_PIXELS"):
+        image_message_to_rgb(compressed)
+    empty = store.types["sensor_msgs/msg/CompressedImage"](header=compressed.header, format="jpeg",
+                                                            data=np.zeros(0, np.uint8))
+    with pytest.raises(ClvitError, match="empty"):
+        image_message_to_rgb(empty)
+
+
+# --- names in messages --------------------------------------------------------------------
+
+def test_a_newline_in_a_file_name_cannot_split_or_forge_an_error_line(tmp_path, capsys):
+    assert quote_path("plain/a b.png") == "plain/a b.png"
+    name = tmp_path / "a\nerror: forged.png"
+    name.write_bytes(b"not an image")
+    status, _, err = run_cli(capsys, "lines", name)
+    assert_one_error_line(status, err, repr(str(name)))
+    assert len(err.strip().splitlines()) == 1

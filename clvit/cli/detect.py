@@ -132,12 +132,10 @@ def _mask_paths(paths: list[str]):
 def run_lines(args) -> int:
     from pathlib import Path
 
-    import cv2
     import numpy as np
 
     from ..detect import draw_overlay
-    from ..errors import ClvitError
-    from ..io import read_mask, write_image
+    from ..io import read_grey, read_mask, write_image
     from ..lines import detect_lines
 
     params = line_params_from_args(args.param)
@@ -145,10 +143,7 @@ def run_lines(args) -> int:
         print(f"{'source':<40}{'angle_deg':>10}{'offset_px':>11}{'votes':>8}{'lines':>7}")
     for path in _mask_paths(args.paths):
         if args.probability:
-            grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-            if grey is None:
-                raise ClvitError(f"{path}: not a readable mask image (corrupt, truncated or unknown format)")
-            mask = grey.astype(np.float32) / 255.0
+            mask = read_grey(path).astype(np.float32) / 255.0
         else:
             mask = read_mask(path)
         result = detect_lines(mask, params)

@@ -11,8 +11,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from ..errors import ClvitError
-from ..io import IMAGE_SUFFIXES, read_image, read_mask
+from ..errors import ClvitError, quote_path
+from ..io import IMAGE_SUFFIXES, image_size, read_image, read_mask
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -30,8 +30,6 @@ class Sample:
 def find_samples(root: str | Path, sites: list[str] | str, require_masks: bool = True) -> list[Sample]:
     """Every image of the given sites, paired with its mask; checked so training never starts on
     broken data (missing folder, no images, image without mask, mask of another size)."""
-    from PIL import Image, UnidentifiedImageError
-
     root = Path(root)
     if isinstance(sites, str):
         sites = [s for s in sites.split(",") if s]
@@ -52,15 +50,14 @@ def find_samples(root: str | Path, sites: list[str] | str, require_masks: bool =
             mask = mask_dir / f"{image.stem}.png"
             if not mask.is_file():
                 if require_masks:
-                    raise ClvitError(f"{image}: no mask (expected {mask})")
+                    raise ClvitError(f"{quote_path(image)}: no mask (expected {quote_path(mask)})")
                 mask = None
+            image_wh = image_size(image)  # headers only: sizes checked before anything is decoded
             if mask is not None:
-                try:
-                    with Image.open(image) as a, Image.open(mask) as b:
-                        if a.size != b.size:
-                            raise ClvitError(f"{mask}: mask is {b.size[0]}x{b.size[1]} but its image is {a.size[0]}x{a.size[1]}")
-                except (UnidentifiedImageError, OSError) as e:
-                    raise ClvitError(f"{getattr(e, 'filename', None) or image}: not a readable image") from None
+                mask_wh = image_size(mask, "mask image")
+                if mask_wh != image_wh:
+                    raise ClvitError(f"{quote_path(mask)}: mask is {mask_wh[0]}x{mask_wh[1]} but its image is "
+                                     f"{image_wh[0]}x{image_wh[1]}")
             samples.append(Sample(image, mask, site, image.stem))
     return samples
 
@@ -125,7 +122,7 @@ class CavelineDataset(Dataset):
         image = read_image(s.image)
         mask = read_mask(s.mask) if s.mask is not None else np.zeros(image.shape[:2], np.uint8)
         if mask.shape != image.shape[:2]:
-            raise ClvitError(f"{s.mask}: mask is {mask.shape[1]}x{mask.shape[0]} but its image is {image.shape[1]}x{image.shape[0]}")
+            raise ClvitError(f"{quote_path(s.mask)}: mask is {mask.shape[1]}x{mask.shape[0]} but its image is {image.shape[1]}x{image.shape[0]}")
         return resize_image(image, self.size), resize_mask(mask, self.size)
 
     def __getitem__(self, i: int) -> dict:
