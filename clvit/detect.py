@@ -32,7 +32,8 @@ import cv2
 import numpy as np
 
 from .errors import ClvitError
-from .io import IMAGE_SUFFIXES, MAX_IMAGE_PIXELS, check_image_size, list_images, read_image, write_image
+from .io import (IMAGE_SUFFIXES, MAX_IMAGE_PIXELS, check_image_size, list_images, make_folder, read_image,
+                 write_image)
 from .lines import LineParams, LineResult, detect_lines
 from .navigation import NavigationFilter, NavigationParams, NavigationState
 
@@ -284,7 +285,7 @@ def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLik
         raise ClvitError(f"--every {every}: must be 1 or more")
     source = open_source(input, topic)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out)
     line_params = replace(line_params or LineParams(), probability_threshold=predictor.meta.threshold)
     navigation = NavigationFilter(nav_params)
     summary = DetectSummary(str(input), source.kind, str(out), lines_jsonl=str(out / "lines.jsonl"),

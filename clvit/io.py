@@ -33,22 +33,50 @@ os.umask(_UMASK)
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 
+def make_folder(path: str | os.PathLike) -> Path:
+    """Create an output folder and its missing parents (the rule for every command's outputs),
+    or raise ClvitError naming it: a file in the way, a read-only or full disk, no permission."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        blocker = next((p for p in (path, *path.parents) if p.exists() and not p.is_dir()), path)
+        raise ClvitError(f"{quote_path(blocker)}: is a file, expected a folder for the outputs") from None
+    except OSError as e:
+        raise write_error(path, e) from None
+    return path
+
+
+def write_error(path: str | os.PathLike, e: OSError) -> ClvitError:
+    """The one-line error for an OSError while writing `path` (disk full, read-only, not a folder, ...)."""
+    return ClvitError(f"{quote_path(path)}: cannot write ({e.strerror or type(e).__name__})")
+
+
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike, mode: str = "w") -> Iterator[IO]:
-    """Open a temporary sibling of `path` for writing; rename it over `path` on success."""
+    """Open a temporary sibling of `path` for writing; rename it over `path` on success. Missing
+    parent folders are created; an OSError on the way (disk full, read-only folder, `path` a
+    folder) becomes a ClvitError naming `path`, and the temporary file is removed."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the file the mode open() would
+    make_folder(path.parent)
+    if path.is_dir():
+        raise ClvitError(f"{quote_path(path)}: is a folder, expected a file name to write")
     try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as e:
+        raise write_error(path, e) from None
+    try:
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the file the mode open() would
         with os.fdopen(fd, mode) as f:
             yield f
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
+    except BaseException as e:
+        with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(e, OSError):
+            raise write_error(path, e) from None
         raise
 
 

@@ -39,7 +39,7 @@ from . import distributed
 from .checkpoint import ModelMeta, load_weights, read_safetensors, save_checkpoint, tensors_to_bytes
 from .data.dataset import CavelineDataset, Sample, find_samples
 from .errors import ClvitError
-from .io import atomic_open, write_bytes
+from .io import atomic_open, make_folder, write_bytes
 from .metrics import SegmentationScores
 
 # Recipes set the optimiser and defaults; explicit flags override them.
@@ -381,7 +381,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
         error = str(e)
     distributed.raise_if_any(error)
     if rank0:
-        out.mkdir(parents=True, exist_ok=True)
+        make_folder(out)
     # Rank 0 seeds as a single process would, so a 1-process run is the run it always was;
     # DDP copies rank 0's initial weights to the others, the other seeds only drive their noise.
     torch.manual_seed(cfg.seed + ctx.rank)

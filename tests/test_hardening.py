@@ -221,3 +221,83 @@ def test_a_newline_in_a_file_name_cannot_split_or_forge_an_error_line(tmp_path, 
     status, _, err = run_cli(capsys, "lines", name)
     assert_one_error_line(status, err, repr(str(name)))
     assert len(err.strip().splitlines()) == 1
+
+
+# --- write errors -----------------------------------------------------------------------------
+
+@pytest.fixture
+def disk_full(monkeypatch):
+    """Every atomic write lands on /dev/full (ENOSPC when flushed), as on a full disk."""
+    import os
+    import types
+
+    def mkstemp(prefix="", suffix="", dir=None):
+        tmp = os.path.join(dir, f"{prefix}full{suffix}")
+        open(tmp, "w").close()
+        return os.open("/dev/full", os.O_WRONLY), tmp
+
+    monkeypatch.setattr("clvit.io.tempfile", types.SimpleNamespace(mkstemp=mkstemp))
+
+
+@pytest.fixture
+def read_only(monkeypatch):
+    """Every atomic write is refused as in a read-only folder (the tests run as root, for whom
+    chmod does not refuse anything)."""
+    import errno
+    import os
+    import types
+
+    def mkstemp(prefix="", suffix="", dir=None):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), dir)
+
+    monkeypatch.setattr("clvit.io.tempfile", types.SimpleNamespace(mkstemp=mkstemp))
+
+
+def test_atomic_write_errors_name_the_file_and_leave_nothing(tmp_path, disk_full):
+    from clvit.io import write_json
+
+    with pytest.raises(ClvitError, match="No space left") as caught:
+        write_json(tmp_path / "x.json", {"a": 1})
+    assert str(tmp_path / "x.json") in str(caught.value)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_write_into_a_folder_path_or_under_a_file(tmp_path):
+    from clvit.io import write_text
+
+    (tmp_path / "taken").mkdir()
+    with pytest.raises(ClvitError, match="is a folder"):
+        write_text(tmp_path / "taken", "x")
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ClvitError, match="is a file") as caught:
+        write_text(tmp_path / "file" / "y.txt", "x")
+    assert str(tmp_path / "file") in str(caught.value)
+
+
+def test_detect_export_synth_train_write_errors_are_one_line(tmp_path, capsys, tiny_checkpoint, synthetic_root):
+    frame = tmp_path / "frame.png"
+    cv2.imwrite(str(frame), np.zeros((72, 128, 3), np.uint8))
+    (tmp_path / "a_file").write_text("x")
+    (tmp_path / "a_folder").mkdir()
+    cases = [
+        (["detect", frame, "--weights", tiny_checkpoint, "--out", tmp_path / "a_file"], "a_file"),
+        (["export", "--weights", tiny_checkpoint, "--out", tmp_path / "a_folder"], "is a folder"),
+        (["synth", tmp_path / "a_file" / "data", "--per-site", "1", "--size", "64x36", "--sites", "florida"], "is a file"),
+        (["train", "--data", synthetic_root, "--train-sites", "florida", "--val-site", "", "--out",
+          tmp_path / "a_file", "--epochs", "1", "--model-kwargs", json.dumps({"decoder_features": 32, "n_maps": 8})],
+         "a_file"),
+    ]
+    for argv, fragment in cases:
+        status, _, err = run_cli(capsys, *argv)
+        assert_one_error_line(status, err, fragment)
+
+
+def test_commands_on_a_full_or_read_only_disk(tmp_path, capsys, tiny_checkpoint, request):
+    frame = tmp_path / "frame.png"
+    cv2.imwrite(str(frame), np.zeros((72, 128, 3), np.uint8))
+    for fixture, fragment in (("disk_full", "No space left"), ("read_only", "Read-only")):
+        request.getfixturevalue(fixture)
+        for argv in (["detect", frame, "--weights", tiny_checkpoint, "--out", tmp_path / fixture],
+                     ["synth", tmp_path / f"data_{fixture}", "--per-site", "1", "--size", "64x36", "--sites", "florida"]):
+            status, _, err = run_cli(capsys, *argv)
+            assert_one_error_line(status, err, fragment)

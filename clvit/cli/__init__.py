@@ -9,6 +9,7 @@ A module registers itself with `add_commands(subparsers)`; every handler takes t
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import os
 import sys
@@ -25,6 +26,23 @@ COMMAND_MODULES = [
     "clvit.cli.detect",    # lines, detect, export      (issue 4)
     "clvit.cli.weak",      # weak ..., review, experiment (issue 5)
 ]
+
+
+# OSErrors that say something about the machine, not the code: a full or read-only disk, a
+# file where a folder should be, no permission. The writes name their file (clvit.io.atomic_open,
+# make_folder); these are the ones raised elsewhere (a library's own writes), shown in one line too.
+ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EISDIR,
+                      errno.ENOTDIR, errno.EEXIST, errno.ENAMETOOLONG, errno.EMFILE, errno.EIO}
+
+
+def _one_line(e: Exception) -> str:
+    """The error's message on one line (a newline inside, e.g. from a file name, is escaped)."""
+    if isinstance(e, OSError):
+        from ..errors import quote_path
+
+        where = f"{quote_path(e.filename)}: " if e.filename else ""
+        return f"{where}{e.strerror or type(e).__name__}"
+    return str(e).replace("\r", "\\r").replace("\n", "\\n")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -65,15 +83,17 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         status = args.handler(args)
-    except ClvitError as e:
+    except BrokenPipeError:  # `clvit lines ... | head`
+        return 0
+    except (ClvitError, OSError) as e:
+        if isinstance(e, OSError) and e.errno not in ENVIRONMENT_ERRNOS:
+            raise  # a bug, with its traceback
         if os.environ.get("RANK", "0") == "0":  # under torchrun every process fails alike; say it once
-            sys.stderr.write(f"error: {e}\n")
+            sys.stderr.write(f"error: {_one_line(e)}\n")
         return 2
     except KeyboardInterrupt:
         sys.stderr.write("error: interrupted\n")
         return 130
-    except BrokenPipeError:  # `clvit lines ... | head`
-        return 0
     return int(status or 0)
 
 
