@@ -16,6 +16,11 @@ Outputs in the folder, every picture at the frame's own resolution:
 - <bag>_clvit.bag / <bag>_clvit/   for a ROS 1 / ROS 2 bag input (see clvit.bags)
 
 <name> is the image's stem for images and folders, the zero-padded frame number otherwise.
+
+A folder that already holds these outputs (an earlier run) is refused unless `overwrite=True`
+(`--overwrite`), which first removes the earlier run's outputs: a re-run that fails part-way
+never leaves old results mixed with new ones, nor erases them unasked. Other files in the
+folder are left alone.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from .errors import ClvitError
+from .errors import ClvitError, quote_path
 from .io import (IMAGE_SUFFIXES, MAX_IMAGE_PIXELS, check_image_size, list_images, make_folder, read_image,
                  write_image)
 from .lines import LineParams, LineResult, detect_lines
@@ -97,7 +102,7 @@ class CaptureSource(FrameSource):
         if not self.capture.isOpened():
             if kind == "camera":
                 raise ClvitError(f"camera {target}: not available (no such device, or it is busy)")
-            raise ClvitError(f"{label}: not a readable video (unknown format, corrupt, or no codec)")
+            raise ClvitError(f"{quote_path(label)}: not a readable video (unknown format, corrupt, or no codec)")
         width, height = (int(self.capture.get(p) or 0) for p in (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT))
         if width * height > MAX_IMAGE_PIXELS:  # a size of 0 is unknown until the first frame
             self.capture.release()
@@ -118,7 +123,7 @@ class CaptureSource(FrameSource):
             ok, bgr = self.capture.read()
             if not ok or bgr is None:
                 if index == 0:
-                    raise ClvitError(f"{self.label}: no frame could be read")
+                    raise ClvitError(f"{quote_path(self.label)}: no frame could be read")
                 return
             if self.kind == "camera":
                 timestamp = time.time()
@@ -164,15 +169,15 @@ def open_source(input: str | os.PathLike, topic: str | None = None) -> FrameSour
         return CaptureSource(int(text), f"camera:{text}", "camera")
     path = Path(text)
     if not path.exists():
-        raise ClvitError(f"{path}: no such file or folder")
+        raise ClvitError(f"{quote_path(path)}: no such file or folder")
     if is_bag(path):
         return RosbagSource(path, topic)
     if topic is not None:
-        raise ClvitError(f"{path}: --topic is for ROS bags, and this is not one")
+        raise ClvitError(f"{quote_path(path)}: --topic is for ROS bags, and this is not one")
     if path.is_dir():
         images = list_images(path)
         if not images:
-            raise ClvitError(f"{path}: no images in this folder ({', '.join(IMAGE_SUFFIXES)}) and not a ROS 2 bag")
+            raise ClvitError(f"{quote_path(path)}: no images in this folder ({', '.join(IMAGE_SUFFIXES)}) and not a ROS 2 bag")
         return ImageSource(images, "folder")
     if path.suffix.lower() in IMAGE_SUFFIXES:
         return ImageSource([path], "image")
@@ -236,7 +241,7 @@ class OverlayVideo:
             self.size = (w, h)
             self.writer = cv2.VideoWriter(str(self.tmp_path), cv2.VideoWriter_fourcc(*VIDEO_FOURCC), self.fps, self.size)
             if not self.writer.isOpened():
-                raise ClvitError(f"{self.path}: OpenCV cannot write {VIDEO_FOURCC} video here")
+                raise ClvitError(f"{quote_path(self.path)}: OpenCV cannot write {VIDEO_FOURCC} video here")
         if (w, h) != self.size:  # a bag may change resolution; a video cannot
             overlay_rgb = cv2.resize(overlay_rgb, self.size, interpolation=cv2.INTER_AREA)
         self.writer.write(cv2.cvtColor(overlay_rgb, cv2.COLOR_RGB2BGR))
@@ -275,16 +280,24 @@ class DetectSummary:
 def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLike, *,
                   topic: str | None = None, every: int = 1, max_frames: int | None = None,
                   line_params: LineParams | None = None, nav_params: NavigationParams | None = None,
-                  save_images: bool = True, progress: bool = True) -> DetectSummary:
+                  save_images: bool = True, progress: bool = True, overwrite: bool = False) -> DetectSummary:
     """Detect the caveline in every `every`-th frame of INPUT with `predictor`
     (clvit.inference.Predictor) and write the outputs listed in the module docstring to
-    `out_dir`. Raises ClvitError for bad input; what was processed before stays written."""
+    `out_dir`. Raises ClvitError for bad input; what was processed before stays written. An
+    `out_dir` holding an earlier run's outputs is refused unless `overwrite`."""
     from tqdm import tqdm
 
     if every < 1:
         raise ClvitError(f"--every {every}: must be 1 or more")
-    source = open_source(input, topic)
     out = Path(out_dir)
+    earlier = earlier_outputs(out)
+    if earlier and not overwrite:
+        names = ", ".join(p.name + ("/" if p.is_dir() else "") for p in earlier)
+        raise ClvitError(f"{quote_path(out)}: holds the outputs of an earlier run ({names}); choose another "
+                         "--out, or pass --overwrite to replace them")
+    source = open_source(input, topic)
+    for path in earlier:
+        _remove_output(path)
     make_folder(out)
     line_params = replace(line_params or LineParams(), probability_threshold=predictor.meta.threshold)
     navigation = NavigationFilter(nav_params)
@@ -333,6 +346,24 @@ def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLik
     if summary.latencies_ms:
         summary.mean_latency_ms = round(float(np.mean(summary.latencies_ms)), 2)
     return summary
+
+
+def earlier_outputs(out: Path) -> list[Path]:
+    """The outputs of an earlier run_detection in `out` (see the module docstring)."""
+    if not out.is_dir():
+        return []
+    fixed = [out / name for name in ("lines.jsonl", "masks", "overlays", "overlay.mp4")]
+    bags = sorted(p for p in out.iterdir() if p.name.endswith(("_clvit", "_clvit.bag")))
+    return [p for p in fixed if p.exists()] + bags
+
+
+def _remove_output(path: Path) -> None:
+    import shutil
+
+    try:
+        shutil.rmtree(path) if path.is_dir() else path.unlink()
+    except OSError as e:
+        raise ClvitError(f"{quote_path(path)}: cannot remove the earlier run's output ({e.strerror})") from None
 
 
 def _process_frame(frame: Frame, predictor, line_params: LineParams, navigation: NavigationFilter,

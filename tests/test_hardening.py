@@ -301,3 +301,29 @@ def test_commands_on_a_full_or_read_only_disk(tmp_path, capsys, tiny_checkpoint,
                      ["synth", tmp_path / f"data_{fixture}", "--per-site", "1", "--size", "64x36", "--sites", "florida"]):
             status, _, err = run_cli(capsys, *argv)
             assert_one_error_line(status, err, fragment)
+
+
+# --- results never lost -----------------------------------------------------------------------
+
+def test_detect_refuses_an_earlier_run_and_overwrite_replaces_it_whole(tmp_path, capsys, tiny_checkpoint):
+    first, second = tmp_path / "first", tmp_path / "second"
+    first.mkdir()
+    second.mkdir()
+    for name in ("a.png", "b.png"):
+        cv2.imwrite(str(first / name), np.zeros((72, 128, 3), np.uint8))
+    cv2.imwrite(str(second / "c.png"), np.zeros((72, 128, 3), np.uint8))
+    (tmp_path / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
+    out = tmp_path / "out"
+    status, _, err = run_cli(capsys, "detect", first, "--weights", tiny_checkpoint, "--out", out)
+    assert status == 0, err
+    (out / "notes.txt").write_text("mine")
+    before = (out / "lines.jsonl").read_text()
+    assert len(before.splitlines()) == 2
+    status, _, err = run_cli(capsys, "detect", tmp_path / "broken.png", "--weights", tiny_checkpoint, "--out", out)
+    assert_one_error_line(status, err, str(out), "earlier run", "--overwrite")
+    assert (out / "lines.jsonl").read_text() == before  # the failed re-run erased nothing
+    status, _, err = run_cli(capsys, "detect", second, "--weights", tiny_checkpoint, "--out", out, "--overwrite")
+    assert status == 0, err
+    assert [json.loads(line)["source"] for line in (out / "lines.jsonl").read_text().splitlines()] == [str(second / "c.png")]
+    assert sorted(p.name for p in (out / "masks").iterdir()) == ["c.png"]  # no stale masks of the first run
+    assert (out / "notes.txt").read_text() == "mine"

@@ -52,6 +52,8 @@ def add_commands(sub) -> None:
                    "processes share the CPU, slower when the model has it to itself)")
     d.add_argument("--no-frame-images", action="store_true",
                    help="skip masks/ and overlays/ (lines.jsonl, the video and the bag are still written)")
+    d.add_argument("--overwrite", action="store_true",
+                   help="replace the outputs of an earlier run in DIR (without it, such a DIR is refused)")
     d.add_argument("--json", action="store_true", help="print a JSON summary on stdout when done")
     _add_param_flag(d)
     d.set_defaults(handler=run_detect)
@@ -179,7 +181,7 @@ def run_detect(args) -> int:
         predictor = Predictor.from_weights(weights, runtime=runtime, threads=args.threads, spin=not args.no_spin)
     summary = run_detection(args.input, predictor, args.out, topic=args.topic, every=args.every,
                             max_frames=args.max_frames, line_params=line_params_from_args(args.param),
-                            save_images=not args.no_frame_images, progress=True)
+                            save_images=not args.no_frame_images, progress=True, overwrite=args.overwrite)
     if args.json:
         print(json.dumps(summary.to_dict(), indent=2))
     else:
