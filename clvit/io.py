@@ -1,7 +1,9 @@
 """File helpers shared by every command: atomic writes and checked image reads.
 
 Everything that matters is written to a temporary file in the same folder and then renamed,
-so a killed command never leaves a half-written file behind.
+so a killed command never leaves a half-written file behind. Output folders are created with
+their missing parents, by every command alike (`make_folder`, and `atomic_open` for a file's
+folder); a file in the way, a full or read-only disk is one ClvitError naming the path.
 
 Every image from outside (a file, a bag message, an annotation's claimed size) passes one size
 check before it is decoded: at least 1x1 and at most MAX_IMAGE_PIXELS pixels, read from the

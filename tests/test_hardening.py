@@ -327,3 +327,29 @@ def test_detect_refuses_an_earlier_run_and_overwrite_replaces_it_whole(tmp_path,
     assert [json.loads(line)["source"] for line in (out / "lines.jsonl").read_text().splitlines()] == [str(second / "c.png")]
     assert sorted(p.name for p in (out / "masks").iterdir()) == ["c.png"]  # no stale masks of the first run
     assert (out / "notes.txt").read_text() == "mine"
+
+
+def test_every_command_creates_missing_output_folders(tmp_path, capsys, tiny_checkpoint, synthetic_root):
+    from clvit.io import write_image
+    from clvit.weak.project import Project
+
+    frame = tmp_path / "frame.png"
+    cv2.imwrite(str(frame), np.zeros((72, 128, 3), np.uint8))
+    missing = tmp_path / "not" / "yet"
+    runs = [
+        (["detect", frame, "--weights", tiny_checkpoint, "--out", missing / "det"], missing / "det" / "lines.jsonl"),
+        (["lines", frame, "--draw", missing / "drawn"], missing / "drawn" / "frame.png"),
+        (["synth", missing / "data", "--per-site", "1", "--size", "64x36", "--sites", "florida"],
+         missing / "data" / "florida" / "lines.jsonl"),
+        (["train", "--data", synthetic_root, "--train-sites", "florida", "--val-site", "", "--out", missing / "run",
+          "--max-steps", "1", "--batch", "2", "--size", "64x64", "--model-kwargs",
+          json.dumps({"decoder_features": 32, "n_maps": 8})], missing / "run" / "last.safetensors"),
+    ]
+    pool = tmp_path / "pool"
+    write_image(pool / "a.png", np.zeros((36, 64, 3), np.uint8))
+    with Project.create(tmp_path / "proj", pool) as project:
+        project.record_prediction(project.frame("a").id, phase=1, model="m", mask=np.ones((36, 64), np.uint8), score=0.5)
+    runs.append((["weak", "export-cvat", tmp_path / "proj", missing / "cvat" / "out.xml"], missing / "cvat" / "out.xml"))
+    for argv, expected in runs:
+        status, _, err = run_cli(capsys, *argv)
+        assert status == 0 and expected.is_file(), (argv[0], err)
