@@ -37,7 +37,7 @@ from torch.utils.data import DataLoader, Sampler
 
 from . import distributed
 from .checkpoint import ModelMeta, load_weights, read_safetensors, save_checkpoint, tensors_to_bytes
-from .data.dataset import CavelineDataset, Sample, find_samples
+from .data.dataset import CavelineDataset, Sample, check_samples, find_samples
 from .errors import ClvitError
 from .io import atomic_open, make_folder, write_bytes
 from .metrics import SegmentationScores
@@ -373,6 +373,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
         if not resume and state_path.is_file():
             raise ClvitError(f"{out}: already holds a run; use --resume to continue it or choose another --out")
         train_samples, val_samples = resolve_samples(cfg)
+        check_samples(train_samples + val_samples)  # before config.json and tb/ are written
         amp = amp_dtype(cfg.amp, device)
         if cfg.compile and not _compile_supported():
             raise ClvitError(f"--compile: torch.compile does not support this Python/PyTorch "

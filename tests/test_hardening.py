@@ -353,3 +353,37 @@ def test_every_command_creates_missing_output_folders(tmp_path, capsys, tiny_che
     for argv, expected in runs:
         status, _, err = run_cli(capsys, *argv)
         assert status == 0 and expected.is_file(), (argv[0], err)
+
+
+# --- train finds bad files before it writes --------------------------------------------------
+
+@pytest.fixture
+def small_site(tmp_path, synthetic_root):
+    import shutil
+
+    shutil.copytree(synthetic_root / "florida", tmp_path / "data" / "florida")
+    return tmp_path / "data"
+
+
+@pytest.mark.parametrize("victim", ["images", "masks"])
+def test_train_finds_a_truncated_file_before_writing_anything(small_site, tmp_path, capsys, victim):
+    path = sorted((small_site / "florida" / victim).iterdir())[3]
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    out = tmp_path / "run"
+    status, _, err = run_cli(capsys, "train", "--data", small_site, "--train-sites", "florida", "--val-site", "",
+                             "--out", out, "--workers", "1", "--epochs", "1", "--size", "64x64",
+                             "--model-kwargs", json.dumps({"decoder_features": 32, "n_maps": 8}))
+    assert_one_error_line(status, err, str(path), "truncated")
+    assert not out.exists()
+
+
+def test_a_data_loader_worker_error_arrives_as_its_own_message():
+    from torch.utils.data._utils import ExceptionWrapper
+
+    try:
+        raise ClvitError("data/a.png: not a readable image")
+    except ClvitError:
+        wrapped = ExceptionWrapper(where="in DataLoader worker process 0")
+    with pytest.raises(ClvitError) as caught:
+        wrapped.reraise()
+    assert str(caught.value) == "data/a.png: not a readable image"

@@ -62,6 +62,25 @@ def find_samples(root: str | Path, sites: list[str] | str, require_masks: bool =
     return samples
 
 
+def check_samples(samples: list[Sample]) -> None:
+    """Decode every image and mask once, so a truncated or corrupt file is found before a run
+    writes anything (find_samples reads headers only). Pillow is strict where OpenCV is not: a
+    JPEG cut short decodes in OpenCV as a frame with a grey bottom, and is refused here."""
+    from PIL import Image
+
+    for sample in samples:
+        for path, what in ((sample.image, "image"), (sample.mask, "mask image")):
+            if path is None:
+                continue
+            image_size(path, what)  # the size limit, before decoding
+            try:
+                with Image.open(path) as image:
+                    image.load()
+            except Exception as e:  # Pillow raises OSError, SyntaxError, ValueError... for bad data
+                raise ClvitError(f"{quote_path(path)}: not a readable {what} (corrupt or truncated: "
+                                 f"{str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+
+
 def resize_image(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """RGB uint8 to (width, height): area averaging when shrinking, bilinear when enlarging."""
     w, h = size
