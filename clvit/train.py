@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import time
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
@@ -532,7 +533,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
             if cfg.progress and rank0:
                 shown = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in record.items()
                          if k in ("epoch", "train_loss", "val_loss", "val_iou", "val_f1")}
-                tqdm.write(json.dumps(shown))
+                tqdm.write(json.dumps(shown), file=sys.stderr)  # progress: stdout is for --json alone
     if tb is not None:
         tb.close()
     distributed.broadcast_buffers(net)  # every process returns rank 0's model, the one saved

@@ -387,3 +387,13 @@ def test_a_data_loader_worker_error_arrives_as_its_own_message():
     with pytest.raises(ClvitError) as caught:
         wrapped.reraise()
     assert str(caught.value) == "data/a.png: not a readable image"
+
+
+def test_train_json_stdout_is_one_json_document(small_site, tmp_path, capsys):
+    status, out, err = run_cli(capsys, "train", "--data", small_site, "--train-sites", "florida", "--val-site", "",
+                               "--out", tmp_path / "run", "--epochs", "2", "--batch", "4", "--size", "64x64",
+                               "--model-kwargs", json.dumps({"decoder_features": 32, "n_maps": 8}), "--json")
+    assert status == 0, err
+    result = json.loads(out)  # the whole of stdout
+    assert result["epoch"] == 2 and result["best"].endswith("best.safetensors")
+    assert [json.loads(line)["epoch"] for line in err.splitlines() if line.startswith("{")] == [1, 2]

@@ -86,7 +86,8 @@ def add_commands(sub) -> None:
     p.add_argument("--max-steps", type=int, help="stop (and save) after this many optimiser steps in total")
     p.add_argument("--save-every", type=float, metavar="SECONDS", help="save the training state this often "
                    "(default 60; always at the end of an epoch)")
-    p.add_argument("--json", action="store_true", help="print the final metrics as JSON on stdout")
+    p.add_argument("--json", action="store_true", help="print the final metrics as one JSON document on stdout "
+                   "(per-epoch records go to stderr with the progress bars, and to RUN/metrics.jsonl)")
     p.set_defaults(handler=run_train)
 
     e = sub.add_parser(
