@@ -28,12 +28,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from . import __version__
 from .data.dataset import IMAGENET_MEAN, IMAGENET_STD
 from .errors import ClvitError, quote_path
-from .io import write_bytes
+from .io import MAX_SIZE_PX, MIN_SIZE_PX, write_bytes
 
 META_KEY = "clvit"
 # 500 M parameters = 2 GB of fp32 weights; the largest registered model (dpt) has 134 M.
 MAX_MODEL_PARAMETERS = 500_000_000
-MIN_SIZE_PX, MAX_SIZE_PX = 16, 8192
 
 
 @dataclass

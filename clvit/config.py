@@ -76,7 +76,7 @@ def _convert(key: str, type_text: str, value, where: str):
             raise wrong("a list of names, e.g. [florida, spain]")
         return value
     if base == "tuple[int, int]":
-        from .io import parse_size
+        from .io import check_size, parse_size
 
         if isinstance(value, str):
             try:
@@ -84,7 +84,8 @@ def _convert(key: str, type_text: str, value, where: str):
             except ClvitError:
                 raise wrong("WIDTHxHEIGHT, e.g. 320x180") from None
         if (isinstance(value, list) and len(value) == 2 and all(isinstance(v, int) and not isinstance(v, bool)
-                                                                  for v in value) and min(value) >= 16):
+                                                                  for v in value)):
+            check_size(*value, f"{where}: {key}")
             return tuple(value)
         raise wrong("WIDTHxHEIGHT, e.g. 320x180, or [width, height]")
     if base == "dict":
@@ -114,19 +115,10 @@ def config_values(raw: dict, where: str = "config") -> dict:
 
 def load_config(path: str | Path) -> dict:
     """The settings in a YAML (or JSON) file, checked, as TrainConfig keyword arguments."""
-    import yaml
+    from .io import load_yaml
 
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ClvitError(f"{path}: no such config file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ClvitError(f"{path}: cannot read ({e})") from None
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ClvitError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
+    raw = load_yaml(path, "config file")  # bounded: a billion-laughs file is refused, not expanded
     return config_values(raw if raw is not None else {}, str(path))
 
 

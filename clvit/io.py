@@ -28,6 +28,10 @@ from .errors import ClvitError, quote_path
 
 # 10^8 pixels: a 12000x8000 photo passes (its RGB array is 288 MB), a decompression bomb does not.
 MAX_IMAGE_PIXELS = 100_000_000
+# Sizes a model is trained, exported or rendered at (paper: 960x540).
+MIN_SIZE_PX, MAX_SIZE_PX = 16, 8192
+# A configuration or bag metadata file is a few kB; these bounds stop a hostile one early.
+MAX_YAML_BYTES, MAX_YAML_NODES = 1_000_000, 100_000
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -248,11 +252,74 @@ def list_images(folder: str | os.PathLike) -> list[Path]:
 
 
 def parse_size(text: str) -> tuple[int, int]:
-    """'960x540' -> (960, 540) as (width, height)."""
+    """'960x540' -> (960, 540) as (width, height); each side MIN_SIZE_PX..MAX_SIZE_PX."""
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise ClvitError(f"size {text!r}: expected WIDTHxHEIGHT, e.g. 960x540") from None
-    if w < 16 or h < 16:
-        raise ClvitError(f"size {text!r}: width and height must be at least 16 pixels")
+    check_size(w, h, f"size {text!r}")
     return w, h
+
+
+def check_size(width: int, height: int, where: str) -> None:
+    """A size clvit renders, trains or exports at: each side MIN_SIZE_PX..MAX_SIZE_PX."""
+    if not (MIN_SIZE_PX <= width <= MAX_SIZE_PX and MIN_SIZE_PX <= height <= MAX_SIZE_PX):
+        raise ClvitError(f"{where}: width and height must be {MIN_SIZE_PX} to {MAX_SIZE_PX} pixels")
+
+
+def load_yaml(path: str | os.PathLike, what: str = "YAML file"):
+    """Parse an outside YAML file, bounded: at most MAX_YAML_BYTES of text and MAX_YAML_NODES
+    nodes once aliases are expanded (a "billion laughs" file of a few hundred bytes expands to
+    10^9 nodes), no recursive aliases. ClvitError naming the file otherwise."""
+    import yaml
+
+    path = Path(path)
+    try:
+        if path.stat().st_size > MAX_YAML_BYTES:
+            raise ClvitError(f"{quote_path(path)}: {what} is over {MAX_YAML_BYTES:,} bytes")
+        text = path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise ClvitError(f"{quote_path(path)}: no such {what}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ClvitError(f"{quote_path(path)}: cannot read ({e})") from None
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        if root is None:
+            return None
+        _count_expanded_nodes(root, path)
+        return yaml.SafeLoader(text).get_single_data()
+    except yaml.YAMLError as e:
+        raise ClvitError(f"{quote_path(path)}: not valid YAML ({' '.join(str(e).split())[:300]})") from None
+    except RecursionError:
+        raise ClvitError(f"{quote_path(path)}: {what} is nested too deeply") from None
+
+
+def _count_expanded_nodes(root, path: Path) -> int:
+    """Nodes of a composed YAML graph with every alias expanded, counted without expanding
+    (an aliased node is one shared object: its count is computed once)."""
+    import yaml
+
+    counts: dict[int, int] = {}
+    in_progress: set[int] = set()
+
+    def count(node) -> int:
+        key = id(node)
+        if key in counts:
+            return counts[key]
+        if key in in_progress:
+            raise ClvitError(f"{quote_path(path)}: a YAML alias refers to itself")
+        in_progress.add(key)
+        if isinstance(node, yaml.SequenceNode):
+            n = 1 + sum(count(child) for child in node.value)
+        elif isinstance(node, yaml.MappingNode):
+            n = 1 + sum(count(k) + count(v) for k, v in node.value)
+        else:
+            n = 1
+        in_progress.discard(key)
+        if n > MAX_YAML_NODES:
+            raise ClvitError(f"{quote_path(path)}: YAML expands to more than {MAX_YAML_NODES:,} values "
+                             "(aliases repeated inside aliases)")
+        counts[key] = n
+        return n
+
+    return count(root)

@@ -37,10 +37,10 @@ import torch.nn.functional as F
 from torch.utils.data import DataLoader, Sampler
 
 from . import distributed
-from .checkpoint import ModelMeta, load_weights, read_safetensors, save_checkpoint, tensors_to_bytes
+from .checkpoint import ModelMeta, check_model, load_weights, read_safetensors, save_checkpoint, tensors_to_bytes
 from .data.dataset import CavelineDataset, Sample, check_samples, find_samples
 from .errors import ClvitError
-from .io import atomic_open, make_folder, write_bytes
+from .io import atomic_open, check_size, make_folder, write_bytes
 from .metrics import SegmentationScores
 
 # Recipes set the optimiser and defaults; explicit flags override them.
@@ -98,6 +98,17 @@ class TrainConfig:
                 raise ClvitError(f"{name} {getattr(self, name)}: must be at least 1")
         if self.workers is not None and self.workers < 0:
             raise ClvitError(f"workers {self.workers}: must be 0 or more")
+        # what torch or numpy would refuse with a traceback, said first in one line
+        for name, ok, rule in (("lr", lambda v: v > 0, "above 0"), ("weight_decay", lambda v: v >= 0, "0 or more"),
+                               ("lambda_ce", lambda v: v >= 0, "0 or more"), ("lambda_dice", lambda v: v >= 0, "0 or more"),
+                               ("threshold", lambda v: 0 < v < 1, "between 0 and 1"),
+                               ("seed", lambda v: 0 <= v < 2**32, "0 to 2**32 - 1"),
+                               ("max_minutes", lambda v: v > 0, "above 0"), ("save_every_s", lambda v: v > 0, "above 0")):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and ok(value)):
+                raise ClvitError(f"{name} {value}: must be {rule}")
+        if self.size is not None:
+            check_size(*self.size, f"size {self.size[0]}x{self.size[1]}")
         r = RECIPES[self.recipe]
         d = asdict(self)
         d["train_samples"], d["val_samples"] = self.train_samples, self.val_samples
@@ -375,6 +386,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
             raise ClvitError(f"{out}: already holds a run; use --resume to continue it or choose another --out")
         train_samples, val_samples = resolve_samples(cfg)
         check_samples(train_samples + val_samples)  # before config.json and tb/ are written
+        check_model(cfg.model, cfg.model_kwargs, cfg.size, "train")  # on the meta device: no memory
         amp = amp_dtype(cfg.amp, device)
         if cfg.compile and not _compile_supported():
             raise ClvitError(f"--compile: torch.compile does not support this Python/PyTorch "

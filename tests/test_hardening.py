@@ -20,7 +20,10 @@ from clvit.errors import ClvitError, quote_path
 
 
 def run_cli(capsys, *argv):
-    status = main([str(a) for a in argv])
+    try:
+        status = main([str(a) for a in argv])
+    except SystemExit as e:  # argparse refusing a flag
+        status = e.code
     captured = capsys.readouterr()
     return status, captured.out, captured.err
 
@@ -397,3 +400,81 @@ def test_train_json_stdout_is_one_json_document(small_site, tmp_path, capsys):
     result = json.loads(out)  # the whole of stdout
     assert result["epoch"] == 2 and result["best"].endswith("best.safetensors")
     assert [json.loads(line)["epoch"] for line in err.splitlines() if line.startswith("{")] == [1, 2]
+
+
+# --- one error line, not a traceback -----------------------------------------------------------
+
+@pytest.fixture
+def project_root(tmp_path):
+    from clvit.io import write_image
+    from clvit.weak.project import Project
+
+    write_image(tmp_path / "pool" / "a.png", np.zeros((36, 64, 3), np.uint8))
+    Project.create(tmp_path / "proj", tmp_path / "pool").close()
+    return tmp_path / "proj"
+
+
+def test_a_damaged_project_database_is_one_error_line(project_root, tmp_path, capsys):
+    db = project_root / "project.db"
+    good = db.read_bytes()
+    damaged_pages = good[:4096] + bytes(range(256)) * ((len(good) - 4096) // 256 + 1)
+    for content in (b"this is not a database" * 10, damaged_pages[: len(good)]):
+        db.write_bytes(content)
+        for suffix in ("-wal", "-shm"):
+            (project_root / f"project.db{suffix}").unlink(missing_ok=True)
+        status, _, err = run_cli(capsys, "weak", "export-cvat", project_root, tmp_path / "out.xml")
+        assert_one_error_line(status, err, str(db), "damaged project database")
+
+
+@pytest.mark.parametrize("flags,fragment", [
+    (["--lr", "-1"], "lr -1.0"), (["--lr", "nan"], "lr nan"), (["--weight-decay", "-0.1"], "weight_decay"),
+    (["--seed", "-1"], "seed -1"), (["--seed", str(2**40)], "seed"), (["--size", "30000x30000"], "30000x30000"),
+    (["--threshold", "1.5"], "threshold"), (["--model-kwargs", '{"no_such_argument": 1}'], "no_such_argument"),
+    (["--model-kwargs", "[" * 100_000], "--model-kwargs"),
+])
+def test_train_flags_torch_would_refuse_are_one_error_line(synthetic_root, tmp_path, capsys, flags, fragment):
+    out = tmp_path / "run"
+    status, _, err = run_cli(capsys, "train", "--data", synthetic_root, "--out", out, *flags)
+    assert_one_error_line(status, err, fragment)
+    assert not out.exists()
+
+
+def test_config_files_bounded_before_they_are_expanded(tmp_path, capsys):
+    import time
+
+    from clvit.config import load_config
+
+    laughs = ["a0: &a0 [lol, lol, lol, lol, lol, lol, lol, lol, lol]"]
+    laughs += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 9) + "]" for i in range(1, 10)]
+    bomb = tmp_path / "laughs.yaml"
+    bomb.write_text("model_kwargs:\n  " + "\n  ".join(laughs) + "\n")  # 9^10 values from 600 bytes
+    start = time.perf_counter()
+    with pytest.raises(ClvitError, match="expands to more than"):
+        load_config(bomb)
+    assert time.perf_counter() - start < 5
+    (tmp_path / "self.yaml").write_text("model_kwargs: &a {n: *a}\n")
+    with pytest.raises(ClvitError, match="refers to itself"):
+        load_config(tmp_path / "self.yaml")
+    (tmp_path / "big.yaml").write_text("epochs: 1\n" + "#" * 2_000_000)
+    with pytest.raises(ClvitError, match="bytes"):
+        load_config(tmp_path / "big.yaml")
+    (tmp_path / "bom.yaml").write_text("\ufeffepochs: 3\nsize: [64, 64]\n", encoding="utf-8")
+    assert load_config(tmp_path / "bom.yaml") == {"epochs": 3, "size": (64, 64)}
+    (tmp_path / "huge.yaml").write_text("size: [30000, 30000]\n")
+    with pytest.raises(ClvitError, match="size"):
+        load_config(tmp_path / "huge.yaml")
+
+
+def test_review_start_up_problems_are_one_error_line(project_root, capsys):
+    import socket
+
+    status, _, err = run_cli(capsys, "review", project_root, "--port", "70000")
+    assert_one_error_line(status, err, "70000")
+    status, _, err = run_cli(capsys, "review", project_root, "--host", "no-such-host.invalid", "--port", "0")
+    assert_one_error_line(status, err, "no-such-host.invalid")
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        status, _, err = run_cli(capsys, "review", project_root, "--port", port)
+    assert_one_error_line(status, err, f"127.0.0.1:{port}", "cannot listen")

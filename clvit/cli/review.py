@@ -27,7 +27,7 @@ def add_review_commands(sub, weak_sub) -> None:
     p.add_argument("project", metavar="PROJ", help="labelling project folder (made by 'clvit weak init')")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1; anything else exposes the project to the network)")
-    p.add_argument("--port", type=int, default=8765, help="port (default 8765; 0 picks a free one)")
+    p.add_argument("--port", type=_port, default=8765, help="port (default 8765; 0 picks a free one)")
     p.add_argument("--open", action="store_true", help="open the app in the default web browser")
     p.add_argument("--by", default=None, metavar="NAME",
                    help="expert name recorded with each decision (default: your user name)")
@@ -69,9 +69,37 @@ def add_review_commands(sub, weak_sub) -> None:
     p.set_defaults(handler=_export_cvat)
 
 
+def _port(text: str) -> int:
+    import argparse
+
+    if not text.isdigit() or int(text) > 65535:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number (0 to 65535)")
+    return int(text)
+
+
+def _check_address(host: str, port: int) -> None:
+    """Resolve `host` and try to bind (host, port) before the server starts, so a bad host or a
+    busy port is one error line (werkzeug prints its own text and exits 1)."""
+    import socket
+
+    from ..errors import ClvitError
+
+    try:
+        family, kind, _, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)[0]
+    except (OSError, UnicodeError) as e:
+        raise ClvitError(f"--host {host!r}: not an address of this machine ({getattr(e, 'strerror', None) or e})") from None
+    with socket.socket(family, kind) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server binds
+        try:
+            probe.bind(address)
+        except OSError as e:
+            raise ClvitError(f"{host}:{port}: cannot listen ({e.strerror or e}); try another --port, or --port 0") from None
+
+
 def _review(args) -> int:
     from ..weak.review import serve
 
+    _check_address(args.host, args.port)
     serve(args.project, host=args.host, port=args.port, open_browser=args.open, by=args.by or _default_expert())
     return 0
 

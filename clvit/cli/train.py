@@ -144,8 +144,8 @@ def explicit_flags(args) -> dict:
         elif flag == "model_kwargs":
             try:
                 value = json.loads(value)
-            except ValueError as e:
-                raise ClvitError(f"--model-kwargs {value!r}: not JSON ({e})") from None
+            except (ValueError, RecursionError) as e:
+                raise ClvitError(f"--model-kwargs {value[:80]!r}: not JSON ({str(e)[:100] or 'nested too deeply'})") from None
             if not isinstance(value, dict):
                 raise ClvitError(f"--model-kwargs {args.model_kwargs!r}: expected a JSON object, e.g. '{{\"n_maps\": 16}}'")
         values[name] = value

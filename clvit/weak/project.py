@@ -69,7 +69,7 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
-from ..errors import ClvitError
+from ..errors import ClvitError, quote_path
 from ..io import list_images, write_image
 
 DB_NAME = "project.db"
@@ -285,11 +285,18 @@ class Project:
             raise ClvitError(f"{root}: not a labelling project (no {DB_NAME}; create one with 'clvit weak init')")
         db = sqlite3.connect(db_path, isolation_level=None, check_same_thread=False, timeout=BUSY_TIMEOUT_MS / 1000)
         db.row_factory = sqlite3.Row
-        db.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
-        db.execute("PRAGMA journal_mode = WAL")
-        db.execute("PRAGMA synchronous = NORMAL")  # WAL + NORMAL: durable across process kills
-        db.execute("PRAGMA foreign_keys = ON")
-        version = db.execute("PRAGMA user_version").fetchone()[0]
+        try:
+            db.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
+            db.execute("PRAGMA journal_mode = WAL")
+            db.execute("PRAGMA synchronous = NORMAL")  # WAL + NORMAL: durable across process kills
+            db.execute("PRAGMA foreign_keys = ON")
+            version = db.execute("PRAGMA user_version").fetchone()[0]
+            problem = db.execute("PRAGMA quick_check").fetchone()[0]  # damaged pages, found now, not mid-session
+            if problem != "ok":
+                raise sqlite3.DatabaseError(problem)
+        except sqlite3.DatabaseError as e:
+            db.close()
+            raise ClvitError(f"{quote_path(db_path)}: damaged project database ({e}); restore it from a backup") from None
         if version != SCHEMA_VERSION:
             db.close()
             raise ClvitError(f"{db_path}: project schema version {version}, this clvit reads {SCHEMA_VERSION}")
