@@ -34,11 +34,40 @@ TOPIC_MASK, TOPIC_OVERLAY = "/clvit/mask", "/clvit/overlay"
 TOPIC_LINE, TOPIC_NAVIGATION = "/clvit/line", "/clvit/navigation"
 
 
+ROS2_STORAGE_SUFFIXES = (".db3", ".mcap")
+UNFINISHED_ROS1 = ".bag.active"  # what `rosbag record` writes to until it stops cleanly
+
+
 def is_bag(path: Path) -> bool:
-    """A ROS 1 .bag file or a ROS 2 bag folder (metadata.yaml, or a lone .db3/.mcap file)."""
+    """A ROS 1 .bag file (or an unfinished .bag.active), a ROS 2 storage file (.db3, .mcap)
+    on its own, or a ROS 2 bag folder (metadata.yaml, or storage files without it: a recording
+    that did not finish)."""
     if path.is_file():
-        return path.suffix in (".bag", ".db3", ".mcap")
-    return path.is_dir() and (path / "metadata.yaml").is_file()
+        return path.suffix in (".bag", *ROS2_STORAGE_SUFFIXES) or path.name.endswith(UNFINISHED_ROS1)
+    return path.is_dir() and ((path / "metadata.yaml").is_file() or bool(_storage_files(path)))
+
+
+def _storage_files(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.suffix in ROS2_STORAGE_SUFFIXES and p.is_file()
+                  and not p.name.startswith("."))
+
+
+def _bag_to_open(path: Path) -> Path:
+    """What rosbags opens for `path`: a ROS 2 bag's folder when it has metadata.yaml, else a
+    lone storage file itself; ClvitError for a recording that did not finish."""
+    if path.name.endswith(UNFINISHED_ROS1):
+        raise ClvitError(f"{quote_path(path)}: a ROS 1 recording that did not finish (no index); run "
+                         f"'rosbag reindex {path.name}' and rename it to {path.name[:-len('.active')]}")
+    if path.is_file() and path.suffix in ROS2_STORAGE_SUFFIXES:
+        return path.parent if (path.parent / "metadata.yaml").is_file() else path
+    if path.is_dir() and not (path / "metadata.yaml").is_file():
+        files = _storage_files(path)
+        if len(files) == 1:
+            return files[0]
+        raise ClvitError(f"{quote_path(path)}: a ROS 2 bag folder without metadata.yaml (a recording that did "
+                         f"not finish?) and {len(files)} storage files; run 'ros2 bag reindex {path.name}', or "
+                         "give one of the files")
+    return path
 
 
 @dataclass
@@ -56,32 +85,52 @@ class BagSource:
         from rosbags.highlevel import AnyReader
         from rosbags.typesys import Stores, get_typestore
 
-        path = Path(path)
-        if path.is_file() and path.suffix in (".db3", ".mcap"):
-            path = path.parent  # rosbags opens a ROS 2 bag by its folder
+        path = _bag_to_open(Path(path))
         self.path = path
+        if path.is_dir():  # a bag's metadata is outside YAML too: bounded before rosbags parses it
+            from .io import load_yaml
+
+            load_yaml(path / "metadata.yaml", "ROS 2 bag metadata")
         try:
             # ROS 2 bags may lack message definitions: decode those with the Humble types
             self.reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
             self.reader.open()
         except Exception as e:  # rosbags raises several reader error classes
-            raise ClvitError(f"{path}: not a readable ROS bag ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+            hint = "; a recording that did not finish may need 'ros2 bag reindex'" if path.suffix == ".mcap" else ""
+            raise ClvitError(f"{quote_path(path)}: not a readable ROS bag "
+                             f"({str(e).splitlines()[0] if str(e) else type(e).__name__}){hint}") from None
         self.is_ros2 = self.reader.is2
         image_topics = sorted({c.topic for c in self.reader.connections if c.msgtype in IMAGE_TYPES})
+        listing = _topic_list(self.reader, image_topics)  # before a close empties the connections
         if topic is None:
             if len(image_topics) != 1:
                 self.close()
                 what = "no image topics" if not image_topics else "several image topics"
-                raise ClvitError(f"{path}: {what} ({_topic_list(self.reader, image_topics)}); "
-                                 f"choose one with --topic")
+                raise ClvitError(f"{quote_path(path)}: {what} ({listing}); choose one with --topic")
             topic = image_topics[0]
         if topic not in image_topics:
-            listing = _topic_list(self.reader, image_topics)
             self.close()
-            raise ClvitError(f"{path}: no image topic {topic!r} (available image topics: {listing})")
+            raise ClvitError(f"{quote_path(path)}: no image topic {topic!r} (available image topics: {listing})")
         self.topic = topic
         self.connections = [c for c in self.reader.connections if c.topic == topic]
         self.total = sum(c.msgcount for c in self.connections)
+        if not self.total:
+            self.close()
+            raise ClvitError(f"{quote_path(path)}: image topic {topic!r} has no messages")
+        self.fps = self._camera_rate_hz()
+
+    def _camera_rate_hz(self, messages: int = 200) -> float | None:
+        """The image topic's rate from the median interval of its first messages' bag times:
+        one late message (or another topic's) does not change it, as it would a rate from the
+        whole bag's duration."""
+        times = []
+        for _, bag_time_ns, _ in self.reader.messages(connections=self.connections):
+            times.append(bag_time_ns)
+            if len(times) >= messages:
+                break
+        intervals = np.diff(np.sort(np.array(times, np.int64)))
+        intervals = intervals[intervals > 0]
+        return float(1e9 / np.median(intervals)) if len(intervals) else None
 
     def frames(self, every: int = 1) -> Iterator[tuple[int, BagFrame]]:
         """(message index, frame) of every `every`-th message; skipped ones are not decoded."""
@@ -92,9 +141,9 @@ class BagSource:
                 msg = self.reader.deserialize(raw, connection.msgtype)
                 image = image_message_to_rgb(msg)
             except ClvitError as e:
-                raise ClvitError(f"{self.path}: {self.topic} at t={bag_time_ns} ns: {e}") from None
+                raise ClvitError(f"{quote_path(self.path)}: {self.topic} at t={bag_time_ns} ns: {e}") from None
             except Exception as e:
-                raise ClvitError(f"{self.path}: {self.topic} at t={bag_time_ns} ns: cannot decode "
+                raise ClvitError(f"{quote_path(self.path)}: {self.topic} at t={bag_time_ns} ns: cannot decode "
                                  f"message ({type(e).__name__}: {e})") from None
             stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             yield index, BagFrame(image, bag_time_ns, stamp_ns or bag_time_ns, msg.header.frame_id)
@@ -145,16 +194,19 @@ def image_message_to_rgb(msg) -> np.ndarray:
 
 class DetectionBagWriter:
     """A new bag (ROS 1 if the input was ROS 1, else ROS 2) with the detection topics. Written
-    under a temporary name and renamed on close, also after an error, so the frames processed
-    so far survive as a complete, indexed bag."""
+    in a hidden staging folder and moved to `path` on close, also after an error, so the frames
+    processed so far survive as a complete, indexed bag. The bag keeps its final name while it
+    is written (a ROS 2 bag names its data file after its folder: <name>/<name>.db3)."""
 
     def __init__(self, path: str | Path, ros2: bool):
         from rosbags.typesys import Stores, get_typestore
 
         self.path = Path(path)
         self.ros2 = ros2
-        self.tmp_path = self.path.with_name(f".{self.path.name}.partial")
-        _remove(self.tmp_path)
+        self.staging = self.path.with_name(f".{self.path.name}.partial")
+        _remove(self.staging)
+        self.staging.mkdir(parents=True)
+        self.tmp_path = self.staging / self.path.name
         self.typestore = get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC)
         if ros2:
             from rosbags.rosbag2 import Writer
@@ -221,6 +273,7 @@ class DetectionBagWriter:
         self.writer.close()
         _remove(self.path)
         self.tmp_path.rename(self.path)
+        self.staging.rmdir()
         return self.path
 
 

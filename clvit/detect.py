@@ -72,17 +72,31 @@ class FrameSource:
 
 
 class ImageSource(FrameSource):
+    """One image, or a folder's images. In a folder an unreadable file (a broken download, a
+    macOS '._' file) is skipped with a warning and counted in `skipped`; a lone image is not."""
+
     def __init__(self, paths: list[Path], kind: str):
         self.paths, self.kind, self.total = paths, kind, len(paths)
+        self.skipped: list[str] = []
 
     def frames(self, every: int = 1) -> Iterator[Frame]:
+        from tqdm import tqdm
+
         used: set[str] = set()
         for index, path in enumerate(self.paths):
             if index % every:
                 continue
+            try:
+                image = read_image(path)
+            except ClvitError as e:
+                if self.kind != "folder":
+                    raise
+                self.skipped.append(str(path))
+                tqdm.write(f"warning: skipped {e}", file=sys.stderr)  # the message names the file
+                continue
             name = path.stem if path.stem not in used else f"{path.stem}_{path.suffix.lstrip('.')}"
             used.add(name)
-            yield Frame(index, read_image(path), name, str(path))
+            yield Frame(index, image, name, str(path))
 
 
 class CaptureSource(FrameSource):
@@ -147,8 +161,7 @@ class RosbagSource(FrameSource):
         self.bag = BagSource(path, topic)
         self.total, self.topic, self.is_ros2 = self.bag.total, self.bag.topic, self.bag.is_ros2
         self.path = self.bag.path
-        duration_s = self.bag.reader.duration / 1e9
-        self.fps = (self.total - 1) / duration_s if self.total > 1 and duration_s > 0 else None
+        self.fps = self.bag.fps  # the camera's rate, from the image topic's own messages
 
     def frames(self, every: int = 1) -> Iterator[Frame]:
         for index, bag_frame in self.bag.frames(every):
@@ -268,13 +281,14 @@ class DetectSummary:
     overlay_video: str | None = None
     bag: str | None = None
     topic: str | None = None
+    skipped_files: list = field(default_factory=list)  # unreadable files of a folder input
     latencies_ms: list = field(default_factory=list, repr=False)
 
     def to_dict(self) -> dict:
         return {"input": self.input, "kind": self.kind, "out": self.out, "frames": self.frames,
                 "frames_with_line": self.frames_with_line, "mean_latency_ms": self.mean_latency_ms,
                 "lines_jsonl": self.lines_jsonl, "overlay_video": self.overlay_video,
-                "bag": self.bag, "topic": self.topic}
+                "bag": self.bag, "topic": self.topic, "skipped_files": self.skipped_files}
 
 
 def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLike, *,
@@ -343,6 +357,9 @@ def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLik
             summary.overlay_video = str(video_path) if video_path else None
         if bag_writer is not None:
             summary.bag = str(bag_writer.close())
+    summary.skipped_files = list(getattr(source, "skipped", []))
+    if summary.skipped_files and not summary.frames:
+        raise ClvitError(f"{quote_path(input)}: none of its {len(summary.skipped_files)} images could be read")
     if summary.latencies_ms:
         summary.mean_latency_ms = round(float(np.mean(summary.latencies_ms)), 2)
     return summary

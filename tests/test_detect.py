@@ -290,14 +290,16 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys, tiny_checkpoint):
     assert_one_error_line(status, err, "nope.safetensors")
 
 
-def test_corrupt_frame_midway_keeps_processed_frames(tmp_path, capsys, tiny_checkpoint):
+def test_corrupt_file_in_a_folder_is_skipped_and_counted(tmp_path, capsys, tiny_checkpoint):
     folder = tmp_path / "frames"
     folder.mkdir()
     for name in ("a.png", "b.png"):
         cv2.imwrite(str(folder / name), frame_with_line(90, 110))
     (folder / "c.png").write_bytes(b"\x89PNG truncated")
-    status, _, err = run_cli(capsys, "detect", folder, "--weights", tiny_checkpoint, "--out", tmp_path / "o")
-    assert_one_error_line(status, err, "c.png")
+    status, out, err = run_cli(capsys, "detect", folder, "--weights", tiny_checkpoint, "--out", tmp_path / "o", "--json")
+    assert status == 0, err
+    assert json.loads(out)["skipped_files"] == [str(folder / "c.png")]
+    assert "warning: skipped" in err and "c.png" in err
     assert [r["frame"] for r in read_jsonl(tmp_path / "o" / "lines.jsonl")] == [0, 1]
     assert sorted(p.name for p in (tmp_path / "o" / "masks").iterdir()) == ["a.png", "b.png"]
 

@@ -478,3 +478,96 @@ def test_review_start_up_problems_are_one_error_line(project_root, capsys):
         port = busy.getsockname()[1]
         status, _, err = run_cli(capsys, "review", project_root, "--port", port)
     assert_one_error_line(status, err, f"127.0.0.1:{port}", "cannot listen")
+
+
+# --- ROS bags -------------------------------------------------------------------------------
+
+def write_ros2_bag(path, image_times_s, other_times_s=(), storage="sqlite3", frame=None):
+    """A ROS 2 bag: /camera/image (Image, rgb8) at the given times, /depth (Float32) at others."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    types = store.types
+    frame = np.zeros((36, 64, 3), np.uint8) if frame is None else frame
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    t0 = 1_700_000_000 * 10**9
+    with Writer(path, version=Writer.VERSION_LATEST, storage_plugin=plugin) as writer:
+        image = writer.add_connection("/camera/image", "sensor_msgs/msg/Image", typestore=store) if image_times_s else None
+        depth = writer.add_connection("/depth", "std_msgs/msg/Float32", typestore=store)
+        for t_s in image_times_s:
+            t = t0 + round(t_s * 1e9)
+            header = types["std_msgs/msg/Header"](stamp=types["builtin_interfaces/msg/Time"](sec=t // 10**9, nanosec=t % 10**9),
+                                                  frame_id="cam")
+            msg = types["sensor_msgs/msg/Image"](header=header, height=frame.shape[0], width=frame.shape[1],
+                                                 encoding="rgb8", is_bigendian=0, step=frame.shape[1] * 3, data=frame.ravel())
+            writer.write(image, t, store.serialize_cdr(msg, "sensor_msgs/msg/Image"))
+        for t_s in other_times_s:
+            writer.write(depth, t0 + round(t_s * 1e9),
+                         store.serialize_cdr(types["std_msgs/msg/Float32"](data=1.0), "std_msgs/msg/Float32"))
+    return path
+
+
+def test_ros2_bag_with_topics_but_no_image_topic_lists_them(tmp_path, capsys, tiny_checkpoint):
+    bag = write_ros2_bag(tmp_path / "depth_only", [], [0.0, 0.1])
+    status, _, err = run_cli(capsys, "detect", bag, "--weights", tiny_checkpoint, "--out", tmp_path / "o")
+    assert_one_error_line(status, err, "no image topics", "/depth [std_msgs/msg/Float32]")
+    assert "no topics at all" not in err
+
+
+@pytest.mark.parametrize("storage,suffix", [("sqlite3", ".db3"), ("mcap", ".mcap")])
+def test_a_lone_storage_file_and_a_folder_without_metadata_are_read(tmp_path, capsys, tiny_checkpoint, storage, suffix):
+    bag = write_ros2_bag(tmp_path / "rec", [0.0, 0.1, 0.2], storage=storage)
+    [data] = bag.glob(f"*{suffix}")
+    lone = tmp_path / "lone" / f"dive{suffix}"  # as Foxglove and mcap exports come: no metadata.yaml
+    lone.parent.mkdir()
+    data.rename(lone)
+    status, out, err = run_cli(capsys, "detect", lone, "--weights", tiny_checkpoint, "--out", tmp_path / "o1", "--json")
+    assert status == 0, err
+    assert json.loads(out)["frames"] == 3
+    (bag / "metadata.yaml").unlink()  # a crashed `ros2 bag record`: the data, no metadata
+    lone.rename(bag / f"rec_0{suffix}")
+    status, out, err = run_cli(capsys, "detect", bag, "--weights", tiny_checkpoint, "--out", tmp_path / "o2", "--json")
+    assert status == 0, err
+    assert json.loads(out)["frames"] == 3
+
+
+def test_unfinished_recordings_get_a_clear_message(tmp_path, capsys, tiny_checkpoint):
+    (tmp_path / "dive.bag.active").write_bytes(b"#ROSBAG V2.0\n" + b"\0" * 64)
+    status, _, err = run_cli(capsys, "detect", tmp_path / "dive.bag.active", "--weights", tiny_checkpoint, "--out", tmp_path / "o")
+    assert_one_error_line(status, err, "did not finish", "rosbag reindex")
+    folder = tmp_path / "crashed"
+    folder.mkdir()
+    for name in ("crashed_0.db3", "crashed_1.db3"):
+        (folder / name).write_bytes(b"SQLite format 3\0")
+    status, _, err = run_cli(capsys, "detect", folder, "--weights", tiny_checkpoint, "--out", tmp_path / "o")
+    assert_one_error_line(status, err, "without metadata.yaml", "ros2 bag reindex")
+
+
+def test_output_bag_data_file_has_a_proper_name_and_video_the_camera_rate(tmp_path):
+    from rosbags.highlevel import AnyReader
+
+    from clvit.checkpoint import ModelMeta
+    from clvit.detect import run_detection
+    from clvit.inference import Predictor
+
+    class Bright(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.scale = torch.nn.Parameter(torch.tensor(8.0))
+
+        def forward(self, x):
+            return self.scale * (x.mean(dim=1, keepdim=True) - 0.5)
+
+    predictor = Predictor.from_model(Bright(), ModelMeta(model="bright", width=64, height=64))
+    # a 10 Hz camera for 0.5 s, and one depth message 10 s later: the bag lasts 10 s
+    bag = write_ros2_bag(tmp_path / "dive", [0.1 * i for i in range(6)], other_times_s=[10.5])
+    summary = run_detection(bag, predictor, tmp_path / "o", progress=False)
+    out_bag = tmp_path / "o" / "dive_clvit"
+    assert sorted(p.name for p in out_bag.iterdir()) == ["dive_clvit.db3", "metadata.yaml"]
+    assert not [p for p in (tmp_path / "o").iterdir() if p.name.startswith(".")]
+    with AnyReader([out_bag]) as reader:
+        assert sum(c.msgcount for c in reader.connections if c.topic == "/clvit/mask") == 6
+    video = cv2.VideoCapture(summary.overlay_video)
+    assert video.get(cv2.CAP_PROP_FPS) == pytest.approx(10.0, rel=0.01)  # not 5 / 10.5 s
+    video.release()

@@ -186,6 +186,8 @@ def run_detect(args) -> int:
         print(json.dumps(summary.to_dict(), indent=2))
     else:
         extra = "".join(f", {what} {path}" for what, path in (("video", summary.overlay_video), ("bag", summary.bag)) if path)
+        if summary.skipped_files:
+            extra += f"; {len(summary.skipped_files)} unreadable files skipped (named in the warnings above)"
         print(f"{summary.frames} frames ({summary.frames_with_line} with a line), mean model latency "
               f"{summary.mean_latency_ms} ms: {summary.lines_jsonl}{extra}")
     return 0
