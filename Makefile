@@ -22,4 +22,8 @@ browser:
 test: venv browser
 	$(BIN)/python -m pytest -q
 
-.PHONY: venv browser demo test
+# The fuzz suite's long profile (tests/test_fuzz.py; `make test` runs its fast one).
+fuzz: venv
+	CLVIT_FUZZ=long $(BIN)/python -m pytest -q tests/test_fuzz.py
+
+.PHONY: venv browser demo test fuzz

@@ -124,7 +124,7 @@ class BagSource:
         one late message (or another topic's) does not change it, as it would a rate from the
         whole bag's duration."""
         times = []
-        for _, bag_time_ns, _ in self.reader.messages(connections=self.connections):
+        for _, bag_time_ns, _ in self._messages():
             times.append(bag_time_ns)
             if len(times) >= messages:
                 break
@@ -132,9 +132,23 @@ class BagSource:
         intervals = intervals[intervals > 0]
         return float(1e9 / np.median(intervals)) if len(intervals) else None
 
+    def _messages(self) -> Iterator[tuple]:
+        """The topic's (connection, bag time, raw bytes); a damaged bag's read error is a ClvitError."""
+        messages = self.reader.messages(connections=self.connections)
+        while True:
+            try:
+                item = next(messages)
+            except StopIteration:
+                return
+            except Exception as e:  # rosbags, SQLite and MCAP readers raise their own kinds
+                detail = str(e).splitlines()[0][:200] if str(e) else ""
+                raise ClvitError(f"{quote_path(self.path)}: damaged bag, reading {self.topic} stopped "
+                                 f"({type(e).__name__}{': ' + detail if detail else ''})") from None
+            yield item
+
     def frames(self, every: int = 1) -> Iterator[tuple[int, BagFrame]]:
         """(message index, frame) of every `every`-th message; skipped ones are not decoded."""
-        for index, (connection, bag_time_ns, raw) in enumerate(self.reader.messages(connections=self.connections)):
+        for index, (connection, bag_time_ns, raw) in enumerate(self._messages()):
             if index % every:
                 continue
             try:
