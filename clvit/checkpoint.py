@@ -19,7 +19,7 @@ import json
 import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Annotated, Union
+from typing import Annotated
 
 import torch
 import torch.nn as nn
@@ -59,7 +59,7 @@ class ModelMeta:
 _Unit = Annotated[float, Field(ge=0.0, le=1.0)]
 _Spread = Annotated[float, Field(ge=1e-3, le=10.0)]
 _Side = Annotated[int, Field(ge=MIN_SIZE_PX, le=MAX_SIZE_PX)]
-_Scalar = Union[bool, int, float, str, None]
+_Scalar = bool | int | float | str | None
 
 
 class MetaSchema(BaseModel):
@@ -73,7 +73,7 @@ class MetaSchema(BaseModel):
     std: tuple[_Spread, _Spread, _Spread] = IMAGENET_STD
     threshold: float = Field(0.5, gt=0.0, lt=1.0)
     version: str = Field("unknown", max_length=200)
-    model_kwargs: dict[str, Union[_Scalar, list[_Scalar]]] = {}
+    model_kwargs: dict[str, _Scalar | list[_Scalar]] = {}
     extra: dict = {}
 
 

@@ -37,8 +37,7 @@ import cv2
 import numpy as np
 
 from .errors import ClvitError, quote_path
-from .io import (IMAGE_SUFFIXES, MAX_IMAGE_PIXELS, check_image_size, list_images, make_folder, read_image,
-                 write_image)
+from .io import IMAGE_SUFFIXES, MAX_IMAGE_PIXELS, check_image_size, list_images, make_folder, read_image, write_image
 from .lines import LineParams, LineResult, detect_lines
 from .navigation import NavigationFilter, NavigationParams, NavigationState
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 import os
 import struct
 import zlib
@@ -21,10 +22,10 @@ import numpy as np
 import pytest
 
 hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, example, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
+from hypothesis import HealthCheck, example, given, settings
+from hypothesis import strategies as st
 
-from clvit.errors import ClvitError  # noqa: E402
+from clvit.errors import ClvitError
 
 settings.register_profile("fast", max_examples=40, deadline=5000, derandomize=True, database=None,
                           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
@@ -147,7 +148,7 @@ def test_checkpoint_metadata(tmp_path_factory, text):
     import torch
     from safetensors.torch import save_file
 
-    from clvit.checkpoint import META_KEY, MAX_SIZE_PX, check_model, read_meta
+    from clvit.checkpoint import MAX_SIZE_PX, META_KEY, check_model, read_meta
 
     path = tmp_path_factory.mktemp("ckpt") / "m.safetensors"
     save_file({"x": torch.zeros(1)}, path, metadata={META_KEY: text})
@@ -208,7 +209,7 @@ CONFIG_KEYS = ["model", "data", "train_sites", "val_site", "size", "epochs", "lr
 def config_texts(draw):
     import yaml
 
-    values = draw(st.dictionaries(st.sampled_from(CONFIG_KEYS), json_values.filter(lambda v: v == v), max_size=5))
+    values = draw(st.dictionaries(st.sampled_from(CONFIG_KEYS), json_values, max_size=5))
     text = yaml.safe_dump(values) if draw(st.booleans()) else json.dumps(values, allow_nan=False) \
         if not _has_nan(values) else "{}"
     if draw(st.booleans()):  # a YAML construct or plain noise spliced in
@@ -221,7 +222,7 @@ def config_texts(draw):
 
 def _has_nan(value) -> bool:
     if isinstance(value, float):
-        return value != value or value in (float("inf"), float("-inf"))
+        return not math.isfinite(value)
     if isinstance(value, list):
         return any(_has_nan(v) for v in value)
     if isinstance(value, dict):
