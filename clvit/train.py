@@ -103,7 +103,7 @@ class TrainConfig:
                                ("lambda_ce", lambda v: v >= 0, "0 or more"), ("lambda_dice", lambda v: v >= 0, "0 or more"),
                                ("threshold", lambda v: 0 < v < 1, "between 0 and 1"),
                                ("seed", lambda v: 0 <= v < 2**32, "0 to 2**32 - 1"),
-                               ("max_minutes", lambda v: v > 0, "above 0"), ("save_every_s", lambda v: v > 0, "above 0")):
+                               ("max_minutes", lambda v: v > 0, "above 0"), ("save_every_s", lambda v: v >= 0, "0 or more")):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and ok(value)):
                 raise ClvitError(f"{name} {value}: must be {rule}")
