@@ -54,6 +54,8 @@ class Predictor:
         `spin`: see clvit.export.session_options)."""
         if runtime not in RUNTIMES:
             raise ClvitError(f"runtime {runtime!r}: choose one of {', '.join(RUNTIMES)}")
+        if threads is not None and threads < 0:  # torch and ONNX Runtime refuse it with a traceback
+            raise ClvitError(f"threads {threads}: must be 1 or more (0 or none: the default)")
         path = Path(path)
         if runtime == "onnx" or path.suffix == ".onnx":
             from .export import load_onnx  # ONNX Runtime session with the checkpoint's metadata

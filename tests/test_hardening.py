@@ -571,3 +571,9 @@ def test_output_bag_data_file_has_a_proper_name_and_video_the_camera_rate(tmp_pa
     video = cv2.VideoCapture(summary.overlay_video)
     assert video.get(cv2.CAP_PROP_FPS) == pytest.approx(10.0, rel=0.01)  # not 5 / 10.5 s
     video.release()
+
+
+def test_eval_with_negative_threads_is_one_error_line(synthetic_root, tiny_checkpoint, capsys):
+    status, _, err = run_cli(capsys, "eval", "--weights", tiny_checkpoint, "--data", synthetic_root,
+                             "--sites", "mexico", "--threads", "-1")
+    assert_one_error_line(status, err, "threads -1")
