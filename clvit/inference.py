@@ -78,6 +78,8 @@ class Predictor:
         runtime = runtime or runtime_for(path)
         if runtime not in RUNTIMES:
             raise ClvitError(f"runtime {runtime!r}: choose one of {', '.join(RUNTIMES)}")
+        if threads is not None and threads < 0:  # torch and ONNX Runtime refuse it with a traceback
+            raise ClvitError(f"threads {threads}: must be 1 or more (0 or none: the default)")
         if runtime != "openvino" and path.suffix == ".xml":
             raise ClvitError(f"{path}: an OpenVINO IR runs with --runtime openvino")
         if runtime == "openvino":

@@ -85,16 +85,20 @@ def json_object(text: str) -> dict:
     """'{"n_maps": 16}' -> {'n_maps': 16}; anything but a JSON object is an error."""
     try:
         value = json.loads(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(f"{text!r}: not JSON ({e})") from None
+    except (ValueError, RecursionError) as e:
+        raise argparse.ArgumentTypeError(f"{text[:80]!r}: not JSON ({str(e)[:100] or 'nested too deeply'})") from None
     if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a JSON object, e.g. '{{\"n_maps\": 16}}'")
+        raise argparse.ArgumentTypeError(f"{text[:80]!r}: expected a JSON object, e.g. '{{\"n_maps\": 16}}'")
     return value
 
 
-def optional_text(text: str) -> str | None:
-    """'' -> None (e.g. --val-site '' for no validation site)."""
-    return text or None
+class NoValue(str):
+    """What an empty optional text flag parses to (e.g. --val-site '' for no validation site):
+    given, unlike a flag left out (None), so config_from_args passes it on as None."""
+
+
+def optional_text(text: str) -> str:
+    return text or NoValue()
 
 
 # -------------------------------------------------------------------- flags from a config dataclass
@@ -171,8 +175,8 @@ def add_config_arguments(parser, cls, only=None, exclude=(), help: dict | None =
 
 def config_from_args(args, cls, only=None, exclude=()) -> dict:
     """The fields' values of the flags given on the command line (those not None)."""
-    return {f.name: getattr(args, f.name) for f in _selected(cls, only, exclude)
-            if getattr(args, f.name, None) is not None}
+    return {f.name: None if isinstance(getattr(args, f.name), NoValue) else getattr(args, f.name)
+            for f in _selected(cls, only, exclude) if getattr(args, f.name, None) is not None}
 
 
 # -------------------------------------------------------------------- post-processing parameters

@@ -30,6 +30,8 @@ def add_command(sub) -> None:
     d.add_argument("--threads", type=positive_int, help="CPU threads for the model")
     d.add_argument("--no-frame-images", action="store_true",
                    help="skip masks/ and overlays/ (lines.jsonl, the video and the bag are still written)")
+    d.add_argument("--overwrite", action="store_true",
+                   help="replace the outputs of an earlier run in DIR (without it, such a DIR is refused)")
     d.add_argument("--json", action="store_true", help="print a JSON summary on stdout when done")
     add_line_param_flag(d)
     d.set_defaults(handler=run_detect)
@@ -43,9 +45,12 @@ def run_detect(args) -> int:
                                        spin=not args.no_spin, precision=args.precision)
     summary = run_detection(args.input, predictor, args.out, topic=args.topic, every=args.every,
                             max_frames=args.max_frames, line_params=line_params_from_args(args.param),
-                            save_images=not args.no_frame_images, progress=True, namespace=args.ns)
+                            save_images=not args.no_frame_images, progress=True, namespace=args.ns,
+                            overwrite=args.overwrite)
     extra = "".join(f", {what} {path}" for what, path in (("video", summary.overlay_video), ("bag", summary.bag))
                     if path)
+    if summary.skipped_files:
+        extra += f"; {len(summary.skipped_files)} unreadable files skipped (named in the warnings above)"
     report(args, summary.to_dict(), f"{summary.frames} frames ({summary.frames_with_line} with a line), mean model "
            f"latency {summary.mean_latency_ms} ms: {summary.lines_jsonl}{extra}")
     return 0

@@ -39,7 +39,8 @@ def add_command(sub) -> None:
     p.add_argument("--resume", metavar="RUN", help="continue the killed or finished run in RUN (its config is "
                    f"reused; only {', '.join(flag_of(TrainConfig, f) for f in RESUME_MAY_CHANGE)} may change)")
     add_config_arguments(p, TrainConfig, exclude=NOT_FLAGS)
-    p.add_argument("--json", action="store_true", help="print the final metrics as JSON on stdout")
+    p.add_argument("--json", action="store_true", help="print the final metrics as one JSON document on stdout "
+                   "(per-epoch records go to stderr with the progress bars, and to RUN/metrics.jsonl)")
     p.set_defaults(handler=run_train)
 
 

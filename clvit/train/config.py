@@ -29,6 +29,7 @@ Either file is a valid --config: those record-only keys are ignored when read ba
 # No `from __future__ import annotations` here: the field annotations stay objects, so
 # typing.get_type_hints reads them without compiling strings (clvit --help builds every flag).
 import json
+import math
 import types
 import typing
 from dataclasses import MISSING, asdict, dataclass, field, fields
@@ -92,7 +93,7 @@ class TrainConfig:
     lambda_dice: float = setting(1.0, min=0, help="weight of the Dice loss (paper Eq. 3)")
     threshold: float = setting(0.5, min=0, max=1, help="caveline probability threshold for the metrics and "
                                "the checkpoint")
-    seed: int = setting(0, min=0, help="sample order, augmentation and initial weights")
+    seed: int = setting(0, min=0, max=2**32 - 1, help="sample order, augmentation and initial weights")
     pretrained: str | None = setting(None, metavar="FILE", help="backbone weights (.safetensors) from a local file")
     init_weights: str | None = setting(None, metavar="FILE", help="start from a whole clvit checkpoint "
                                        "(.safetensors), e.g. the previous weak phase")
@@ -123,6 +124,10 @@ class TrainConfig:
             problem = bounds_problem(f, value)
             if problem:
                 raise ClvitError(f"{f.name} {value}: {problem}")
+        if self.size is not None:
+            from ..io import check_size
+
+            check_size(*self.size, f"size {self.size[0]}x{self.size[1]}")
         r = RECIPES[self.recipe]
         d = asdict(self)
         d["size"] = tuple(self.size or r["size"])
@@ -160,6 +165,8 @@ def bounds_problem(f, value) -> str | None:
     low, high = f.metadata.get("min"), f.metadata.get("max")
     if value is None or isinstance(value, bool) or not isinstance(value, (int, float)):
         return None
+    if not math.isfinite(value):
+        return "must be a finite number"
     if low is not None and value < low:
         return f"must be at least {low}"
     if high is not None and value > high:
@@ -214,7 +221,10 @@ def _convert(key: str, hint, value, where: str):
             except ClvitError:
                 raise wrong("WIDTHxHEIGHT, e.g. 320x180") from None
         if (isinstance(value, list) and len(value) == 2 and all(isinstance(v, int) and not isinstance(v, bool)
-                                                                  for v in value) and min(value) >= 16):
+                                                                  for v in value)):
+            from ..io import check_size
+
+            check_size(*value, f"{where}: {key}")
             return tuple(value)
         raise wrong("WIDTHxHEIGHT, e.g. 320x180, or [width, height]")
     if base is dict:
@@ -251,19 +261,10 @@ def config_values(raw: dict, where: str = "config") -> dict:
 
 def load_config(path: str | Path) -> dict:
     """The settings in a YAML (or JSON) file, checked, as TrainConfig keyword arguments."""
-    import yaml
+    from ..io import load_yaml
 
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ClvitError(f"{path}: no such config file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ClvitError(f"{path}: cannot read ({e})") from None
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ClvitError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
+    raw = load_yaml(path, "config file")  # bounded: a billion-laughs file is refused, not expanded
     return config_values(raw if raw is not None else {}, str(path))
 
 

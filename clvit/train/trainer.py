@@ -40,10 +40,10 @@ import torch
 from torch.utils.data import DataLoader
 
 from .. import distributed
-from ..checkpoint import ModelMeta, load_weights, read_safetensors, save_checkpoint
-from ..data.dataset import CavelineDataset, Sample, find_samples
+from ..checkpoint import ModelMeta, check_model, load_weights, read_safetensors, save_checkpoint
+from ..data.dataset import CavelineDataset, Sample, check_samples, find_samples
 from ..errors import ClvitError
-from ..io import atomic_open
+from ..io import atomic_open, make_folder
 from ..metrics import SegmentationScores
 from ..progress import progress_bar
 from .config import AMP_MODES, RECIPES, TrainConfig, save_run_config
@@ -106,6 +106,8 @@ class Trainer:
                 raise ClvitError(f"{self.out}: already holds a run; use --resume to continue it or choose "
                                  "another --out")
             self.train_samples, self.val_samples = resolve_samples(cfg, *self.given_samples)
+            check_samples(self.train_samples + self.val_samples)  # before config.json and tb/ are written
+            check_model(cfg.model, cfg.model_kwargs, cfg.size, "train")  # on the meta device: no memory
             self.amp = amp_dtype(cfg.amp, device)
             if cfg.compile and not _compile_supported():
                 raise ClvitError(f"--compile: torch.compile does not support this Python/PyTorch "
@@ -136,7 +138,7 @@ class Trainer:
         if cfg.init_weights and not self.resume:  # on resume the saved state has the weights
             load_weights(net, read_safetensors(cfg.init_weights)[0], Path(cfg.init_weights))
         if self.rank0:  # only now: a bad model name or weights file leaves no empty run folder behind
-            self.out.mkdir(parents=True, exist_ok=True)
+            make_folder(self.out)
         # Per-GPU batches at 960x540 are small: batch statistics over all GPUs' samples are steadier.
         # (SyncBatchNorm runs on CUDA only; CPU processes keep their own, DDP copies rank 0's buffers.)
         sync_bn = cfg.sync_bn and ctx.distributed and device.type == "cuda" and _has_batch_norm(net)
