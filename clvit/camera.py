@@ -82,7 +82,7 @@ class CameraModel:
     def matrix(self) -> np.ndarray:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
-    def scaled_to(self, width: int, height: int) -> "CameraModel":
+    def scaled_to(self, width: int, height: int) -> CameraModel:
         """The camera for frames resized to width x height (the intrinsics scale with them)."""
         if (width, height) == (self.width, self.height):
             return self

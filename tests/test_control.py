@@ -7,7 +7,13 @@ import math
 import pytest
 
 from clvit.camera import CameraModel
-from clvit.control import Command, ControlGains, ControllerState, control_step, load_gains
+from clvit.control import (
+    Command,
+    ControlGains,
+    ControllerState,
+    control_step,
+    load_gains,
+)
 from clvit.errors import ClvitError
 from clvit.lines import Line
 from clvit.navigation import NavigationFilter, NavigationParams, NavigationState

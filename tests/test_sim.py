@@ -63,7 +63,7 @@ def test_rendered_view_gives_the_true_signal(offset_m, yaw_deg):
 
 
 def test_oracle_follows_a_10_m_course_without_intervention():
-    result, track = run_course(make_course(0, 10.0), make_detector("oracle"), camera=CAMERA, params=FIXED)
+    result, _ = run_course(make_course(0, 10.0), make_detector("oracle"), camera=CAMERA, params=FIXED)
     assert result["finished"] and result["interventions"] == 0
     assert result["distance_m"] == pytest.approx(10.0, abs=0.3)
     assert result["cross_track_p95_m"] < 0.3

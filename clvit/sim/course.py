@@ -140,7 +140,7 @@ def _centreline(rng, total_m: float):
 def _sagging(a: np.ndarray, b: np.ndarray, floor_a: float, floor_b: float, sag_m: float) -> np.ndarray:
     """Dense points of a line tied at a and b, straight in plan, sagging by sag_m in the middle
     but never below the floor (interpolated between the floor heights under the ends)."""
-    count = max(2, int(math.ceil(np.linalg.norm(b[:2] - a[:2]) / LINE_STEP_M)) + 1)
+    count = max(2, math.ceil(np.linalg.norm(b[:2] - a[:2]) / LINE_STEP_M) + 1)
     t = np.linspace(0.0, 1.0, count)[:, None]
     points = a + t * (b - a)
     points[:, 2] -= sag_m * 4 * t[:, 0] * (1 - t[:, 0])
@@ -154,7 +154,7 @@ MARKER_RGB = ((0.12, 0.12, 0.12), (0.95, 0.45, 0.08), (0.95, 0.95, 0.92), (0.85,
 
 def make_course(seed: int, length_m: float) -> Course:
     """The course of one (seed, length): same arguments, same course."""
-    rng = np.random.default_rng([seed, int(round(length_m * 100))])
+    rng = np.random.default_rng([seed, round(length_m * 100)])
     total_m = length_m + RUN_OUT_M + 2.0
     centreline, width, ceiling, curvature = _centreline(rng, total_m)
     n = len(centreline)
@@ -166,7 +166,7 @@ def make_course(seed: int, length_m: float) -> Course:
     ties, tie_index = [], []
     s, lateral, span = 0.0, 0.0, 0.0
     while True:
-        i = min(int(round(s / STEP_M)), n - 1)
+        i = min(round(s / STEP_M), n - 1)
         half = width[i] / 2
         if ties and rng.random() < 0.1 and span > 5.0:  # up a wall, after a long stretch
             lateral = float(np.clip((1.0 if rng.random() < 0.5 else -1.0) * (half - 0.5), lateral - 0.1 * span,

@@ -23,9 +23,9 @@ import math
 import sys
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -100,12 +100,13 @@ class Track:
 
 
 def run_course(course: Course, detector: Detector, look: str = "mexico", *, camera: CameraModel | None = None,
-               gains: ControlGains = ControlGains(), vehicle: VehicleParams = VehicleParams(),
-               params: SimParams = SimParams(), seed: int = 0, on_frame=None) -> tuple[dict, Track]:
+               gains: ControlGains | None = None, vehicle: VehicleParams | None = None,
+               params: SimParams | None = None, seed: int = 0, on_frame=None) -> tuple[dict, Track]:
     """Drive one course with one detector; returns (metrics dict, track). `on_frame(image,
     perception output, lines result, navigation state, command)` is called for every frame
     (the video writer)."""
-    camera = camera or default_camera()
+    camera, gains = camera or default_camera(), gains or ControlGains()
+    vehicle, params = vehicle or VehicleParams(), params or SimParams()
     renderer = CourseRenderer(course, camera, look_from_style(look, np.random.default_rng([seed, 3])), seed)
     navigation = NavigationFilter(camera=camera)
     log, track = CourseLog(course.length_m, course.junction_s_m), Track()
@@ -176,7 +177,7 @@ def course_plan(courses: int, length_m: float, seed: int, looks=LOOKS) -> list[t
 
 def run_suite(detectors: list[str], courses: int = 10, length_m: float = 100.0, seed: int = 0, *,
               looks=LOOKS, out: str | Path | None = None, camera: CameraModel | None = None,
-              gains: ControlGains = ControlGains(), params: SimParams = SimParams(),
+              gains: ControlGains | None = None, params: SimParams | None = None,
               progress: bool = False) -> dict:
     """Every detector on the same courses. With `out`, each run keeps a top-down plot and an MP4
     of the camera view. Ctrl-C stops after the run in progress is dropped; what finished is
@@ -189,7 +190,7 @@ def run_suite(detectors: list[str], courses: int = 10, length_m: float = 100.0, 
         if look not in LOOKS:
             raise ClvitError(f"look {look!r}: choose from {', '.join(LOOKS)}")
     made = [make_detector(spec) for spec in detectors]  # fail on a bad name before any work
-    camera = camera or default_camera()
+    camera, params = camera or default_camera(), params or SimParams()
     out = Path(out) if out is not None else None
     per_course: dict[str, list[dict]] = {d.name: [] for d in made}
     plan = course_plan(courses, length_m, seed, looks)
