@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 
-def add_commands(sub) -> None:
+def add_command(sub) -> None:
     p = sub.add_parser(
         "sim", help="follow the line in simulated caves and measure how far each detector gets",
         description="Closed loop: a simulated vehicle renders its bow camera's view of a generated "
