@@ -70,6 +70,15 @@ def test_oracle_follows_a_10_m_course_without_intervention():
     assert result["metres_before_first_intervention"] == result["distance_m"]
 
 
+def test_oracle_keeps_the_main_line_at_a_junction():
+    """Course 15 (14 m) has a junction at 5.5 m whose branch the lines step finds stronger than
+    the main line; following the dominant line the vehicle takes it and needs an intervention."""
+    course = make_course(15, 14.0)
+    assert len(course.junction_s_m) == 1
+    result, _ = run_course(course, make_detector("oracle"), camera=CAMERA, params=FIXED, seed=15)
+    assert (result["junctions"], result["junctions_right_line"], result["interventions"]) == (1, 1, 0)
+
+
 def test_blind_detector_needs_interventions():
     result, _ = run_course(make_course(0, 10.0), make_detector("blind"), camera=CAMERA, params=FIXED)
     # it holds heading 3 s (1.5 m), stops, and is put back after 5 s unseen: every 1-2 m
