@@ -108,6 +108,25 @@ def test_metrics_hand_case():
     assert (r["junctions"], r["junctions_right_line"]) == (2, 1)
 
 
+@pytest.mark.parametrize("look", ["florida", "basalt", "murky"])
+def test_every_look_shows_the_line(look):
+    course = make_course(0, 10.0)
+    renderer = CourseRenderer(course, CAMERA, look_from_style(look, np.random.default_rng(0)), 0)
+    xy, direction = course.line_point(2.0)
+    image, mask = renderer.render(xy, direction, 0)
+    assert image.shape == (180, 320, 3) and image.dtype == np.uint8
+    line = mask > 0
+    assert 0.002 < line.mean() < 0.05  # a thin line, not nothing, not a flood
+    assert image[line].mean() > image[~line].mean()  # brighter than the rock around it
+
+
+def test_unknown_look_name():
+    from clvit.sim import run_suite
+
+    with pytest.raises(ClvitError, match="look 'lava'"):
+        run_suite(["oracle"], 1, 5.0, looks=["lava"])
+
+
 def test_unknown_detector_name():
     with pytest.raises(ClvitError, match="detector 'yolo'"):
         make_detector("yolo")

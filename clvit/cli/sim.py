@@ -22,7 +22,8 @@ def add_command(sub) -> None:
                    help="comma-separated: oracle (rendered truth), classic (threshold), blind (never a line), "
                    "or .safetensors / .onnx model files (default: %(default)s)")
     p.add_argument("--looks", default="florida,mexico,spain",
-                   help="synth site styles the courses take in turn (default: %(default)s)")
+                   help="looks the courses take in turn (by seed): the synth site styles florida, mexico, spain, "
+                   "or basalt, murky, which no site style has (default: %(default)s)")
     p.add_argument("--size", default="480x270", help="camera frames WIDTHxHEIGHT (default: %(default)s)")
     p.add_argument("--camera", metavar="CAM.yaml", default=None,
                    help="camera model (ROS camera_info or flat YAML with a mount section); its intrinsics are "

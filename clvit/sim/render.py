@@ -28,7 +28,8 @@ Per frame:
    auto exposure.
 
 Looks come from the synthetic renderer's site styles (`clvit.data.synth.SITE_STYLES`: rock
-colours, water attenuation and haze, line colours and widths); the textures are drawn here.
+colours, water attenuation and haze, line colours and widths), plus HELD_OUT_LOOKS that no
+site style has (for detectors trained on the synth sites); the textures are drawn here.
 """
 
 from __future__ import annotations
@@ -63,10 +64,29 @@ class Look:
     haze: np.ndarray
     line_rgb: np.ndarray
     rope_diameter_m: float
+    backscatter: float = 0.06  # strength of the lit-water veil
+
+
+# Looks no synth site style has, for courses a detector trained on the synth sites has not seen:
+# dark basalt with a white line in clear blue water; a thin line in murky, brown water.
+# (rock dark, rock light, attenuation per m, haze, line colour, rope diameter m, backscatter), sRGB
+HELD_OUT_LOOKS = {
+    "basalt": ((0.16, 0.16, 0.18), (0.34, 0.33, 0.35), (0.30, 0.10, 0.07), (0.10, 0.24, 0.34),
+               (0.90, 0.90, 0.88), 0.008, 0.05),
+    "murky": ((0.42, 0.35, 0.25), (0.62, 0.53, 0.40), (0.40, 0.30, 0.34), (0.46, 0.42, 0.28),
+              (0.78, 0.74, 0.60), 0.006, 0.20),
+}
+LOOK_NAMES = tuple(SITE_STYLES) + tuple(HELD_OUT_LOOKS)
 
 
 def look_from_style(name: str, rng: np.random.Generator) -> Look:
-    """A look from a synth site style; the line's colour and age are drawn from the style's."""
+    """A look from a synth site style (the line's colour and age drawn from the style's) or
+    one of HELD_OUT_LOOKS."""
+    if name in HELD_OUT_LOOKS:
+        dark, light, attenuation, haze, line, diameter_m, backscatter = HELD_OUT_LOOKS[name]
+        return Look(name, np.square(np.asarray(dark, np.float32)), np.square(np.asarray(light, np.float32)),
+                    np.asarray(attenuation, np.float32), np.asarray(haze, np.float32),
+                    np.square(np.asarray(line, np.float32)) * float(rng.uniform(0.7, 1.0)), diameter_m, backscatter)
     style = SITE_STYLES[name]
     colour = np.square(np.asarray(style.line_colours[int(rng.integers(len(style.line_colours)))], np.float32))
     width_px = float(np.mean(style.line_width_px_at_960))
@@ -141,7 +161,7 @@ class CourseRenderer:
         beta = self.look.attenuation_per_m
         d = np.maximum(depth, 0.2)[..., None]
         irradiance = cv2.resize((spot * cos_incidence)[..., None] * np.exp(-2.0 * beta * d) / (d * d), size)
-        veil = cv2.resize(0.06 * spot[..., None] * self.look.haze * (1.0 - np.exp(-beta * np.minimum(d, 6.0))), size)
+        veil = cv2.resize(self.look.backscatter * spot[..., None] * self.look.haze * (1.0 - np.exp(-beta * np.minimum(d, 6.0))), size)
         u_m, v_m = cv2.resize(u_m, size), cv2.resize(v_m, size)
         value = 0.55 * _sample(self.fine, u_m, v_m, FINE_TEXEL_M) + 0.45 * _sample(self.coarse, u_m, v_m, COARSE_TEXEL_M)
         albedo = self.look.rock_dark + value[..., None] * (self.look.rock_light - self.look.rock_dark)

@@ -36,14 +36,14 @@ from ..lines import LineResult, detect_lines
 from ..navigation import NavigationFilter
 from .course import Course, make_course
 from .metrics import CROSS_TRACK_LIMIT_M, UNSEEN_LIMIT_S, CourseLog, public, summarise
-from .render import CourseRenderer, look_from_style
+from .render import LOOK_NAMES, CourseRenderer, look_from_style
 from .vehicle import VehicleParams, VehicleState, step_vehicle
 
 BUILTIN_DETECTORS = ("oracle", "classic", "blind")
 # A perceived mask over this share of the frame is taken as no line: no caveline covers that much
 # of the view at these mounts, and fitting lines to such a mask (noise) takes seconds per frame.
 MAX_MASK_SHARE = 0.15
-LOOKS = ("florida", "mexico", "spain")
+LOOKS = ("florida", "mexico", "spain")  # the default: the synth site styles
 
 
 @dataclass(frozen=True)
@@ -187,8 +187,8 @@ def run_suite(detectors: list[str], courses: int = 10, length_m: float = 100.0, 
     if courses < 1 or not length_m > 0:
         raise ClvitError(f"--courses {courses} and --length-m {length_m:g}: need at least one course of positive length")
     for look in looks:
-        if look not in LOOKS:
-            raise ClvitError(f"look {look!r}: choose from {', '.join(LOOKS)}")
+        if look not in LOOK_NAMES:
+            raise ClvitError(f"look {look!r}: choose from {', '.join(LOOK_NAMES)}")
     made = [make_detector(spec) for spec in detectors]  # fail on a bad name before any work
     camera, params = camera or default_camera(), params or SimParams()
     out = Path(out) if out is not None else None
