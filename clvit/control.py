@@ -144,5 +144,6 @@ def load_gains(path: str | Path) -> ControlGains:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ClvitError(f"{path}: {name} {value!r}: expected a number")
         if value < 0 or (value == 0 and name.startswith("max_")):
-            raise ClvitError(f"{path}: {name} {value!r}: must be {'positive' if name.startswith('max_') else '0 or more'}")
+            need = "positive" if name.startswith("max_") else "0 or more"
+            raise ClvitError(f"{path}: {name} {value!r}: must be {need}")
     return ControlGains(**{name: float(value) for name, value in doc.items()})

@@ -13,10 +13,12 @@ def add_command(sub) -> None:
         "model and steers by the controller (the code the vehicle runs). Every detector drives the "
         "same courses; prints one table (detector x metric). Ctrl-C keeps the runs that finished. "
         "Metric names: docs/sim.md. Rendered caves are a stand-in for real ones.",
-        epilog="Example: clvit sim --courses 10 --length-m 100 --seed 0 --detector runs/best.safetensors,classic,oracle --json --out sim-out",
+        epilog="Example: clvit sim --courses 10 --length-m 100 --seed 0 "
+        "--detector runs/best.safetensors,classic,oracle --json --out sim-out",
     )
     p.add_argument("--courses", type=int, default=10, help="courses per detector (default: %(default)s)")
-    p.add_argument("--length-m", type=float, default=100.0, help="length of each course in metres (default: %(default)s)")
+    p.add_argument("--length-m", type=float, default=100.0,
+                   help="length of each course in metres (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="course i uses seed+i (default: %(default)s)")
     p.add_argument("--detector", default="oracle,classic",
                    help="comma-separated: oracle (rendered truth), classic (threshold), blind (never a line), "

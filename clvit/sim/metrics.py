@@ -143,6 +143,8 @@ def format_table(summaries: dict[str, dict]) -> str:
         cells[-1] = f"{s['junctions_right_line']}/{s['junctions']}"
         rows.append([name, f"{s['distance_m'] / 1000:.2f}"] + cells)
     widths = [max(len(str(r[i])) for r in [header] + rows) for i in range(len(header))]
-    lines = ["  ".join(str(c).ljust(w) if i == 0 else str(c).rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
-             for r in [header] + rows]
-    return "\n".join(lines)
+    def row(cells):  # the name left-aligned, numbers right-aligned
+        return "  ".join(str(c).ljust(w) if i == 0 else str(c).rjust(w)
+                         for i, (c, w) in enumerate(zip(cells, widths, strict=True)))
+
+    return "\n".join(row(cells) for cells in [header] + rows)

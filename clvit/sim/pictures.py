@@ -74,7 +74,7 @@ def write_top_down(path: Path, course: Course, track) -> None:
     for marker in course.markers:
         cv2.circle(canvas, tuple(int(v) for v in px(marker.position[:2])[0]), 3, (0, 140, 255), -1)
     points = px(track.xy) if track.xy else np.zeros((0, 2), np.int32)
-    for a, b, mode in zip(points[:-1], points[1:], track.modes[1:]):
+    for a, b, mode in zip(points[:-1], points[1:], track.modes[1:], strict=True):
         if np.abs(a - b).max() < 0.5 * scale:  # not across an intervention's jump
             cv2.line(canvas, tuple(int(v) for v in a), tuple(int(v) for v in b), MODE_BGR.get(mode, (200, 200, 200)),
                      2, cv2.LINE_AA)

@@ -161,9 +161,11 @@ class CourseRenderer:
         beta = self.look.attenuation_per_m
         d = np.maximum(depth, 0.2)[..., None]
         irradiance = cv2.resize((spot * cos_incidence)[..., None] * np.exp(-2.0 * beta * d) / (d * d), size)
-        veil = cv2.resize(self.look.backscatter * spot[..., None] * self.look.haze * (1.0 - np.exp(-beta * np.minimum(d, 6.0))), size)
+        lit_water = 1.0 - np.exp(-beta * np.minimum(d, 6.0))
+        veil = cv2.resize(self.look.backscatter * spot[..., None] * self.look.haze * lit_water, size)
         u_m, v_m = cv2.resize(u_m, size), cv2.resize(v_m, size)
-        value = 0.55 * _sample(self.fine, u_m, v_m, FINE_TEXEL_M) + 0.45 * _sample(self.coarse, u_m, v_m, COARSE_TEXEL_M)
+        value = (0.55 * _sample(self.fine, u_m, v_m, FINE_TEXEL_M)
+                 + 0.45 * _sample(self.coarse, u_m, v_m, COARSE_TEXEL_M))
         albedo = self.look.rock_dark + value[..., None] * (self.look.rock_light - self.look.rock_dark)
         image = albedo * irradiance
 
@@ -290,7 +292,8 @@ class CourseRenderer:
             if marker.kind == "arrow":
                 outline = [d * r, -d * r + n * r * 0.8, -d * r * 0.4, -d * r - n * r * 0.8]
             else:
-                outline = [r * (math.cos(a) * d + math.sin(a) * n) for a in np.linspace(0, 2 * math.pi, 16, endpoint=False)]
+                outline = [r * (math.cos(a) * d + math.sin(a) * n)
+                           for a in np.linspace(0, 2 * math.pi, 16, endpoint=False)]
             px, z, _ = self._project(marker.position + np.array(outline), position, rotation)
             if (z <= 0.15).any():
                 continue

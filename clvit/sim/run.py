@@ -185,7 +185,8 @@ def run_suite(detectors: list[str], courses: int = 10, length_m: float = 100.0, 
     from .pictures import RunVideo, write_top_down
 
     if courses < 1 or not length_m > 0:
-        raise ClvitError(f"--courses {courses} and --length-m {length_m:g}: need at least one course of positive length")
+        raise ClvitError(f"--courses {courses} and --length-m {length_m:g}: "
+                         "need at least one course of positive length")
     for look in looks:
         if look not in LOOK_NAMES:
             raise ClvitError(f"look {look!r}: choose from {', '.join(LOOK_NAMES)}")
