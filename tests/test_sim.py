@@ -127,6 +127,13 @@ def test_unknown_look_name():
         run_suite(["oracle"], 1, 5.0, looks=["lava"])
 
 
+def test_classic_detector_is_the_demo_threshold():
+    from clvit.experiments.demo import classic_caveline_mask
+
+    image = np.random.default_rng(0).integers(0, 255, (90, 160, 3), dtype=np.uint8)
+    assert np.array_equal(make_detector("classic").run(image, None), classic_caveline_mask(image))
+
+
 def test_unknown_detector_name():
     with pytest.raises(ClvitError, match="detector 'yolo'"):
         make_detector("yolo")

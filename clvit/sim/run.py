@@ -13,7 +13,7 @@ One run of a course (`run_course`), every physics step of `SimParams.physics_dt_
 5. the vehicle moves (clvit.sim.vehicle) under the command and the current.
 
 Detectors: `oracle` (the rendered ground-truth mask: the loop's share of any failure),
-`classic` (clvit.demo's top-hat threshold), `blind` (never a line: the lost-line behaviour),
+`classic` (clvit.experiments.demo's top-hat threshold), `blind` (never a line: the lost-line behaviour),
 or a weights file (.safetensors checkpoint or .onnx export) of any registered model.
 """
 
@@ -75,7 +75,7 @@ def make_detector(spec: str) -> Detector:
     if spec == "oracle":
         return Detector(spec, lambda image, truth: truth)
     if spec == "classic":
-        from ..demo import classic_caveline_mask
+        from ..experiments.demo import classic_caveline_mask
 
         return Detector(spec, lambda image, truth: classic_caveline_mask(image))
     if spec == "blind":
