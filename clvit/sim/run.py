@@ -20,7 +20,6 @@ or a weights file (.safetensors checkpoint or .onnx export) of any registered mo
 from __future__ import annotations
 
 import math
-import sys
 import time
 from collections import deque
 from collections.abc import Callable
@@ -34,6 +33,7 @@ from ..control import Command, ControlGains, ControllerState, control_step
 from ..errors import ClvitError
 from ..lines import LineResult, detect_lines
 from ..navigation import NavigationFilter
+from ..progress import progress_bar
 from .course import Course, make_course
 from .metrics import CROSS_TRACK_LIMIT_M, UNSEEN_LIMIT_S, CourseLog, public, summarise
 from .render import LOOK_NAMES, CourseRenderer, look_from_style
@@ -196,7 +196,8 @@ def run_suite(detectors: list[str], courses: int = 10, length_m: float = 100.0, 
     per_course: dict[str, list[dict]] = {d.name: [] for d in made}
     plan = course_plan(courses, length_m, seed, looks)
     interrupted = False
-    report = _Progress(len(plan) * len(made), progress)
+    # a bar on a terminal, one line per finished run otherwise
+    report = progress_bar(desc="sim", total=len(plan) * len(made), unit="run", enabled=progress, every=1)
     try:
         for course_seed, look in plan:
             course = make_course(course_seed, length_m)
@@ -216,8 +217,9 @@ def run_suite(detectors: list[str], courses: int = 10, length_m: float = 100.0, 
                 if out is not None:
                     write_top_down(out / f"{detector.name}_course{course_seed}.png", course, track)
                 per_course[detector.name].append(result)
-                report.done(f"{detector.name} course {course_seed} ({look}): "
-                            f"{result['interventions']} interventions over {result['distance_m']:.0f} m")
+                report.set_postfix(last=f"{detector.name} course {course_seed} ({look}) "
+                                        f"{result['interventions']} interventions in {result['distance_m']:.0f} m")
+                report.update(1)
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -230,29 +232,3 @@ def run_suite(detectors: list[str], courses: int = 10, length_m: float = 100.0, 
         "detectors": {name: {"summary": summarise(results), "courses": [public(r) for r in results]}
                       for name, results in per_course.items()},
     }
-
-
-class _Progress:
-    """A bar on a terminal (carriage returns); one line per finished run otherwise."""
-
-    def __init__(self, total: int, enabled: bool):
-        self.enabled, self.tty = enabled, sys.stderr.isatty()
-        self.bar = None
-        if enabled and self.tty:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, desc="sim", unit="run", file=sys.stderr, dynamic_ncols=True)
-        self.count, self.total = 0, total
-
-    def done(self, message: str) -> None:
-        self.count += 1
-        if self.bar is not None:
-            self.bar.set_postfix_str(message, refresh=False)
-            self.bar.update(1)
-        elif self.enabled:
-            sys.stderr.write(f"[{self.count}/{self.total}] {message}\n")
-            sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
