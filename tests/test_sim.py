@@ -63,11 +63,20 @@ def test_rendered_view_gives_the_true_signal(offset_m, yaw_deg):
 
 
 def test_oracle_follows_a_10_m_course_without_intervention():
-    result, track = run_course(make_course(0, 10.0), make_detector("oracle"), camera=CAMERA, params=FIXED)
+    result, _ = run_course(make_course(0, 10.0), make_detector("oracle"), camera=CAMERA, params=FIXED)
     assert result["finished"] and result["interventions"] == 0
     assert result["distance_m"] == pytest.approx(10.0, abs=0.3)
     assert result["cross_track_p95_m"] < 0.3
     assert result["metres_before_first_intervention"] == result["distance_m"]
+
+
+def test_oracle_keeps_the_main_line_at_a_junction():
+    """Course 15 (14 m) has a junction at 5.5 m whose branch the lines step finds stronger than
+    the main line; following the dominant line the vehicle takes it and needs an intervention."""
+    course = make_course(15, 14.0)
+    assert len(course.junction_s_m) == 1
+    result, _ = run_course(course, make_detector("oracle"), camera=CAMERA, params=FIXED, seed=15)
+    assert (result["junctions"], result["junctions_right_line"], result["interventions"]) == (1, 1, 0)
 
 
 def test_blind_detector_needs_interventions():
@@ -97,6 +106,32 @@ def test_metrics_hand_case():
     assert r["cross_track_mean_m"] == pytest.approx(0.095)  # mean of 0..19 cm
     assert r["recoveries"] == 2 and r["lost_time_share"] == pytest.approx(3 / 20)
     assert (r["junctions"], r["junctions_right_line"]) == (2, 1)
+
+
+@pytest.mark.parametrize("look", ["florida", "basalt", "murky"])
+def test_every_look_shows_the_line(look):
+    course = make_course(0, 10.0)
+    renderer = CourseRenderer(course, CAMERA, look_from_style(look, np.random.default_rng(0)), 0)
+    xy, direction = course.line_point(2.0)
+    image, mask = renderer.render(xy, direction, 0)
+    assert image.shape == (180, 320, 3) and image.dtype == np.uint8
+    line = mask > 0
+    assert 0.002 < line.mean() < 0.05  # a thin line, not nothing, not a flood
+    assert image[line].mean() > image[~line].mean()  # brighter than the rock around it
+
+
+def test_unknown_look_name():
+    from clvit.sim import run_suite
+
+    with pytest.raises(ClvitError, match="look 'lava'"):
+        run_suite(["oracle"], 1, 5.0, looks=["lava"])
+
+
+def test_classic_detector_is_the_demo_threshold():
+    from clvit.experiments.demo import classic_caveline_mask
+
+    image = np.random.default_rng(0).integers(0, 255, (90, 160, 3), dtype=np.uint8)
+    assert np.array_equal(make_detector("classic").run(image, None), classic_caveline_mask(image))
 
 
 def test_unknown_detector_name():

@@ -13,19 +13,18 @@ One run of a course (`run_course`), every physics step of `SimParams.physics_dt_
 5. the vehicle moves (clvit.sim.vehicle) under the command and the current.
 
 Detectors: `oracle` (the rendered ground-truth mask: the loop's share of any failure),
-`classic` (clvit.demo's top-hat threshold), `blind` (never a line: the lost-line behaviour),
+`classic` (clvit.experiments.demo's top-hat threshold), `blind` (never a line: the lost-line behaviour),
 or a weights file (.safetensors checkpoint or .onnx export) of any registered model.
 """
 
 from __future__ import annotations
 
 import math
-import sys
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -34,16 +33,17 @@ from ..control import Command, ControlGains, ControllerState, control_step
 from ..errors import ClvitError
 from ..lines import LineResult, detect_lines
 from ..navigation import NavigationFilter
+from ..progress import progress_bar
 from .course import Course, make_course
 from .metrics import CROSS_TRACK_LIMIT_M, UNSEEN_LIMIT_S, CourseLog, public, summarise
-from .render import CourseRenderer, look_from_style
+from .render import LOOK_NAMES, CourseRenderer, look_from_style
 from .vehicle import VehicleParams, VehicleState, step_vehicle
 
 BUILTIN_DETECTORS = ("oracle", "classic", "blind")
 # A perceived mask over this share of the frame is taken as no line: no caveline covers that much
 # of the view at these mounts, and fitting lines to such a mask (noise) takes seconds per frame.
 MAX_MASK_SHARE = 0.15
-LOOKS = ("florida", "mexico", "spain")
+LOOKS = ("florida", "mexico", "spain")  # the default: the synth site styles
 
 
 @dataclass(frozen=True)
@@ -75,7 +75,7 @@ def make_detector(spec: str) -> Detector:
     if spec == "oracle":
         return Detector(spec, lambda image, truth: truth)
     if spec == "classic":
-        from ..demo import classic_caveline_mask
+        from ..experiments.demo import classic_caveline_mask
 
         return Detector(spec, lambda image, truth: classic_caveline_mask(image))
     if spec == "blind":
@@ -100,12 +100,13 @@ class Track:
 
 
 def run_course(course: Course, detector: Detector, look: str = "mexico", *, camera: CameraModel | None = None,
-               gains: ControlGains = ControlGains(), vehicle: VehicleParams = VehicleParams(),
-               params: SimParams = SimParams(), seed: int = 0, on_frame=None) -> tuple[dict, Track]:
+               gains: ControlGains | None = None, vehicle: VehicleParams | None = None,
+               params: SimParams | None = None, seed: int = 0, on_frame=None) -> tuple[dict, Track]:
     """Drive one course with one detector; returns (metrics dict, track). `on_frame(image,
     perception output, lines result, navigation state, command)` is called for every frame
     (the video writer)."""
-    camera = camera or default_camera()
+    camera, gains = camera or default_camera(), gains or ControlGains()
+    vehicle, params = vehicle or VehicleParams(), params or SimParams()
     renderer = CourseRenderer(course, camera, look_from_style(look, np.random.default_rng([seed, 3])), seed)
     navigation = NavigationFilter(camera=camera)
     log, track = CourseLog(course.length_m, course.junction_s_m), Track()
@@ -176,7 +177,7 @@ def course_plan(courses: int, length_m: float, seed: int, looks=LOOKS) -> list[t
 
 def run_suite(detectors: list[str], courses: int = 10, length_m: float = 100.0, seed: int = 0, *,
               looks=LOOKS, out: str | Path | None = None, camera: CameraModel | None = None,
-              gains: ControlGains = ControlGains(), params: SimParams = SimParams(),
+              gains: ControlGains | None = None, params: SimParams | None = None,
               progress: bool = False) -> dict:
     """Every detector on the same courses. With `out`, each run keeps a top-down plot and an MP4
     of the camera view. Ctrl-C stops after the run in progress is dropped; what finished is
@@ -184,17 +185,19 @@ def run_suite(detectors: list[str], courses: int = 10, length_m: float = 100.0, 
     from .pictures import RunVideo, write_top_down
 
     if courses < 1 or not length_m > 0:
-        raise ClvitError(f"--courses {courses} and --length-m {length_m:g}: need at least one course of positive length")
+        raise ClvitError(f"--courses {courses} and --length-m {length_m:g}: "
+                         "need at least one course of positive length")
     for look in looks:
-        if look not in LOOKS:
-            raise ClvitError(f"look {look!r}: choose from {', '.join(LOOKS)}")
+        if look not in LOOK_NAMES:
+            raise ClvitError(f"look {look!r}: choose from {', '.join(LOOK_NAMES)}")
     made = [make_detector(spec) for spec in detectors]  # fail on a bad name before any work
-    camera = camera or default_camera()
+    camera, params = camera or default_camera(), params or SimParams()
     out = Path(out) if out is not None else None
     per_course: dict[str, list[dict]] = {d.name: [] for d in made}
     plan = course_plan(courses, length_m, seed, looks)
     interrupted = False
-    report = _Progress(len(plan) * len(made), progress)
+    # a bar on a terminal, one line per finished run otherwise
+    report = progress_bar(desc="sim", total=len(plan) * len(made), unit="run", enabled=progress, every=1)
     try:
         for course_seed, look in plan:
             course = make_course(course_seed, length_m)
@@ -214,8 +217,9 @@ def run_suite(detectors: list[str], courses: int = 10, length_m: float = 100.0, 
                 if out is not None:
                     write_top_down(out / f"{detector.name}_course{course_seed}.png", course, track)
                 per_course[detector.name].append(result)
-                report.done(f"{detector.name} course {course_seed} ({look}): "
-                            f"{result['interventions']} interventions over {result['distance_m']:.0f} m")
+                report.set_postfix(last=f"{detector.name} course {course_seed} ({look}) "
+                                        f"{result['interventions']} interventions in {result['distance_m']:.0f} m")
+                report.update(1)
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -228,29 +232,3 @@ def run_suite(detectors: list[str], courses: int = 10, length_m: float = 100.0, 
         "detectors": {name: {"summary": summarise(results), "courses": [public(r) for r in results]}
                       for name, results in per_course.items()},
     }
-
-
-class _Progress:
-    """A bar on a terminal (carriage returns); one line per finished run otherwise."""
-
-    def __init__(self, total: int, enabled: bool):
-        self.enabled, self.tty = enabled, sys.stderr.isatty()
-        self.bar = None
-        if enabled and self.tty:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, desc="sim", unit="run", file=sys.stderr, dynamic_ncols=True)
-        self.count, self.total = 0, total
-
-    def done(self, message: str) -> None:
-        self.count += 1
-        if self.bar is not None:
-            self.bar.set_postfix_str(message, refresh=False)
-            self.bar.update(1)
-        elif self.enabled:
-            sys.stderr.write(f"[{self.count}/{self.total}] {message}\n")
-            sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
