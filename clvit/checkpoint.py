@@ -39,10 +39,39 @@ class ModelMeta:
 
     @classmethod
     def from_json(cls, text: str) -> "ModelMeta":
+        """Parse the header's JSON. Keys this version does not know (written by a newer one) are
+        dropped; a field of the wrong kind raises ValueError naming it, so a damaged header is
+        an error here rather than a crash in whatever command reads the field later."""
         d = json.loads(text)
+        if not isinstance(d, dict):
+            raise ValueError("not a JSON object")
+        for name, ok in _FIELD_CHECKS.items():
+            if name in d and not ok(d[name]):
+                raise ValueError(f"field {name!r} is {d[name]!r}")
         d["mean"], d["std"] = tuple(d["mean"]), tuple(d["std"])
         known = {f for f in cls.__dataclass_fields__}
         return cls(**{k: v for k, v in d.items() if k in known})
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _is_size_px(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value > 0
+
+
+_FIELD_CHECKS = {
+    "model": lambda v: isinstance(v, str) and v != "",
+    "width": _is_size_px,
+    "height": _is_size_px,
+    "mean": lambda v: isinstance(v, list) and len(v) == 3 and all(_is_number(x) for x in v),
+    "std": lambda v: isinstance(v, list) and len(v) == 3 and all(_is_number(x) and x > 0 for x in v),
+    "threshold": lambda v: _is_number(v) and 0.0 <= v <= 1.0,
+    "version": lambda v: isinstance(v, str),
+    "model_kwargs": lambda v: isinstance(v, dict),
+    "extra": lambda v: isinstance(v, dict),
+}
 
 
 def tensors_to_bytes(tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> bytes:

@@ -1,0 +1,135 @@
+"""Checkpoint metadata written by hand: every field damaged in turn, unknown keys from a newer
+version, and weights that do not fit, each with the one-line error it must give."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+import torch.nn as nn
+from safetensors.torch import save_file
+
+from clvit import __version__
+from clvit.checkpoint import META_KEY, ModelMeta, load_weights, read_meta, read_safetensors, save_checkpoint
+from clvit.errors import ClvitError
+
+GOOD = {"model": "clvit-light", "width": 320, "height": 180, "mean": [0.5, 0.4, 0.3], "std": [0.2, 0.25, 0.3],
+        "threshold": 0.35, "version": "0.0.9", "model_kwargs": {"n_maps": 16}, "extra": {"epoch": 3}}
+
+
+def write(tmp_path, header_json: str | None, name="w.safetensors"):
+    path = tmp_path / name
+    save_file({"x": torch.zeros(2)}, str(path), metadata=None if header_json is None else {META_KEY: header_json})
+    return path
+
+
+def test_hand_written_metadata_is_read_field_by_field(tmp_path):
+    meta = read_meta(write(tmp_path, json.dumps(GOOD)))
+    assert meta == ModelMeta(model="clvit-light", width=320, height=180, mean=(0.5, 0.4, 0.3),
+                             std=(0.2, 0.25, 0.3), threshold=0.35, version="0.0.9",
+                             model_kwargs={"n_maps": 16}, extra={"epoch": 3})
+    assert isinstance(meta.mean, tuple) and isinstance(meta.std, tuple)
+
+
+def test_defaults_are_the_papers_input_and_this_version():
+    meta = ModelMeta(model="x")
+    assert (meta.width, meta.height, meta.threshold, meta.version) == (960, 540, 0.5, __version__)
+    assert meta.mean == pytest.approx((0.485, 0.456, 0.406)) and meta.std == pytest.approx((0.229, 0.224, 0.225))
+    assert json.loads(meta.to_json()) == {"model": "x", "width": 960, "height": 540, "mean": list(meta.mean),
+                                          "std": list(meta.std), "threshold": 0.5, "version": __version__,
+                                          "model_kwargs": {}, "extra": {}}
+
+
+def test_unknown_keys_from_a_newer_version_are_dropped(tmp_path):
+    header = dict(GOOD, calibration={"fx": 500}, new_flag=True)
+    assert read_meta(write(tmp_path, json.dumps(header))) == read_meta(write(tmp_path, json.dumps(GOOD), "g.safetensors"))
+
+
+DAMAGE = [
+    ("model", None), ("model", 3), ("model", ""),
+    ("width", "960"), ("width", 0), ("width", -5), ("width", 9.5), ("width", True),
+    ("height", None), ("height", 0),
+    ("mean", [0.5, 0.5]), ("mean", ["a", 0.1, 0.1]), ("mean", 0.5),
+    ("std", [0.2, 0.2, 0.0]), ("std", {"r": 1}),
+    ("threshold", 1.5), ("threshold", -0.1), ("threshold", "0.5"), ("threshold", None),
+    ("version", 1), ("model_kwargs", [1]), ("model_kwargs", "n_maps=16"), ("extra", 5),
+]
+
+
+@pytest.mark.parametrize("field,value", DAMAGE, ids=[f"{f}={v!r}" for f, v in DAMAGE])
+def test_each_damaged_field_is_a_one_line_error_naming_file_and_field(tmp_path, field, value):
+    path = write(tmp_path, json.dumps(dict(GOOD, **{field: value})))
+    with pytest.raises(ClvitError) as caught:
+        read_meta(path)
+    message = str(caught.value)
+    assert message.startswith(f"{path}: damaged clvit metadata") and field in message and "\n" not in message
+
+
+@pytest.mark.parametrize("missing", ["model", "mean", "std"])
+def test_a_missing_required_field_is_damage(tmp_path, missing):
+    header = {k: v for k, v in GOOD.items() if k != missing}
+    with pytest.raises(ClvitError, match="damaged clvit metadata"):
+        read_meta(write(tmp_path, json.dumps(header)))
+
+
+@pytest.mark.parametrize("text", ["{not json", "[1, 2, 3]", '"clvit-light"', "null"])
+def test_metadata_that_is_not_a_json_object_is_damage(tmp_path, text):
+    with pytest.raises(ClvitError, match="damaged clvit metadata"):
+        read_meta(write(tmp_path, text))
+
+
+def test_a_file_without_clvit_metadata(tmp_path):
+    path = write(tmp_path, None)
+    tensors, header = read_safetensors(path)
+    assert header == {} and list(tensors) == ["x"] and torch.equal(tensors["x"], torch.zeros(2))
+    with pytest.raises(ClvitError, match=r"not a clvit checkpoint \(no 'clvit' metadata\)"):
+        read_meta(path)
+
+
+def test_missing_and_unreadable_files_in_read_safetensors(tmp_path):
+    with pytest.raises(ClvitError, match=r"nope.safetensors: no such weights file"):
+        read_safetensors(tmp_path / "nope.safetensors")
+    (tmp_path / "folder.safetensors").mkdir()
+    with pytest.raises(ClvitError, match="no such weights file"):
+        read_safetensors(tmp_path / "folder.safetensors")
+    (tmp_path / "bad.safetensors").write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{bad json")
+    with pytest.raises(ClvitError, match=r"bad.safetensors: not a readable .safetensors checkpoint \(") as caught:
+        read_safetensors(tmp_path / "bad.safetensors")
+    assert "\n" not in str(caught.value)
+
+
+class Two(nn.Module):
+    def __init__(self, n=3):
+        super().__init__()
+        self.a = nn.Linear(2, n)
+        self.b = nn.Linear(n, 1)
+
+
+def test_save_unwraps_a_wrapped_model_and_round_trips(tmp_path):
+    torch.manual_seed(0)
+    model = Two()
+    wrapper = nn.Module()
+    wrapper.module = model  # the shape of DistributedDataParallel
+    path = save_checkpoint(tmp_path / "two.safetensors", wrapper, ModelMeta(model="two"))
+    tensors, header = read_safetensors(path)
+    assert sorted(tensors) == ["a.bias", "a.weight", "b.bias", "b.weight"]
+    assert json.loads(header[META_KEY])["model"] == "two"
+    fresh = Two()
+    load_weights(fresh, tensors, path)
+    for k, v in model.state_dict().items():
+        assert torch.equal(fresh.state_dict()[k], v), k
+
+
+def test_weights_that_do_not_fit_say_how(tmp_path):
+    path = tmp_path / "w.safetensors"
+    good = Two().state_dict()
+    with pytest.raises(ClvitError, match=r"w.safetensors: weights do not fit model \(missing 'b.bias'; "
+                                         r"1 missing, 0 unexpected, 0 mis-shaped tensors\)"):
+        load_weights(Two(), {k: v for k, v in good.items() if k != "b.bias"}, path)
+    with pytest.raises(ClvitError, match=r"\(unexpected 'c'; 0 missing, 1 unexpected, 0 mis-shaped"):
+        load_weights(Two(), dict(good, c=torch.zeros(1)), path)
+    with pytest.raises(ClvitError, match=r"\(shape of 'a.weight'; 0 missing, 0 unexpected, 3 mis-shaped"):
+        load_weights(Two(), Two(n=4).state_dict() | {"b.bias": good["b.bias"]}, path)
+    with pytest.raises(ClvitError, match=r"\(missing 'a.bias'; 2 missing, 1 unexpected, 0 mis-shaped"):
+        load_weights(Two(), {"a.weight": good["a.weight"], "b.weight": good["b.weight"], "z": torch.ones(1)}, path)

@@ -1,0 +1,126 @@
+"""Mutation testing of the core modules with mutmut: `make mutate`, or
+
+    python tools/mutate.py                      # every module in TARGETS, one after the other
+    python tools/mutate.py clvit/metrics.py     # one module
+
+For each module, one at a time (the build machine is shared):
+
+1. copy the package, its pyproject.toml and that module's fast unit tests (TARGETS) to
+   .mutate/<module>/, with a [tool.mutmut] table that mutates that module only;
+2. `mutmut run --max-children 1` there: every mutant is run against the tests that reach the
+   mutated function (mutmut records which do, from one clean run of the listed tests);
+3. print the module's score, killed / (mutants - skipped), and every surviving mutant as a diff.
+
+A survivor named in docs/mutation.md (with the reason it is equivalent: no test can tell it
+from the original) is marked there, and a second score counts it as not a defect.
+
+To cover another module, add one line to TARGETS: the module's path and the test files that
+exercise it quickly (seconds, not minutes; no training, no model hub). The scratch copies stay in
+.mutate/ (ignored by git), so `cd .mutate/<module> && mutmut show NAME` or `mutmut browse`
+works afterwards.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# module -> the fast unit tests that exercise it
+TARGETS: dict[str, list[str]] = {
+    "clvit/metrics.py": ["tests/test_metrics.py", "tests/test_metrics_properties.py"],
+    "clvit/lines.py": ["tests/test_lines.py", "tests/test_lines_properties.py"],
+    "clvit/navigation.py": ["tests/test_navigation.py", "tests/test_navigation_properties.py"],
+    "clvit/checkpoint.py": ["tests/test_checkpoint.py", "tests/test_checkpoint_meta.py"],
+    "clvit/io.py": ["tests/test_io.py", "tests/test_io_files.py"],
+}
+
+MUTMUT_TABLE = """
+[tool.mutmut]
+source_paths = ["clvit"]
+only_mutate = ["{module}"]
+pytest_add_cli_args_test_selection = {tests}
+pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "-x"]
+"""
+
+
+def documented_equivalents() -> set[str]:
+    page = ROOT / "docs" / "mutation.md"
+    return set(re.findall(r"`(clvit\.[^`]+__mutmut_\d+)`", page.read_text())) if page.exists() else set()
+
+
+def prepare(module: str, tests: list[str]) -> Path:
+    work = ROOT / ".mutate" / Path(module).stem
+    shutil.rmtree(work, ignore_errors=True)
+    (work / "tests").mkdir(parents=True)
+    shutil.copytree(ROOT / "clvit", work / "clvit", ignore=shutil.ignore_patterns("__pycache__"))
+    tests = [t for t in tests if (ROOT / t).exists()]
+    for name in ["tests/conftest.py", *tests]:
+        shutil.copy(ROOT / name, work / name)
+    pyproject = (ROOT / "pyproject.toml").read_text()
+    (work / "pyproject.toml").write_text(pyproject + MUTMUT_TABLE.format(module=module, tests=json.dumps(tests)))
+    return work
+
+
+def mutmut(work: Path, *args: str, quiet: bool = False) -> str:
+    exe = Path(sys.executable).with_name("mutmut")
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH="")
+    done = subprocess.run([str(exe), *args], cwd=work, env=env, text=True,
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    if done.returncode and not quiet:
+        sys.exit(f"error: mutmut {' '.join(args)} failed in {work}:\n{done.stdout[-3000:]}")
+    return done.stdout
+
+
+def mutate(module: str, tests: list[str], equivalents: set[str]) -> dict:
+    start = time.monotonic()
+    work = prepare(module, tests)
+    mutmut(work, "run", "--max-children", "1", quiet=True)  # exit code says nothing about the score
+    mutmut(work, "export-cicd-stats")
+    stats = json.loads((work / "mutants" / "mutmut-cicd-stats.json").read_text())
+    tested = stats["total"] - stats.get("skipped", 0)
+    killed = stats.get("killed", 0) + stats.get("timeout", 0)
+    status = dict(line.strip().rsplit(": ", 1) for line in mutmut(work, "results", "--all", "true").splitlines()
+                  if "__mutmut_" in line)
+    not_killed = sorted((n for n, s in status.items() if s not in ("killed", "timeout", "skipped")),
+                        key=lambda n: (n.rsplit("__mutmut_", 1)[0], int(n.rsplit("_", 1)[1])))
+    equivalent = [n for n in not_killed if n in equivalents]
+    print(f"\n== {module}: {killed}/{tested} killed = {100 * killed / max(tested, 1):.1f} %  "
+          f"({len(equivalent)} more documented equivalent: "
+          f"{100 * (killed + len(equivalent)) / max(tested, 1):.1f} %)  "
+          f"tests: {' '.join(tests)}  [{time.monotonic() - start:.0f} s]")
+    for name in not_killed:
+        mark = "  (equivalent, docs/mutation.md)" if name in equivalents else ""
+        print(f"-- {name}: {status[name]}{mark}")
+        if not mark:
+            diff = mutmut(work, "show", name, quiet=True)
+            print("\n".join(f"     {line}" for line in diff.splitlines()
+                            if line[:1] in "+-" and line[:3] not in ("---", "+++")))
+    return {"module": module, "killed": killed, "tested": tested, "equivalent": len(equivalent),
+            "not_killed": not_killed}
+
+
+def main(argv: list[str]) -> int:
+    sys.stdout.reconfigure(line_buffering=True)  # progress shows up in a log file as it comes
+    modules = argv or list(TARGETS)
+    unknown = [m for m in modules if m not in TARGETS]
+    if unknown:
+        sys.exit(f"error: {', '.join(unknown)}: not in TARGETS of tools/mutate.py ({', '.join(TARGETS)})")
+    equivalents = documented_equivalents()
+    results = [mutate(m, TARGETS[m], equivalents) for m in modules]
+    print("\nmodule                  killed/tested   score   with documented equivalents")
+    for r in results:
+        print(f"{r['module']:<24}{r['killed']:>6}/{r['tested']:<8}{100 * r['killed'] / max(r['tested'], 1):6.1f} %"
+              f"   {100 * (r['killed'] + r['equivalent']) / max(r['tested'], 1):6.1f} %")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
