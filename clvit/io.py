@@ -64,7 +64,10 @@ def write_image(path: str | os.PathLike, image: np.ndarray, jpeg_quality: int = 
     if image.ndim == 3:
         image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
     params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if path.suffix.lower() in (".jpg", ".jpeg") else []
-    ok, buf = cv2.imencode(path.suffix or ".png", image, params)
+    try:
+        ok, buf = cv2.imencode(path.suffix or ".png", image, params)
+    except cv2.error:  # OpenCV raises, rather than returns False, for a suffix it has no encoder for
+        ok = False
     if not ok:
         raise ClvitError(f"{path}: could not encode image")
     write_bytes(path, buf.tobytes())

@@ -11,8 +11,10 @@ import torch.nn as nn
 from safetensors.torch import save_file
 
 from clvit import __version__
-from clvit.checkpoint import META_KEY, ModelMeta, load_weights, read_meta, read_safetensors, save_checkpoint
+from clvit.checkpoint import (META_KEY, ModelMeta, load_model, load_weights, read_meta, read_safetensors,
+                              save_checkpoint)
 from clvit.errors import ClvitError
+from conftest import TINY_CLVIT
 
 GOOD = {"model": "clvit-light", "width": 320, "height": 180, "mean": [0.5, 0.4, 0.3], "std": [0.2, 0.25, 0.3],
         "threshold": 0.35, "version": "0.0.9", "model_kwargs": {"n_maps": 16}, "extra": {"epoch": 3}}
@@ -73,10 +75,18 @@ def test_a_missing_required_field_is_damage(tmp_path, missing):
         read_meta(write(tmp_path, json.dumps(header)))
 
 
-@pytest.mark.parametrize("text", ["{not json", "[1, 2, 3]", '"clvit-light"', "null"])
+@pytest.mark.parametrize("text", ["[1, 2, 3]", '"clvit-light"', "null"])
 def test_metadata_that_is_not_a_json_object_is_damage(tmp_path, text):
-    with pytest.raises(ClvitError, match="damaged clvit metadata"):
+    with pytest.raises(ClvitError, match=r"damaged clvit metadata \(not a JSON object\)$"):
         read_meta(write(tmp_path, text))
+    with pytest.raises(ClvitError, match=r"damaged clvit metadata \(Expecting property name"):
+        read_meta(write(tmp_path, "{not json", "broken.safetensors"))
+
+
+def test_the_smallest_sizes_and_the_threshold_bounds_are_valid(tmp_path):
+    meta = read_meta(write(tmp_path, json.dumps(dict(GOOD, width=1, height=1, threshold=1.0))))
+    assert (meta.width, meta.height, meta.threshold) == (1, 1, 1.0)
+    assert read_meta(write(tmp_path, json.dumps(dict(GOOD, threshold=0)), "t.safetensors")).threshold == 0
 
 
 def test_a_file_without_clvit_metadata(tmp_path):
@@ -96,7 +106,8 @@ def test_missing_and_unreadable_files_in_read_safetensors(tmp_path):
     (tmp_path / "bad.safetensors").write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{bad json")
     with pytest.raises(ClvitError, match=r"bad.safetensors: not a readable .safetensors checkpoint \(") as caught:
         read_safetensors(tmp_path / "bad.safetensors")
-    assert "\n" not in str(caught.value)
+    message = str(caught.value)
+    assert "\n" not in message and not message.endswith("(None)") and len(message.split("(", 1)[1]) > 5
 
 
 class Two(nn.Module):
@@ -119,6 +130,12 @@ def test_save_unwraps_a_wrapped_model_and_round_trips(tmp_path):
     load_weights(fresh, tensors, path)
     for k, v in model.state_dict().items():
         assert torch.equal(fresh.state_dict()[k], v), k
+
+
+def test_load_model_names_the_file_whose_weights_do_not_fit(tmp_path):
+    path = save_checkpoint(tmp_path / "other.safetensors", Two(), ModelMeta(model="clvit-light", model_kwargs=TINY_CLVIT))
+    with pytest.raises(ClvitError, match=r"other.safetensors: weights do not fit model"):
+        load_model(path)
 
 
 def test_weights_that_do_not_fit_say_how(tmp_path):

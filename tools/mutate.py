@@ -37,9 +37,10 @@ ROOT = Path(__file__).resolve().parents[1]
 TARGETS: dict[str, list[str]] = {
     "clvit/metrics.py": ["tests/test_metrics.py", "tests/test_metrics_properties.py"],
     "clvit/lines.py": ["tests/test_lines.py", "tests/test_lines_properties.py"],
-    "clvit/navigation.py": ["tests/test_navigation.py", "tests/test_navigation_properties.py"],
+    "clvit/navigation.py": ["tests/test_navigation.py", "tests/test_navigation_properties.py", "tests/test_lines.py"],
     "clvit/checkpoint.py": ["tests/test_checkpoint.py", "tests/test_checkpoint_meta.py"],
     "clvit/io.py": ["tests/test_io.py", "tests/test_io_files.py"],
+    # next: "clvit/control.py", "clvit/camera.py", "clvit/weak/formats/coco.py", ... with their tests
 }
 
 MUTMUT_TABLE = """
