@@ -138,7 +138,9 @@ class LineResult:
 
 def line_angle_deg(x1: float, y1: float, x2: float, y2: float) -> float:
     """Direction of the line through two points, from the +x axis, in [0, 180)."""
-    return math.degrees(math.atan2(y2 - y1, x2 - x1)) % 180.0
+    angle = math.degrees(math.atan2(y2 - y1, x2 - x1)) % 180.0
+    # a negative angle too small for float resolution at 180 comes out as 180.0: that is 0
+    return 0.0 if angle == 180.0 else angle
 
 
 def line_offset_px(x1: float, y1: float, angle_deg: float, width: int, height: int) -> float:

@@ -13,6 +13,8 @@ from clvit.bench import PAPER_CPU_FPS, count_flops, format_table
 from clvit.cli import main
 from clvit.models import create_model
 
+import param_counts
+
 FIELDS = {"model", "params", "size_mb", "gflops", "fps", "latency_ms_median", "latency_ms_p90", "cpu_ms_median", "peak_mem_mb",
           "fps_ratio_vs_deeplabv3plus", "paper_cpu_fps", "paper_fps_ratio_vs_deeplabv3plus",
           "width", "height", "threads", "runtime", "runs"}
@@ -44,11 +46,14 @@ def test_bench_json_is_well_formed(bench_rows):
         assert row["latency_ms_p90"] >= row["latency_ms_median"] > 0
         assert row["fps"] == pytest.approx(1000 / row["latency_ms_median"], rel=1e-2)
         assert row["cpu_ms_median"] > 0
+        # one thread: the process's CPU time per forward cannot outrun the wall clock by much
+        assert row["cpu_ms_median"] <= 1.5 * row["latency_ms_p90"] + 2.0
         assert row["gflops"] > 0 and row["peak_mem_mb"] is not None and row["peak_mem_mb"] >= 0
         assert row["paper_cpu_fps"] == PAPER_CPU_FPS.get(row["model"])
     reference = bench_rows[0]
     assert reference["fps_ratio_vs_deeplabv3plus"] == 1.0
     unet = bench_rows[1]
+    assert unet["gflops"] == pytest.approx(param_counts.unet_gflops(64, 64), abs=1e-3)  # 6.021, by hand
     assert unet["fps_ratio_vs_deeplabv3plus"] == pytest.approx(unet["fps"] / reference["fps"], rel=1e-2)
     assert unet["paper_fps_ratio_vs_deeplabv3plus"] == pytest.approx(2.34 / 2.41, abs=1e-3)
 
@@ -87,8 +92,12 @@ def test_onnx_runtime_keeps_stdout_clean(capfd):
 
     cfg = BenchConfig(models=["deeplabv3plus"], width=64, height=64, runtime="onnx", warmup=0, runs=1)
     row = bench_model("deeplabv3plus", cfg, threads=1, progress=False)
-    assert row["runtime"] == "onnx" and row["runs"] == 1 and row["fps"] > 0
-    assert row["params"] == 26677585 and row["gflops"] > 0  # counted on the torch model it came from
+    assert row["runtime"] == "onnx" and row["runs"] == 1
+    assert row["fps"] == pytest.approx(1000 / row["latency_ms_median"], rel=1e-2)
+    # counted on the torch model it came from; expected values derived from the layer shapes
+    assert row["params"] == param_counts.deeplabv3plus_params() == 26_677_585
+    torch_flops = count_flops(create_model("deeplabv3plus").eval(), torch.zeros(1, 3, 64, 64))
+    assert row["gflops"] == pytest.approx(torch_flops / 1e9, abs=1e-3)
     assert capfd.readouterr().out == ""  # exporter chatter must not spoil `--json` output
 
 
@@ -106,4 +115,4 @@ def test_bench_no_spin_is_recorded():
 
     cfg = BenchConfig(models=["clvit-light"], width=64, height=64, runtime="onnx", warmup=0, runs=1, spin=False)
     row = bench_model("clvit-light", cfg, threads=1, progress=False)
-    assert row["spin"] is False and row["fps"] > 0
+    assert row["spin"] is False and row["fps"] == pytest.approx(1000 / row["latency_ms_median"], rel=1e-2)

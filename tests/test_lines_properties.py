@@ -81,6 +81,17 @@ def test_near_horizontal_lines_run_along_their_angle(y, thickness_px, x0, x1, ti
 
 # --- hand computations ----------------------------------------------------------------
 
+@pytest.mark.parametrize("dy", [-1e-300, -1.2e-38, -1e-17, 1e-17, 0.0])
+def test_nearly_horizontal_angles_stay_in_range_whichever_way_the_points_come(dy):
+    """atan2 of a tiny negative rise gives a tiny negative angle, and -1e-30 % 180 rounds to
+    180.0: out of [0, 180), and the offset of that 'line at 180' has the opposite sign of the
+    same line at 0 (found by the endpoint-order property in test_navigation_properties)."""
+    forward, backward = line_angle_deg(-1.0, 0.0, 0.0, dy), line_angle_deg(0.0, dy, -1.0, 0.0)
+    assert 0.0 <= forward < 180.0 and 0.0 <= backward < 180.0
+    assert acute_angle_deg(forward, backward) < 1e-9
+    assert line_offset_px(-1.0, 0.0, forward, 960, 540) == pytest.approx(line_offset_px(0.0, dy, backward, 960, 540))
+
+
 def test_thresholds_scaled_to_hand_computed_sizes():
     """scale = diagonal / 1101.45 (the diagonal of 960x540): 0.5 at 480x270, 2 at 1920x1080,
     0.1 at 96x54. Lengths scale linearly, the band/collinear/gap/NMS widths keep floors

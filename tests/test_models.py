@@ -5,6 +5,8 @@ from clvit.errors import ClvitError
 from clvit.models import create_model, list_models
 from conftest import TINY_CLVIT
 
+import param_counts
+
 
 @pytest.mark.parametrize("name, expected_m", [("clvit-light-paper", 12.67), ("clvit-base", 78.4)])
 def test_parameter_counts_match_the_paper(name, expected_m):
@@ -15,12 +17,17 @@ def test_parameter_counts_match_the_paper(name, expected_m):
 def test_fast_light_parameter_count():
     # README speed section: encoder 2.97 M + light decoder 0.42 M + refiner 2.48 M (1.05 M of it
     # the 16x16 patch embedding of 32 pooled maps) + head; the paper build has 12.77 M.
+    # Expected counts are derived from the layer shapes (tests/param_counts.py; the encoder on
+    # torchvision's own MobileNetV3-Large): 5_866_913 = 2_971_952 + 418_368 + 2_476_593.
     model = create_model("clvit-light")
     params = sum(p.numel() for p in model.parameters())
-    assert params == 5_866_913
-    assert sum(p.numel() for p in model.decoder.parameters()) == 418_368
+    assert params == param_counts.clvit_light_params() == 5_866_913
+    assert sum(p.numel() for p in model.decoder.parameters()) == param_counts.clvit_light_decoder()
     assert model.refiner.patch_embed.weight.shape == (128, 32, 16, 16)
-    assert sum(p.numel() for p in model.encoder.parameters()) == 2_971_952  # MobileNetV3-Large, as in the paper
+    assert (sum(p.numel() for p in model.encoder.parameters())
+            == param_counts.torchvision_features("mobilenet_v3_large"))  # MobileNetV3-Large, as in the paper
+    assert (sum(p.numel() for p in model.refiner.parameters()) + sum(p.numel() for p in model.head.parameters())
+            == param_counts.clvit_light_refiner_and_head())
 
 
 @pytest.mark.parametrize("name", ["clvit-light", "clvit-light-paper"])

@@ -83,9 +83,12 @@ def mutmut(work: Path, *args: str, quiet: bool = False) -> str:
 def mutate(module: str, tests: list[str], equivalents: set[str]) -> dict:
     start = time.monotonic()
     work = prepare(module, tests)
-    mutmut(work, "run", "--max-children", "1", quiet=True)  # exit code says nothing about the score
+    log = mutmut(work, "run", "--max-children", "1", quiet=True)  # its exit code is not the score
     mutmut(work, "export-cicd-stats")
     stats = json.loads((work / "mutants" / "mutmut-cicd-stats.json").read_text())
+    if stats["total"] and not any(stats.get(k, 0) for k in ("killed", "survived", "timeout", "suspicious")):
+        # the unmutated code failed its own tests (or they could not be collected): nothing was run
+        sys.exit(f"error: {module}: the tests fail without any mutant, see {work}:\n{log[-3000:]}")
     tested = stats["total"] - stats.get("skipped", 0)
     killed = stats.get("killed", 0) + stats.get("timeout", 0)
     status = dict(line.strip().rsplit(": ", 1) for line in mutmut(work, "results", "--all", "true").splitlines()
