@@ -177,8 +177,19 @@ def test_trains_on_a_batch_of_one(models, name):
     # The training loop keeps a last batch of one frame; pooled BatchNorms must not fail on it.
     model = models[name].train()
     images, masks = line_batch()
-    loss = caveline_loss(model(images[:1]), masks[:1])
+    logits = model(images[:1])
+    assert logits.shape == (1, 1, 64, 64)
+    loss = caveline_loss(logits, masks[:1])
+    # the loss by its definition (BCE of logits + soft Dice with smoothing 1), in float64 numpy
+    x, y = logits.detach().double().numpy().ravel(), masks[:1].double().numpy().ravel()
+    bce = np.mean(np.maximum(x, 0) - x * y + np.log1p(np.exp(-np.abs(x))))
+    p = 1 / (1 + np.exp(-x))
+    dice = 1 - (2 * (p * y).sum() + 1) / ((y * y).sum() + (p * p).sum() + 1)
+    assert loss.item() == pytest.approx(bce + dice, rel=1e-4)
     loss.backward()
+    grads = [param.grad for param in model.parameters() if param.requires_grad]
+    # one frame reaches every weight, the image-pooling branch's included, and nothing blows up
+    assert all(g is not None and torch.isfinite(g).all() for g in grads)
+    assert sum(bool(g.abs().sum() > 0) for g in grads) >= 0.9 * len(grads)
     model.zero_grad()
     model.eval()
-    assert torch.isfinite(loss)

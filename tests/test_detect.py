@@ -144,7 +144,7 @@ def test_folder_of_images_with_known_lines(tmp_path, bright_predictor):
         assert abs(record["dominant"]["offset_px"] - offset) < 2.5
         assert len(record["lines"]) == 1
         assert record["line_lost"] is False and record["timestamp"] is None
-        assert record["latency_ms"] >= 0
+        assert record["latency_ms"] > 0 and record["postprocess_ms"] > 0  # bounded by wall time in test_detect_reruns
         mask = cv2.imread(str(tmp_path / "out" / record["mask"]), cv2.IMREAD_GRAYSCALE)
         overlay = cv2.imread(str(tmp_path / "out" / record["overlay"]))
         assert mask.shape == (H, W) and overlay.shape == (H, W, 3)  # original resolution

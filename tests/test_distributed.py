@@ -170,12 +170,8 @@ def test_compile_unavailable_is_a_clear_error_before_anything_is_written(synthet
                     reason="torch.compile of even the tiny model takes minutes on 2 shared cores "
                     "(inductor builds C++); set CLVIT_TEST_COMPILE=1 to run it")
 def test_compile_trains_a_tiny_model_on_the_cpu(synthetic_root, tmp_path):
-    try:
-        result = train(TrainConfig(**tiny(synthetic_root, tmp_path / "c", compile=True, max_steps=2)))
-    except ClvitError as e:
-        if "torch.compile failed" in str(e):
-            pytest.skip(str(e))
-        raise
+    # asked for (CLVIT_TEST_COMPILE=1), a compile that fails is a failure, not a skip
+    result = train(TrainConfig(**tiny(synthetic_root, tmp_path / "c", compile=True, max_steps=2)))
     assert read_meta(result.last).extra["step"] == 2
     # Compiling leaves the state_dict names alone: the checkpoint loads into a plain model.
     from clvit.checkpoint import load_model

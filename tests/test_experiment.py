@@ -51,4 +51,9 @@ def test_one_tiny_case_end_to_end(synthetic_root, tmp_path, capsys):
     assert entry["frames"] == 8 and entry["hand_labels"] + entry["weak_labels"] == 8  # all labelled in 1 phase
     (phase,) = entry["phases"]
     assert 0.0 <= phase["iou"] <= 1.0 and phase["remaining"] == 0
+    # both from one set of pixel counts: F1 = 2 TP / (2 TP + FP + FN) = 2 IoU / (1 + IoU)
+    assert phase["f1"] == pytest.approx(2 * phase["iou"] / (1 + phase["iou"]), abs=2e-4)
+    # every frame of the test site is decided in the one phase, accepted or sent for a hand label
+    assert phase["accepted"] + phase["rejected"] == 8 and phase["labelled"] == 8
+    assert phase["good_share"] == pytest.approx(phase["accepted"] / 8, abs=1e-3)
     assert "| Florida + Mexico | Spain | 1 | IoU |" in (out / "table1.md").read_text()
