@@ -23,3 +23,11 @@ test: venv browser
 	$(BIN)/python -m pytest -q
 
 .PHONY: venv browser demo test
+
+# Mutation testing of the core modules (tools/mutate.py lists them with their fast tests): one
+# module at a time, one worker, minutes per module. `make mutate MODULES=clvit/metrics.py` for one.
+mutate: venv
+	$(BIN)/python -c "import mutmut" 2>/dev/null || $(BIN)/pip install -q -e '.[test,mutate]'
+	$(BIN)/python tools/mutate.py $(MODULES)
+
+.PHONY: mutate

@@ -172,3 +172,28 @@ def test_parse_size(text, size):
 def test_parse_size_errors_name_the_text(text, why):
     with pytest.raises(ClvitError, match=rf"size {re.escape(repr(text))}.*{why}"):
         parse_size(text)
+
+
+def test_the_faintest_colour_and_coverage_count(tmp_path):
+    """Value 1 in one colour channel is caveline; so is alpha 1 (barely covered) over colour."""
+    bgr = np.zeros((6, 8, 3), np.uint8)
+    bgr[2, :, 1] = 1
+    assert cv2.imwrite(str(tmp_path / "faint.png"), bgr)
+    assert read_mask(tmp_path / "faint.png")[:, 0].tolist() == [0, 0, 1, 0, 0, 0]
+    bgra = np.full((6, 8, 4), 255, np.uint8)
+    bgra[..., 3] = 0
+    bgra[4, :, 3] = 1
+    assert cv2.imwrite(str(tmp_path / "thin_alpha.png"), bgra)
+    assert read_mask(tmp_path / "thin_alpha.png")[:, 0].tolist() == [0, 0, 0, 0, 1, 0]
+
+
+@pytest.mark.parametrize("suffix", [".jpg", ".jpeg", ".JPG"])
+def test_jpeg_quality_is_95_unless_asked_and_applies_to_every_jpeg_suffix(tmp_path, suffix):
+    rng = np.random.default_rng(1)
+    rgb = rng.integers(0, 256, (32, 32, 3), dtype=np.uint8)
+    write_image(tmp_path / f"default{suffix}", rgb)
+    ok, q95 = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 95])
+    assert ok and (tmp_path / f"default{suffix}").read_bytes() == q95.tobytes()
+    write_image(tmp_path / f"q30{suffix}", rgb, jpeg_quality=30)
+    ok, q30 = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 30])
+    assert (tmp_path / f"q30{suffix}").read_bytes() == q30.tobytes()

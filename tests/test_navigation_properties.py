@@ -133,6 +133,16 @@ def test_outliers_are_held_then_confirmed_after_confirm_frames_in_a_row():
     assert state(nav.update(back, W, H)) == (0.0, 0.0, False, False)
 
 
+def test_a_restart_starts_the_outlier_count_again():
+    """Right after a confirmed restart, jumping back needs confirm_frames frames again."""
+    nav = NavigationFilter(NavigationParams(smoothing=0.3, confirm_frames=3))
+    nav.update(measured(0.0, 0.0), W, H)
+    for target in ((60.0, 0.0), (0.0, 0.0), (60.0, 0.0)):
+        far = measured(*target)
+        assert nav.update(far, W, H).outlier and nav.update(far, W, H).outlier
+        assert state(nav.update(far, W, H)) == (*target, False, False)
+
+
 def test_an_accepted_frame_between_outliers_resets_the_count():
     nav = NavigationFilter(NavigationParams(smoothing=0.3, confirm_frames=3))
     nav.update(measured(0.0, 0.0), W, H)
