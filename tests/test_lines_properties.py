@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 import clvit.lines as lines_module
 from clvit.lines import (LineParams, _fit_segment, _near_duplicate, _point_segment_distance_px, acute_angle_deg,
+                         find_segments, segment_distance_px, vote_lines,
                          clean_mask, detect_lines, line_angle_deg, line_offset_px, merge_segments)
 
 
@@ -175,7 +176,8 @@ def test_working_copy_size_and_area_interpolation(monkeypatch):
     np.testing.assert_allclose(out, prob.reshape(270, 3, 480, 3).mean(axis=(1, 3)), atol=1e-5)
     seen.clear()
     detect_lines(np.zeros((1000, 2), np.uint8))  # 2 * 0.48 rounds to 1 column, not 2
-    assert seen[0][1].shape == (480, 1)
+    detect_lines(np.zeros((2, 1000), np.uint8))  # and to 1 row
+    assert seen[0][1].shape == (480, 1) and seen[1][1].shape == (1, 480)
 
 
 def test_pixel_centres_map_back_to_the_input():
@@ -285,3 +287,75 @@ def test_empty_result_keeps_the_input_size():
     result = detect_lines(np.zeros((50, 70), np.uint8))
     assert (result.width, result.height, result.dominant, result.lines) == (70, 50, None, [])
     assert result.to_dict() == {"width": 70, "height": 50, "dominant": None, "lines": []}
+
+
+def brute_segment_distance(a, b, samples=801):
+    """Smallest distance between densely sampled points of two segments."""
+    t = np.linspace(0.0, 1.0, samples)[:, None]
+    pa = a[:2] + t * (a[2:] - a[:2])
+    pb = b[:2] + t * (b[2:] - b[:2])
+    return float(np.sqrt(((pa[:, None, :] - pb[None, :, :]) ** 2).sum(-1)).min())
+
+
+coords = st.integers(0, 20).map(float)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(coords, min_size=8, max_size=8))
+def test_segment_distance_equals_a_dense_brute_force(values):
+    a, b = np.array(values[:4]), np.array(values[4:])
+    assume(np.hypot(*(a[2:] - a[:2])) > 0 and np.hypot(*(b[2:] - b[:2])) > 0)
+    got = segment_distance_px(a[None], b[None])[0, 0]
+    # sampling 801 points of segments at most 28.3 px long misses the true nearest pair by
+    # at most half a step along each: under 0.04 px
+    assert got == pytest.approx(brute_segment_distance(a, b), abs=0.04)
+    assert segment_distance_px(b[None], a[None])[0, 0] == pytest.approx(got)
+
+
+def test_segment_distance_hand_computed_cases():
+    a = np.array([[0.0, 0.0, 10.0, 0.0]])
+    cases = [([2, -3, 8, 3], 0.0),  # crossing at a slant
+             ([20, 0, 30, 0], 10.0),  # collinear, apart: not a crossing
+             ([3, 2, 7, 2], 2.0),  # parallel above
+             ([13, 4, 16, 8], 5.0)]  # (13, 4) is 5 px from (10, 0)
+    for b, want in cases:
+        assert segment_distance_px(a, np.array([b], float))[0, 0] == pytest.approx(want), b
+
+
+def test_find_segments_shape_and_gap_bridging():
+    p = LineParams()
+    empty = find_segments(np.zeros((50, 80), np.uint8), p)
+    assert empty.shape == (0, 4) and empty.dtype == np.float64
+    dashed = np.zeros((50, 200), np.uint8)
+    for x0 in range(10, 190, 12):  # 8 px dashes, 4 px gaps: under max_segment_gap_px = 8
+        dashed[25, x0:x0 + 8] = 255
+    segments = find_segments(dashed, p)
+    assert segments.ndim == 2 and segments.shape[1] == 4 and segments.dtype == np.float64
+    longest = np.hypot(segments[:, 2] - segments[:, 0], segments[:, 3] - segments[:, 1]).max()
+    assert longest > 150  # bridged into one long segment, not 15 dashes
+
+
+def test_vote_lines_keeps_the_strongest_skips_duplicates_and_never_lends_pixels():
+    """Pixels: A (y = 0, x 0..99, 100 px), its shadow A' (y = 3, x 0..59, 60 px), B (y = 50,
+    x 0..39, 40 px), and C (x = 80, y 10..20, 11 px) which also crosses A's pixels at x 79..81.
+    Band 1 px, NMS 12 deg / 10 px, min 12 votes: A wins, A' is A's near-duplicate and is skipped
+    (the search goes on), B is kept, and C has 11 votes of its own: A's 3 are A's."""
+    pts = ([(x, 0) for x in range(100)] + [(x, 3) for x in range(60)] + [(x, 50) for x in range(40)]
+           + [(80, y) for y in range(10, 21)])
+    xs, ys = (np.array(v, float) for v in zip(*pts))
+    segments = np.array([[0, 0, 99, 0], [0, 3, 59, 3], [0, 50, 39, 50], [80, -20, 80, 20]], float)
+    p = LineParams(vote_band_px=1.0, nms_angle_deg=12.0, nms_distance_px=10.0, min_votes_px=12.0)
+    kept = vote_lines(segments, xs, ys, np.ones(len(xs)), p)
+    assert [list(seg) for seg, _, _ in kept] == [list(segments[0]), list(segments[2])]
+    assert [votes for _, votes, _ in kept] == [100.0, 40.0]
+    assert kept[0][2].sum() == 100  # A's band: its own pixels (C's segment crosses three of them)
+    exactly = LineParams(vote_band_px=1.0, nms_angle_deg=12.0, nms_distance_px=10.0, min_votes_px=40.0)
+    assert len(vote_lines(segments, xs, ys, np.ones(len(xs)), exactly)) == 2  # 40 votes meet a minimum of 40
+
+
+def test_at_most_max_lines_survive():
+    mask = np.zeros((270, 480), np.uint8)
+    for x in range(30, 480, 45):  # ten separate vertical lines
+        mask[:, x:x + 3] = 1
+    assert len(detect_lines(mask, LineParams(max_lines=3)).lines) == 3
+    assert len(detect_lines(mask).lines) == 8  # the default
