@@ -359,3 +359,18 @@ def test_at_most_max_lines_survive():
         mask[:, x:x + 3] = 1
     assert len(detect_lines(mask, LineParams(max_lines=3)).lines) == 3
     assert len(detect_lines(mask).lines) == 8  # the default
+
+
+def test_line_to_dict_rounds_coordinates_to_tenths_angle_to_hundredths_votes_to_integers():
+    line = lines_module.Line(1.26, 2.34, 3.45001, 4.56, 12.3456, -7.891, 99.6)
+    assert line.to_dict() == {"x1": 1.3, "y1": 2.3, "x2": 3.5, "y2": 4.6, "angle_deg": 12.35, "offset_px": -7.9,
+                              "votes": 100}
+
+
+def test_a_one_pixel_bool_line_survives_the_working_copy():
+    """A bool mask is averaged as floats: a 1 px line gives 0.5 at half size, which must still
+    count as caveline (it is a binary mask, not a probability of 0.5)."""
+    mask = np.zeros((540, 960), bool)
+    mask[:, 401] = True
+    line = detect_lines(mask).dominant
+    assert line is not None and line.offset_px == pytest.approx(-79.0, abs=0.6)
