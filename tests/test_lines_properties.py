@@ -42,7 +42,7 @@ def same_line_error(line, angle_deg, offset_px):
 
 # --- properties -----------------------------------------------------------------------
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, derandomize=True)
 @given(angle_deg=st.floats(0.0, 179.9), offset_frac=st.floats(-0.35, 0.35), thickness_px=st.integers(2, 4),
        size=st.sampled_from([(540, 960), (270, 480), (360, 640), (480, 480)]))
 def test_a_random_line_is_recovered(angle_deg, offset_frac, thickness_px, size):
@@ -65,7 +65,7 @@ def test_a_random_line_is_recovered(angle_deg, offset_frac, thickness_px, size):
     assert line.offset_px == pytest.approx(line_offset_px(line.x1, line.y1, line.angle_deg, w, h))
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=30, deadline=None, derandomize=True)
 @given(y=st.integers(3, 266), thickness_px=st.integers(1, 5), x0=st.integers(0, 60), x1=st.integers(420, 479),
        tilt_px=st.integers(-2, 2))
 def test_near_horizontal_lines_run_along_their_angle(y, thickness_px, x0, x1, tilt_px):
@@ -300,7 +300,7 @@ def brute_segment_distance(a, b, samples=801):
 coords = st.integers(0, 20).map(float)
 
 
-@settings(max_examples=80, deadline=None)
+@settings(max_examples=80, deadline=None, derandomize=True)
 @given(st.lists(coords, min_size=8, max_size=8))
 def test_segment_distance_equals_a_dense_brute_force(values):
     a, b = np.array(values[:4]), np.array(values[4:])

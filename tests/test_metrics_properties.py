@@ -181,7 +181,7 @@ def mask_pairs(draw):
     return draw(pair), draw(pair)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(st.lists(mask_pairs(), min_size=1, max_size=3),
        st.sampled_from([0.0, 1.0, 1.5, 2.0, math.sqrt(5), 3.5]))
 def test_scores_equal_the_brute_force_reference(pairs, tolerance_px):
@@ -195,7 +195,7 @@ def test_scores_equal_the_brute_force_reference(pairs, tolerance_px):
         assert got[key] == pytest.approx(want[key], abs=1e-12), key
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(mask_pairs(), st.sampled_from([1.0, 2.0, 3.0]))
 def test_symmetric_and_bounded(pair, tolerance_px):
     """IoU, F1 and tolerance F1 do not care which mask is the truth; precision and recall swap;

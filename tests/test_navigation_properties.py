@@ -241,6 +241,16 @@ def test_a_restart_after_outliers_takes_the_measurement_unflipped():
     assert state(nav.update(far, W, H)) == (45.0, 200.0, False, False)
 
 
+def test_a_jump_just_past_90_deg_is_the_same_line_reversed():
+    """Gates open, smoothing 1: from the line at angle 45 (heading -45), the line at 135.5
+    (heading 45.5) is 90.5 deg away, which the filter takes as -89.5 with the line reversed;
+    the state must still be that line, (45.5, 70), not (45.5, -70)."""
+    nav = NavigationFilter(NavigationParams(smoothing=1.0, max_heading_jump_deg=1000.0, max_offset_jump_px=1e9))
+    nav.update(Line(0, 0, 0, 0, 45.0, 30.0, 1.0), W, H)
+    s = nav.update(Line(0, 0, 0, 0, 135.5, 70.0, 1.0), W, H)
+    assert (s.heading_error_deg, s.lateral_offset_px) == (pytest.approx(45.5), pytest.approx(70.0))
+
+
 # --- properties -----------------------------------------------------------------------
 
 def same_line(h1, o1, h2, o2, tol=1e-6) -> bool:
@@ -251,7 +261,7 @@ def same_line(h1, o1, h2, o2, tol=1e-6) -> bool:
     return False
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(st.lists(st.tuples(st.floats(0.0, 179.99), st.floats(-300, 300)), min_size=2, max_size=30),
        st.sampled_from([(960, 540), (640, 480), (1920, 1080)]))
 def test_unsmoothed_with_open_gates_every_state_is_the_measured_line(measurements, size):
@@ -268,7 +278,7 @@ def test_unsmoothed_with_open_gates_every_state_is_the_measured_line(measurement
         previous = angle_deg
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(x1=st.floats(-200, 1200), y1=st.floats(-200, 800), x2=st.floats(-200, 1200), y2=st.floats(-200, 800),
        smoothing=st.sampled_from([0.3, 1.0]))
 def test_the_signal_of_a_line_does_not_depend_on_the_order_of_its_endpoints(x1, y1, x2, y2, smoothing):
