@@ -7,14 +7,21 @@ import json
 
 import pytest
 import torch
-import torch.nn as nn
+from conftest import TINY_CLVIT
 from safetensors.torch import save_file
+from torch import nn
 
 from clvit import __version__
-from clvit.checkpoint import (META_KEY, ModelMeta, load_model, load_weights, read_meta, read_safetensors,
-                              save_checkpoint)
+from clvit.checkpoint import (
+    META_KEY,
+    ModelMeta,
+    load_model,
+    load_weights,
+    read_meta,
+    read_safetensors,
+    save_checkpoint,
+)
 from clvit.errors import ClvitError
-from conftest import TINY_CLVIT
 
 GOOD = {"model": "clvit-light", "width": 320, "height": 180, "mean": [0.5, 0.4, 0.3], "std": [0.2, 0.25, 0.3],
         "threshold": 0.35, "version": "0.0.9", "model_kwargs": {"n_maps": 16}, "extra": {"epoch": 3}}

@@ -4,8 +4,8 @@ image listing and size parsing, each checked against what the file system or Ope
 from __future__ import annotations
 
 import json
-import re
 import os
+import re
 import stat
 
 import cv2
@@ -14,8 +14,17 @@ import pytest
 from PIL import Image
 
 from clvit.errors import ClvitError
-from clvit.io import (atomic_open, list_images, parse_size, read_image, read_mask, write_bytes, write_image,
-                      write_json, write_text)
+from clvit.io import (
+    atomic_open,
+    list_images,
+    parse_size,
+    read_image,
+    read_mask,
+    write_bytes,
+    write_image,
+    write_json,
+    write_text,
+)
 
 
 def test_atomic_open_replaces_the_file_with_the_mode_open_would_give(tmp_path):
@@ -32,10 +41,9 @@ def test_atomic_open_replaces_the_file_with_the_mode_open_would_give(tmp_path):
 def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
     target = tmp_path / "keep.bin"
     write_bytes(target, b"old")
-    with pytest.raises(RuntimeError):
-        with atomic_open(target, "wb") as f:
-            f.write(b"half of the new")
-            raise RuntimeError("killed midway")
+    with pytest.raises(RuntimeError), atomic_open(target, "wb") as f:
+        f.write(b"half of the new")
+        raise RuntimeError("killed midway")
     assert target.read_bytes() == b"old"
     assert [p.name for p in tmp_path.iterdir()] == ["keep.bin"]
 

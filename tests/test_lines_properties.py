@@ -13,9 +13,21 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import clvit.lines as lines_module
-from clvit.lines import (LineParams, _fit_segment, _near_duplicate, _point_segment_distance_px, acute_angle_deg,
-                         find_segments, segment_distance_px, vote_lines,
-                         clean_mask, detect_lines, line_angle_deg, line_offset_px, merge_segments)
+from clvit.lines import (
+    LineParams,
+    _fit_segment,
+    _near_duplicate,
+    _point_segment_distance_px,
+    acute_angle_deg,
+    clean_mask,
+    detect_lines,
+    find_segments,
+    line_angle_deg,
+    line_offset_px,
+    merge_segments,
+    segment_distance_px,
+    vote_lines,
+)
 
 
 def draw(shape, angle_deg, offset_px, thickness_px, value=1):
@@ -27,7 +39,7 @@ def draw(shape, angle_deg, offset_px, thickness_px, value=1):
     p = np.array([w / 2, h / 2]) - offset_px * n
     start, end = p - 3 * max(w, h) * d, p + 3 * max(w, h) * d
     mask = np.zeros(shape, np.float32 if isinstance(value, float) else np.uint8)
-    fixed = lambda q: (int(round(q[0] * 16)), int(round(q[1] * 16)))
+    fixed = lambda q: (round(q[0] * 16), round(q[1] * 16))
     cv2.line(mask, fixed(start), fixed(end), value, thickness_px, cv2.LINE_8, shift=4)
     return mask
 
@@ -171,7 +183,7 @@ def test_working_copy_size_and_area_interpolation(monkeypatch):
     rng = np.random.default_rng(0)
     prob = (0.4 * rng.random((810, 1440))).astype(np.float32)  # all under the threshold
     detect_lines(prob)
-    (src, out), = seen
+    ((_, out),) = seen
     assert out.shape == (270, 480)
     np.testing.assert_allclose(out, prob.reshape(270, 3, 480, 3).mean(axis=(1, 3)), atol=1e-5)
     seen.clear()

@@ -20,7 +20,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from clvit.lines import Line, line_angle_deg, line_offset_px
-from clvit.navigation import NavigationFilter, NavigationParams, NavigationState, heading_error_deg
+from clvit.navigation import (
+    NavigationFilter,
+    NavigationParams,
+    NavigationState,
+    heading_error_deg,
+)
 
 W, H = 960, 540
 

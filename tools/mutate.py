@@ -73,7 +73,7 @@ def prepare(module: str, tests: list[str]) -> Path:
 def mutmut(work: Path, *args: str, quiet: bool = False) -> str:
     exe = Path(sys.executable).with_name("mutmut")
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH="")
-    done = subprocess.run([str(exe), *args], cwd=work, env=env, text=True,
+    done = subprocess.run([str(exe), *args], check=False, cwd=work, env=env, text=True,
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     if done.returncode and not quiet:
         sys.exit(f"error: mutmut {' '.join(args)} failed in {work}:\n{done.stdout[-3000:]}")
