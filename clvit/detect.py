@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -270,14 +269,19 @@ class DetectSummary:
 def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLike, *,
                   topic: str | None = None, every: int = 1, max_frames: int | None = None,
                   line_params: LineParams | None = None, nav_params: NavigationParams | None = None,
-                  save_images: bool = True, progress: bool = True) -> DetectSummary:
+                  save_images: bool = True, progress: bool = True, namespace: str | None = None) -> DetectSummary:
     """Detect the caveline in every `every`-th frame of INPUT with `predictor`
     (clvit.inference.Predictor) and write the outputs listed in the module docstring to
-    `out_dir`. Raises ClvitError for bad input; what was processed before stays written."""
-    from tqdm import tqdm
+    `out_dir`. A bag's detections go under `namespace` (default: clvit.ros_topics.default_namespace
+    of the image topic). Raises ClvitError for bad input; what was processed before stays written."""
+    from .progress import progress_bar
 
     if every < 1:
         raise ClvitError(f"--every {every}: must be 1 or more")
+    if namespace:
+        from .ros_topics import check_namespace
+
+        check_namespace(namespace)
     source = open_source(input, topic)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -290,18 +294,19 @@ def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLik
         video = OverlayVideo(out / "overlay.mp4", (source.fps or 30.0) / every)
     if source.kind == "bag":
         from .bags import DetectionBagWriter
+        from .ros_topics import default_namespace
 
         name = source.path.stem if source.path.is_file() else source.path.name
         bag_out = out / (f"{name}_clvit" + ("" if source.is_ros2 else ".bag"))
-        bag_writer = DetectionBagWriter(bag_out, ros2=source.is_ros2)
+        bag_writer = DetectionBagWriter(bag_out, ros2=source.is_ros2, mcap=source.bag.is_mcap,
+                                        namespace=namespace or default_namespace(source.topic))
 
     total = source.total
     if total is not None:
         total = (total + every - 1) // every
         if max_frames is not None:
             total = min(total, max_frames)
-    bar = tqdm(total=total, unit="frame", desc="detect", file=sys.stderr, disable=not progress,
-               dynamic_ncols=True)
+    bar = progress_bar(total=total, unit="frame", desc="detect", enabled=progress)
     try:
         with open(out / "lines.jsonl", "w") as jsonl:  # appended frame by frame, on purpose
             for frame in source.frames(every):
