@@ -205,3 +205,66 @@ def test_jpeg_quality_is_95_unless_asked_and_applies_to_every_jpeg_suffix(tmp_pa
     write_image(tmp_path / f"q30{suffix}", rgb, jpeg_quality=30)
     ok, q30 = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 30])
     assert (tmp_path / f"q30{suffix}").read_bytes() == q30.tobytes()
+
+
+def png_header(width: int, height: int) -> bytes:
+    """The first bytes of an 8-bit grey PNG of width x height: signature, IHDR and the start of
+    an empty IDAT chunk (where Pillow stops reading a header), no pixels."""
+    import struct
+    import zlib
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    return (b"\x89PNG\r\n\x1a\n" + struct.pack(">I", len(ihdr)) + b"IHDR" + ihdr
+            + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr))
+            + struct.pack(">I", 0) + b"IDAT" + struct.pack(">I", zlib.crc32(b"IDAT")))
+
+
+def test_check_image_size_hand_computed():
+    from clvit.io import MAX_IMAGE_PIXELS, check_image_size
+
+    check_image_size(1, 1, "a.png")
+    check_image_size(MAX_IMAGE_PIXELS, 1, "a.png")  # exactly the limit passes
+    check_image_size(10_000, 10_000, "a.png")
+    for w, h in ((0, 5), (5, 0), (-1, 3)):
+        with pytest.raises(ClvitError, match=rf"^a.png: image is {w}x{h} pixels \(empty\)$"):
+            check_image_size(w, h, "a.png")
+    with pytest.raises(ClvitError, match=r"^m.png: mask is 0x1 pixels"):
+        check_image_size(0, 1, "m.png", "mask")
+    with pytest.raises(ClvitError, match=r"^a.png: image claims 10001x10000 pixels, more than the 100,000,000 "
+                                         r"clvit reads \(clvit.io.MAX_IMAGE_PIXELS\)$"):
+        check_image_size(10_001, 10_000, "a.png")
+
+
+def test_image_size_reads_the_header_only(tmp_path):
+    from clvit.io import image_size
+
+    write_image(tmp_path / "small.png", np.zeros((3, 7, 3), np.uint8))
+    assert image_size(tmp_path / "small.png") == (7, 3)
+    assert image_size(str(tmp_path / "small.png")) == (7, 3)
+    (tmp_path / "only_header.png").write_bytes(png_header(640, 2))  # no pixel data at all
+    assert image_size(tmp_path / "only_header.png") == (640, 2)
+    (tmp_path / "big.png").write_bytes(png_header(12_000, 9_000))  # 108 M pixels: over our limit
+    with pytest.raises(ClvitError, match=r"big.png: mask claims 12000x9000 pixels, more than the 100,000,000"):
+        image_size(tmp_path / "big.png", "mask")
+    (tmp_path / "bomb.png").write_bytes(png_header(20_000, 20_000))  # Pillow's own bomb limit
+    with pytest.raises(ClvitError, match=r"bomb.png: image claims more than the 100,000,000 pixels clvit reads "
+                                         r"\(clvit.io.MAX_IMAGE_PIXELS\)$"):
+        image_size(tmp_path / "bomb.png")
+
+
+def test_image_size_errors_name_the_file(tmp_path):
+    from clvit.io import image_size
+
+    with pytest.raises(ClvitError, match=r"gone.png: no such file$"):
+        image_size(tmp_path / "gone.png")
+    (tmp_path / "empty.png").write_bytes(b"")
+    with pytest.raises(ClvitError, match=r"empty.png: file is empty$"):
+        image_size(tmp_path / "empty.png")
+    (tmp_path / "dir.png").mkdir()
+    with pytest.raises(ClvitError, match=r"dir.png: is a folder, expected an image file$"):
+        image_size(tmp_path / "dir.png")
+    (tmp_path / "junk.png").write_bytes(b"not an image")
+    with pytest.raises(ClvitError, match=r"junk.png: not a readable mask \(corrupt, truncated or unknown format\)$"):
+        image_size(tmp_path / "junk.png", "mask")
+    with pytest.raises(ClvitError, match=r"junk.png: not a readable image \("):
+        image_size(tmp_path / "junk.png")

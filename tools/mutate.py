@@ -5,8 +5,8 @@
 
 For each module, one at a time (the build machine is shared):
 
-1. copy the package, its pyproject.toml and that module's fast unit tests (TARGETS) to
-   .mutate/<module>/, with a [tool.mutmut] table that mutates that module only;
+1. copy the package, its pyproject.toml, that module's fast unit tests (TARGETS) and the
+   helpers beside them in tests/ to .mutate/<module>/, with a [tool.mutmut] table that mutates that module only;
 2. `mutmut run --max-children 1` there: every mutant is run against the tests that reach the
    mutated function (mutmut records which do, from one clean run of the listed tests);
 3. print the module's score, killed / (mutants - skipped), and every surviving mutant as a diff.
@@ -37,9 +37,10 @@ ROOT = Path(__file__).resolve().parents[1]
 TARGETS: dict[str, list[str]] = {
     "clvit/metrics.py": ["tests/test_metrics.py", "tests/test_metrics_properties.py"],
     "clvit/lines.py": ["tests/test_lines.py", "tests/test_lines_properties.py"],
-    "clvit/navigation.py": ["tests/test_navigation.py", "tests/test_navigation_properties.py", "tests/test_lines.py"],
+    "clvit/navigation.py": ["tests/test_navigation.py", "tests/test_navigation_properties.py", "tests/test_lines.py",
+                            "tests/test_control.py"],
     "clvit/checkpoint.py": ["tests/test_checkpoint.py", "tests/test_checkpoint_meta.py"],
-    "clvit/io.py": ["tests/test_io.py", "tests/test_io_files.py"],
+    "clvit/io.py": ["tests/test_io.py", "tests/test_io_files.py", "tests/test_weak_hardening.py", "tests/test_formats.py"],
     # next: "clvit/control.py", "clvit/camera.py", "clvit/weak/formats/coco.py", ... with their tests
 }
 
@@ -63,8 +64,15 @@ def prepare(module: str, tests: list[str]) -> Path:
     (work / "tests").mkdir(parents=True)
     shutil.copytree(ROOT / "clvit", work / "clvit", ignore=shutil.ignore_patterns("__pycache__"))
     tests = [t for t in tests if (ROOT / t).exists()]
-    for name in ["tests/conftest.py", *tests]:
-        shutil.copy(ROOT / name, work / name)
+    # the listed tests and everything they may import or read (conftest, helpers, data), not
+    # the other test files
+    for item in (ROOT / "tests").iterdir():
+        if item.name == "__pycache__" or (item.name.startswith("test_") and f"tests/{item.name}" not in tests):
+            continue
+        if item.is_dir():
+            shutil.copytree(item, work / "tests" / item.name, ignore=shutil.ignore_patterns("__pycache__"))
+        else:
+            shutil.copy(item, work / "tests" / item.name)
     pyproject = (ROOT / "pyproject.toml").read_text()
     (work / "pyproject.toml").write_text(pyproject + MUTMUT_TABLE.format(module=module, tests=json.dumps(tests)))
     return work
