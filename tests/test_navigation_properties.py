@@ -256,6 +256,25 @@ def test_a_jump_just_past_90_deg_is_the_same_line_reversed():
     assert (s.heading_error_deg, s.lateral_offset_px) == (pytest.approx(45.5), pytest.approx(70.0))
 
 
+def test_select_takes_the_line_nearest_in_units_of_the_gates():
+    """State (0 deg, 0 px). Candidates: a line 6 deg off (6 / 20 = 0.30 gate units) and one 50 px
+    off (50 / 120 = 0.42 at 960x540, 50 / 240 = 0.21 at 1920x1080: the gate scales with the
+    diagonal). Before anything is followed, the dominant (first) line; no lines, None."""
+    turned, shifted = measured(6.0, 0.0), measured(0.0, 50.0)
+    for (width, height), want in (((960, 540), turned), ((1920, 1080), shifted)):
+        nav = NavigationFilter()
+        assert nav.select([], width, height) is None
+        assert nav.select([shifted, turned], width, height) is shifted  # nothing followed yet
+        nav.update(measured(0.0, 0.0), width, height)
+        assert nav.select([shifted, turned], width, height) is want, (width, height)
+        assert nav.select([turned, shifted], width, height) is want
+    # through the wrap: from 85 deg, the line at -87 deg is 8 deg away (the same line reversed)
+    nav = NavigationFilter()
+    nav.update(measured(85.0, 10.0), W, H)
+    wrapped, far = measured(-87.0, -10.0), measured(70.0, 10.0)
+    assert nav.select([far, wrapped], W, H) is wrapped
+
+
 # --- properties -----------------------------------------------------------------------
 
 def same_line(h1, o1, h2, o2, tol=1e-6) -> bool:
