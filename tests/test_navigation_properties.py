@@ -186,6 +186,16 @@ def test_missing_frames_hold_then_lose_the_line_then_restart_fresh():
     assert state(nav.update(measured(-50.0, 300.0), W, H)) == (pytest.approx(-57.0), 300.0, False, False)
 
 
+def test_to_dict_adds_the_metric_fields_only_with_a_camera_model():
+    s = NavigationState(1.0, 2.0, False, heading_error_rad=0.123456, cross_track_m=-0.98765, metric=True)
+    assert s.to_dict() == {"heading_error_deg": 1.0, "lateral_offset_px": 2.0, "line_lost": False,
+                           "heading_error_rad": 0.1235, "cross_track_m": -0.988}
+    lost = NavigationState(None, None, True, metric=True)
+    assert lost.to_dict() == {"heading_error_deg": None, "lateral_offset_px": None, "line_lost": True,
+                              "heading_error_rad": None, "cross_track_m": None}
+    assert "cross_track_m" not in NavigationState(1.0, 2.0, False, heading_error_rad=0.1, cross_track_m=0.2).to_dict()
+
+
 def test_to_dict_rounds_and_keeps_none():
     s = NavigationState(12.3456, -7.891, False)
     assert s.to_dict() == {"heading_error_deg": 12.35, "lateral_offset_px": -7.9, "line_lost": False}
@@ -268,6 +278,11 @@ def test_select_takes_the_line_nearest_in_units_of_the_gates():
         nav.update(measured(0.0, 0.0), width, height)
         assert nav.select([shifted, turned], width, height) is want, (width, height)
         assert nav.select([turned, shifted], width, height) is want
+    # the diagonal, not the width: a portrait 540x960 frame has the gate of 960x540 (120 px), so
+    # 50 px (0.42) is nearer than 9 deg (0.45)
+    nav = NavigationFilter()
+    nav.update(measured(0.0, 0.0), 540, 960)
+    assert nav.select([measured(9.0, 0.0), shifted], 540, 960) is shifted
     # through the wrap: from 85 deg, the line at -87 deg is 8 deg away (the same line reversed)
     nav = NavigationFilter()
     nav.update(measured(85.0, 10.0), W, H)
