@@ -69,8 +69,8 @@ class MetaSchema(BaseModel):
     model: str = Field(min_length=1, max_length=200)
     width: _Side = 960
     height: _Side = 540
-    mean: tuple[_Unit, _Unit, _Unit] = IMAGENET_MEAN
-    std: tuple[_Spread, _Spread, _Spread] = IMAGENET_STD
+    mean: tuple[_Unit, _Unit, _Unit]  # required: a default would silently misread another normalisation
+    std: tuple[_Spread, _Spread, _Spread]
     threshold: float = Field(0.5, gt=0.0, lt=1.0)
     version: str = Field("unknown", max_length=200)
     model_kwargs: dict[str, _Scalar | list[_Scalar]] = {}

@@ -68,4 +68,6 @@ def test_synth_and_training_write_no_carriage_return_to_a_pipe(synthetic_root, t
                       size=(128, 72), epochs=1, batch=4, model_kwargs=TINY_CLVIT, progress=True))
     out, err = capsys.readouterr()
     assert "\r" not in out + err
-    assert out.count("\n") == 1 and '"epoch": 1' in out  # one line for the one epoch
+    assert out == ""  # stdout is for --json's one document
+    assert [line for line in err.splitlines() if '"epoch"' in line] == [err.splitlines()[-1]]  # one line, the epoch's
+    assert '"epoch": 1' in err
