@@ -11,7 +11,9 @@ Render frames of underwater caves lit by a robot's lamp, one caveline in each, i
   OUT/<site>/masks/*.png     0 = background, 255 = caveline
   OUT/<site>/lines.jsonl     per frame: ground-truth polyline (px), width, markers, condition
 Site styles after the paper's Fig. 3: florida (thin grey line), mexico (thick yellow line,
-speleothems), spain (thick orange line); --challenge adds the CL-Challenge conditions.
+speleothems), spain (thick orange line); --challenge adds the CL-Challenge conditions;
+--sites broad draws every factor of each frame (line, scene, water and light, camera,
+distractors) from wide ranges and records them in lines.jsonl under "look".
 The paper's real data is not public: these frames are a procedural stand-in, and the
 same --seed gives byte-identical files.
 """
@@ -32,7 +34,8 @@ def add_commands(sub) -> None:
     )
     p.add_argument("out", metavar="OUT", help="output folder (created; frames of an earlier run are replaced)")
     p.add_argument("--sites", default="florida,mexico,spain",
-                   help="comma-separated site styles: florida, mexico, spain (default: all three)")
+                   help="comma-separated site styles: florida, mexico, spain, or broad for the whole space "
+                        "(default: the three site styles)")
     p.add_argument("--per-site", type=int, default=50, metavar="N", help="frames per site (default: 50)")
     p.add_argument("--challenge", type=int, default=0, metavar="N",
                    help="also render N CL-Challenge frames into OUT/challenge (default: 0)")

@@ -1,0 +1,138 @@
+"""One frame: the steps in the order things stand from the wall to the camera.
+
+    1. the main line's geometry (the lamp and the challenge conditions are placed around it)
+    2. water.lamp_and_water   lamp cones, the passage's distance map, colour cast, turbidity
+    3. scene.rock             rock texture, relief, speleothems, flowstone, a sediment floor
+    4. line.line_shadow       the line's shadow on the wall (not caveline)
+    5. line.caveline          the line(s), knots, loops, tie-offs; the mask
+    6. line.markers           arrows, cookies, REMs, reels (never caveline)
+    7. scene.occluders        rock, columns or silt in front of the line (the mask loses them)
+    8. distractors            divers, bubbles, hoses, robots
+    9. water.backscatter      haze, marine snow, flakes
+   10. camera                 blur, exposure, white balance, vignetting, noise, distortion, compression
+"""
+
+from __future__ import annotations
+
+import zlib
+
+import numpy as np
+
+from ...errors import ClvitError
+from . import camera, distractors, line, scene, water
+from .geometry import LowRes
+from .presets import (
+    BROAD_SITE,
+    CHALLENGE_CONDITIONS,
+    CHALLENGE_SITE,
+    SITE_STYLES,
+    SITES,
+    BroadSpace,
+    Look,
+    sample_look,
+    style_of,
+)
+
+STYLES = SITES + (CHALLENGE_SITE, BROAD_SITE)
+
+
+def frame_rng(seed: int, site: str, index: int) -> np.random.Generator:
+    """The generator of one frame: depends on (seed, site, index) only, never on the frame count."""
+    return np.random.default_rng([seed, zlib.crc32(site.encode()), index])
+
+
+def render_frame(style: str, rng: np.random.Generator, size=(960, 540), condition: str | None = None, *,
+                 space: BroadSpace | None = None, **look):
+    """Render one frame of a site style ('florida', 'mexico', 'spain', 'challenge') or of the broad space.
+
+    Returns (image RGB uint8 HxWx3 - with the JPEG artefacts a camera leaves, mask uint8 HxW in
+    {0, 1}, meta dict: the main line's visible polyline `points` [[x, y], ...] in px, `width_px`,
+    every line in `lines`, `markers`, `condition`, ..., and for 'broad' every factor in `look`).
+    For 'challenge' a `condition` from CHALLENGE_CONDITIONS may be given, else one is drawn. For
+    'broad' the factors come from `space` (default: all of it), and keyword arguments pin any
+    factor of `presets.Look`:
+
+        render_frame("broad", rng, (320, 180), line_width_px=1.0, line_colour="white", water="neutral")
+    """
+    _, image, mask, meta = render(style, rng, size, condition, space, look)
+    return image, mask, meta
+
+
+def render(style, rng, size, condition=None, space=None, fixed=None):
+    """render_frame, plus the JPEG bytes so the dataset writer stores exactly what it returns."""
+    w, h = (int(v) for v in size)
+    look = None
+    if style == CHALLENGE_SITE:
+        if condition is None:
+            condition = CHALLENGE_CONDITIONS[int(rng.integers(len(CHALLENGE_CONDITIONS)))]
+        if condition not in CHALLENGE_CONDITIONS:
+            raise ClvitError(f"condition {condition!r}: unknown (known: {', '.join(CHALLENGE_CONDITIONS)})")
+        site = SITES[int(rng.integers(len(SITES)))]
+    elif style in SITES:
+        condition, site = None, style
+    elif style == BROAD_SITE:
+        condition, site = None, style
+        try:
+            look = sample_look(rng, space or BroadSpace(), (w, h), **(fixed or {}))
+        except (ValueError, KeyError) as exc:
+            raise ClvitError(f"broad look: {exc}") from None
+    else:
+        raise ClvitError(f"site {style!r}: unknown (known: {', '.join(STYLES)})")
+    if fixed and look is None:
+        raise ClvitError(f"site {style!r}: look factors ({', '.join(fixed)}) apply to the broad space only")
+    f = Frame(site, condition, rng, w, h, look)
+    water.lamp_and_water(f)
+    scene.rock(f)
+    line.line_shadow(f)
+    line.caveline(f)
+    line.markers(f)
+    scene.occluders(f)
+    distractors.distractors(f)
+    water.backscatter(f)
+    jpeg, image = camera.camera(f)
+    return jpeg, image, f.mask, f.meta()
+
+
+class Frame:
+    """One frame under construction: the steps read and add attributes, and layer on `image`
+    (linear RGB float32). `look` is None for the site styles."""
+
+    def __init__(self, site: str, condition: str | None, rng: np.random.Generator, w: int, h: int,
+                 look: Look | None = None):
+        self.site, self.condition, self.rng, self.look = site, condition, rng, look
+        self.st = SITE_STYLES[site] if look is None else style_of(look)
+        self.w, self.h = w, h
+        self.scale = w / 960.0
+        self.tex = max(self.scale, 0.25)  # texture detail shrinks with the frame, down to what small frames hold
+        self.low = LowRes(w, h)
+        self.lsize = (self.low.lw, self.low.lh)
+        self.points = line.caveline_points(rng, w, h, look)
+        if look is None:
+            self.width_px = max(line.MIN_LINE_PX, int(round(rng.uniform(*self.st.line_width_px_at_960) * self.scale)))
+        else:
+            self.width_px = float(look.line_width_px)
+        chord = self.points[-1] - self.points[0]
+        self.axis = (chord / max(float(np.linalg.norm(chord)), 1e-6)).astype(np.float32)
+        self.normal = np.array([-self.axis[1], self.axis[0]], np.float32)
+        self.markers_meta, self.shadow_offset, self.occluded = [], None, False
+        self.falloff_exponent, self.horizon_y, self.tie_off_px = 2.0, None, None
+
+    def meta(self) -> dict:
+        out = {
+            "style": self.site,
+            "condition": self.condition,
+            "points": [[round(float(x), 1), round(float(y), 1)] for x, y in self.points],
+            "width_px": int(self.width_px) if self.look is None else round(float(self.width_px), 2),
+            "lines": self.lines_meta,
+            "markers": self.markers_meta,
+            "occluded": bool(self.occluded),
+            "line_rgb": [int(round(float(v) * 255)) for v in self.line_rgb],
+            "lamp": {"x": round(float(self.lamp[0]), 1), "y": round(float(self.lamp[1]), 1),
+                     "radius_px": round(float(self.radius), 1)},
+            "shadow_offset_px": None if self.shadow_offset is None else [round(float(v), 1) for v in self.shadow_offset],
+            "jpeg_quality": self.jpeg_quality,
+        }
+        if self.look is not None:
+            out["look"] = self.look.asdict()
+            out["tie_off_px"] = self.tie_off_px
+        return out

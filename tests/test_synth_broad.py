@@ -1,0 +1,194 @@
+"""The broad renderer: every factor drawn per frame and recorded, pinned factors honoured (width and
+colour read back from the rendered mask and image), families held out, the same seed the same bytes."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from clvit.cli import main
+from clvit.data.synth import (
+    FAMILIES,
+    LINE_COLOURS,
+    SCENES,
+    BroadSpace,
+    Look,
+    frame_rng,
+    render_frame,
+    sample_look,
+    write_dataset,
+)
+from clvit.data.synth.geometry import polyline_band
+from clvit.errors import ClvitError
+
+SIZE = (320, 180)
+# a frame with one plain line and nothing in front of it, so what the mask holds is the rope alone
+PLAIN = dict(line_wear="new", water="neutral", line_layout="single", loop=False, knots=0, markers=0, reel=False,
+             silt_cloud=False, distractors=(), distortion_k1=0.0, rolling_shutter_px=0.0, interlaced=False,
+             turbidity=0.0, white_balance=(1.0, 1.0, 1.0), vignetting=0.0, exposure=1.5, tie_off=False,
+             motion_blur_px=0.0, video_blocks=False, jpeg_quality=95)
+
+
+def _distance_to_polyline(points, shape) -> np.ndarray:
+    canvas = np.full(shape, 255, np.uint8)
+    cv2.polylines(canvas, [np.round(np.asarray(points)).astype(np.int32).reshape(-1, 1, 2)], False, 0, 1, cv2.LINE_8)
+    return cv2.distanceTransform(canvas, cv2.DIST_L2, 5)
+
+
+def _plain_frames(width_px, colour, count=3):
+    """Frames whose line is long and not hidden in part (rock in front is drawn by chance)."""
+    found = []
+    for index in range(40):
+        image, mask, meta = render_frame("broad", frame_rng(0, "plain", index), SIZE, line_width_px=width_px,
+                                         line_colour=colour, **PLAIN)
+        length = float(np.linalg.norm(np.diff(np.asarray(meta["points"]), axis=0), axis=1).sum())
+        if not meta["occluded"] and length > 150:
+            found.append((image, mask, meta, length))
+        if len(found) == count:
+            return found
+    raise AssertionError("too few plain frames")
+
+
+@pytest.mark.parametrize("width_px", [1.0, 3.0, 6.0])
+def test_asked_width_is_the_masks_width(width_px):
+    for _, mask, meta, length in _plain_frames(width_px, "white"):
+        assert meta["width_px"] == width_px and meta["look"]["line_width_px"] == width_px
+        # a band of width w along a line of length L covers about w * L pixel centres
+        assert mask.sum() / length == pytest.approx(width_px, rel=0.12)
+        dist = _distance_to_polyline(meta["points"], mask.shape)
+        assert dist[mask > 0].max() <= width_px / 2 + 1.0
+
+
+def test_sub_pixel_line_has_a_one_pixel_mask():
+    for _, mask, meta, length in _plain_frames(0.4, "white"):
+        assert meta["width_px"] == 0.4
+        assert mask.sum() / length == pytest.approx(1.0, rel=0.15)
+
+
+@pytest.mark.parametrize("colour, check", [
+    ("white", lambda d: d.min() > 20 and d.min() / d.max() > 0.6),   # brighter, and in all channels alike
+    ("green", lambda d: d[1] > 30 and d[1] - max(d[0], d[2]) > 30),  # brighter in green than in red or blue
+    ("orange", lambda d: d[0] > 30 and d[0] - d[2] > 30),
+])
+def test_asked_colour_is_the_lines_colour(colour, check):
+    for image, mask, meta, _ in _plain_frames(4.0, colour):
+        assert meta["look"]["line_colour"] == colour
+        assert meta["line_rgb"] == [int(round(v * 255)) for v in LINE_COLOURS[colour]]
+        dist = _distance_to_polyline(meta["points"], mask.shape)
+        ring = (dist > 5) & (dist < 9)
+        difference = image[mask > 0].astype(float).mean(0) - image[ring].astype(float).mean(0)
+        assert check(difference), difference
+
+
+def test_thinner_line_is_fainter_at_the_same_place():
+    thin = render_frame("broad", frame_rng(0, "plain", 3), SIZE, line_width_px=0.4, line_colour="white", **PLAIN)
+    thick = render_frame("broad", frame_rng(0, "plain", 3), SIZE, line_width_px=2.0, line_colour="white", **PLAIN)
+    on = (thin[1] > 0) & (thick[1] > 0)
+    assert on.sum() > 50
+    assert thick[0][on].astype(float).mean() > thin[0][on].astype(float).mean() + 10
+
+
+def test_every_factor_lands_in_lines_jsonl_and_stays_in_range(tmp_path):
+    write_dataset(tmp_path, ["broad"], per_site=12, size=(128, 72), seed=3, progress=False)
+    records = [json.loads(line) for line in (tmp_path / "broad/lines.jsonl").read_text().splitlines()]
+    assert len(records) == 12
+    space = BroadSpace()
+    fields = set(Look.__dataclass_fields__)
+    for r in records:
+        look = r["look"]
+        assert set(look) == fields and r["style"] == "broad"
+        assert space.line_width_px_at_960[0] <= look["line_width_px_at_960"] <= space.line_width_px_at_960[1]
+        assert look["line_width_px"] == pytest.approx(look["line_width_px_at_960"] * 128 / 960, abs=1e-3)
+        assert look["water"] in space.water and look["scene"] in space.scenes
+        assert look["line_colour"] in space.line_colours and 20 <= look["jpeg_quality"] <= 95
+        assert 0 <= look["turbidity"] <= 1 and look["lights"] in (1, 2)
+        assert len(r["lines"]) >= 1 and r["lines"][0]["points"] == r["points"]
+    # the factors vary from frame to frame
+    assert len({r["look"]["scene"] for r in records}) >= 3 and len({r["look"]["water"] for r in records}) >= 2
+
+
+def test_same_seed_same_bytes(tmp_path):
+    for run in ("a", "b"):
+        write_dataset(tmp_path / run, ["broad"], per_site=3, size=(96, 64), seed=5, progress=False)
+    write_dataset(tmp_path / "c", ["broad"], per_site=3, size=(96, 64), seed=6, progress=False)
+    files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
+    assert len(files) == 7
+    for rel in files:
+        assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes()
+    assert (tmp_path / "a/broad/images/broad_00000.jpg").read_bytes() != \
+        (tmp_path / "c/broad/images/broad_00000.jpg").read_bytes()
+
+
+def test_held_out_family_is_never_drawn_for_training_and_always_for_testing():
+    space = BroadSpace()
+    for name, family in FAMILIES.items():
+        train, test = space.without(family), space.only(family)
+        for i in range(40):
+            assert not family.contains(sample_look(np.random.default_rng(i), train, (960, 540))), name
+            assert family.contains(sample_look(np.random.default_rng(i), test, (960, 540))), name
+    thin = sample_look(np.random.default_rng(0), space.only(FAMILIES["thin_white"]), (480, 270))
+    assert thin.line_colour == "white" and 0.5 <= thin.line_width_px_at_960 <= 2.0
+    assert thin.line_width_px == pytest.approx(thin.line_width_px_at_960 / 2)
+
+
+def test_named_spaces_render_into_their_own_folders(tmp_path):
+    family = FAMILIES["open_water"]
+    write_dataset(tmp_path, [], per_site=4, size=(96, 64), seed=0, progress=False,
+                  spaces={"train": BroadSpace().without(family), "open_water": BroadSpace().only(family)})
+    scenes = {site: {json.loads(line)["look"]["scene"] for line in (tmp_path / site / "lines.jsonl").read_text().split()}
+              for site in ("train", "open_water")}
+    assert scenes["open_water"] == {"open_water"} and "open_water" not in scenes["train"]
+    with pytest.raises(ClvitError, match="plain folder name"):
+        write_dataset(tmp_path, [], per_site=1, size=(96, 64), spaces={"mexico": BroadSpace()}, progress=False)
+
+
+def test_mask_is_only_rope_and_markers_distractors_hide_it():
+    """With markers, knots off, distractors on: every mask pixel lies on one of the recorded lines."""
+    checked = 0
+    for index in range(12):
+        _, mask, meta = render_frame("broad", frame_rng(1, "busy", index), SIZE, knots=0, distortion_k1=0.0,
+                                     rolling_shutter_px=0.0, interlaced=False, markers=3,
+                                     distractors=("diver", "hose", "bubbles"))
+        assert mask.any()
+        near = np.zeros(mask.shape, bool)
+        for line in meta["lines"]:
+            near |= _distance_to_polyline(line["points"], mask.shape) <= max(line["width_px"], 1) / 2 + 1.0
+        assert not (mask.astype(bool) & ~near).any()
+        for marker in meta["markers"]:
+            x, y = min(int(round(marker["x"])), SIZE[0] - 1), min(int(round(marker["y"])), SIZE[1] - 1)
+            assert mask[y, x] == 0
+            checked += 1
+    assert checked >= 20
+
+
+def test_every_scene_and_odd_sizes_render():
+    for i, scene in enumerate(SCENES):
+        image, mask, meta = render_frame("broad", frame_rng(2, scene, i), (97, 61), scene=scene)
+        assert image.shape == (61, 97, 3) and mask.shape == (61, 97) and meta["look"]["scene"] == scene
+
+
+def test_polyline_band_hand_worked():
+    ys, xs, across, along = polyline_band(np.array([[0, 0], [10, 0]], np.float32), 3.0, (12, 14))
+    at = {(int(y), int(x)): (a, s) for y, x, a, s in zip(ys, xs, across, along)}
+    assert abs(at[(3, 5)][0]) == pytest.approx(3.0) and at[(3, 5)][1] == pytest.approx(5.0)
+    assert at[(0, 7)] == (pytest.approx(0.0), pytest.approx(7.0))
+    assert (4, 5) not in at  # 4 px away: outside the 3 px band
+    # past the end the distance is to the end point: (2, 12) is hypot(2, 2) from (10, 0)
+    assert abs(at[(2, 12)][0]) == pytest.approx(np.hypot(2, 2), abs=1e-5) and at[(2, 12)][1] == pytest.approx(10.0)
+
+
+def test_bad_look_factors_are_user_errors():
+    with pytest.raises(ClvitError, match="unknown look factors"):
+        render_frame("broad", np.random.default_rng(0), SIZE, line_thickness=3)
+    with pytest.raises(ClvitError, match="broad space only"):
+        render_frame("mexico", np.random.default_rng(0), SIZE, line_colour="white")
+
+
+def test_cli_renders_broad(tmp_path, capsys):
+    assert main(["synth", str(tmp_path / "d"), "--sites", "broad", "--per-site", "2", "--size", "64x48",
+                 "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["counts"] == {"broad": 2}
+    assert len(list((tmp_path / "d/broad/masks").glob("*.png"))) == 2
