@@ -133,6 +133,8 @@ def add_commands(sub) -> None:
                    help="small setting for a 2-core CPU (< 1 h): small size, few epochs, subsampled sites")
     p.add_argument("--json", action="store_true", help="print table1.json to stdout")
     p.set_defaults(handler=_table1)
+    from .generalise import add_experiment_command
+    add_experiment_command(exp_sub)
 
 
 def add_review_commands(sub, weak_sub) -> None:
