@@ -40,15 +40,18 @@ from .checkpoint import ModelMeta, load_weights, read_safetensors, save_checkpoi
 from .data.dataset import CavelineDataset, Sample, find_samples
 from .errors import ClvitError
 from .io import atomic_open, write_bytes
+from .losses import skeleton_recall_loss
 from .metrics import SegmentationScores
 
 # Recipes set the optimiser and defaults; explicit flags override them.
 RECIPES = {
     # The paper's: RMSprop, lr 1e-5, momentum 0.9, weight decay 1e-8, 960x540. Made for
     # pretrained backbones; from scratch it learns very slowly.
-    "paper": dict(optimizer="rmsprop", lr=1e-5, weight_decay=1e-8, size=(960, 540), schedule="constant"),
+    "paper": dict(optimizer="rmsprop", lr=1e-5, weight_decay=1e-8, size=(960, 540), schedule="constant",
+                  augment="basic", lambda_thin=0.0),
     # From scratch on a CPU: AdamW with warm-up and cosine decay at a small size.
-    "cpu": dict(optimizer="adamw", lr=2e-3, weight_decay=1e-4, size=(320, 180), schedule="cosine"),
+    "cpu": dict(optimizer="adamw", lr=2e-3, weight_decay=1e-4, size=(320, 180), schedule="cosine",
+                augment="strong", lambda_thin=0.5),
 }
 AMP_MODES = ("auto", "bf16", "fp16", "off")
 
@@ -68,6 +71,7 @@ class TrainConfig:
     weight_decay: float | None = None
     lambda_ce: float = 1.0                  # paper Eq. 3
     lambda_dice: float = 1.0
+    lambda_thin: float | None = None        # skeleton-recall term (clvit.losses); None: the recipe's
     threshold: float = 0.5
     seed: int = 0
     pretrained: str | None = None           # local .safetensors backbone weights
@@ -103,6 +107,7 @@ class TrainConfig:
         d["size"] = tuple(self.size or r["size"])
         d["lr"] = self.lr if self.lr is not None else r["lr"]
         d["weight_decay"] = self.weight_decay if self.weight_decay is not None else r["weight_decay"]
+        d["lambda_thin"] = self.lambda_thin if self.lambda_thin is not None else r["lambda_thin"]
         return TrainConfig(**d)
 
     def to_json(self) -> dict:
@@ -121,7 +126,8 @@ class TrainResult:
 
 
 def caveline_loss(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None = None,
-                  lambda_ce: float = 1.0, lambda_dice: float = 1.0, smooth: float = 1.0) -> torch.Tensor:
+                  lambda_ce: float = 1.0, lambda_dice: float = 1.0, smooth: float = 1.0,
+                  lambda_thin: float = 0.0) -> torch.Tensor:
     """λ_CE·BCE + λ_D·Dice (paper Eq. 1-3), per image, then averaged with per-sample weights.
 
     Dice = 1 - (2Σyŷ + s) / (Σy² + Σŷ² + s); the smoothing s makes an empty mask predicted empty
@@ -132,6 +138,8 @@ def caveline_loss(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tens
     inter = (p * target).sum(dim=(1, 2, 3))
     dice = 1 - (2 * inter + smooth) / ((target ** 2).sum(dim=(1, 2, 3)) + (p ** 2).sum(dim=(1, 2, 3)) + smooth)
     per_image = lambda_ce * bce + lambda_dice * dice
+    if lambda_thin:  # pays for every part of a thin line found, not for most pixels of a thick one
+        per_image = per_image + lambda_thin * skeleton_recall_loss(logits, target)
     if weight is None:
         return per_image.mean()
     return (per_image * weight).sum() / weight.sum().clamp_min(1e-8)
@@ -274,7 +282,7 @@ def validate(model, loader, cfg: TrainConfig, device, amp: torch.dtype | None = 
         with torch.autocast(device.type, dtype=amp) if amp else nullcontext():
             logits = model(x)
         logits = logits.float()
-        losses.append(caveline_loss(logits, y, None, cfg.lambda_ce, cfg.lambda_dice).item() * len(x))
+        losses.append(caveline_loss(logits, y, None, cfg.lambda_ce, cfg.lambda_dice, lambda_thin=cfg.lambda_thin).item() * len(x))
         pred = (torch.sigmoid(logits) > cfg.threshold).cpu().numpy()
         for p, t in zip(pred[:, 0], y.cpu().numpy()[:, 0]):
             scores.update(p, t)
@@ -392,7 +400,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
     workers = data_workers(cfg.workers, device, ctx.local_world)
     loader_options = dict(num_workers=workers, pin_memory=device.type == "cuda", persistent_workers=workers > 0,
                           worker_init_fn=_quiet_worker if workers else None)
-    train_set = SeededDataset(CavelineDataset(train_samples, cfg.size, augment=True), cfg.seed)
+    train_set = SeededDataset(CavelineDataset(train_samples, cfg.size, augment=RECIPES[cfg.recipe]["augment"]), cfg.seed)
     n = len(train_set)
     sampler = EpochSampler(n, cfg.seed, world=ctx.world, rank=ctx.rank)
     loader = DataLoader(train_set, batch_size=cfg.batch, sampler=sampler, drop_last=False, **loader_options)
@@ -471,7 +479,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
             try:
                 with torch.autocast(device.type, dtype=amp) if amp else nullcontext():
                     logits = model(x)
-                loss = caveline_loss(logits.float(), y, w, cfg.lambda_ce, cfg.lambda_dice)
+                loss = caveline_loss(logits.float(), y, w, cfg.lambda_ce, cfg.lambda_dice, lambda_thin=cfg.lambda_thin)
                 optimizer.zero_grad(set_to_none=True)
                 scaler.scale(loss).backward()  # DDP averages the gradients over processes here
             except Exception as e:  # compilation happens here, at the first step (and on a new batch size)

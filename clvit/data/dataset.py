@@ -13,6 +13,7 @@ from torch.utils.data import Dataset
 
 from ..errors import ClvitError
 from ..io import IMAGE_SUFFIXES, read_image, read_mask
+from .augment import training_augmentation
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -90,31 +91,15 @@ def normalise(image: np.ndarray, mean=IMAGENET_MEAN, std=IMAGENET_STD) -> torch.
     return (x - torch.tensor(mean).view(3, 1, 1)) / torch.tensor(std).view(3, 1, 1)
 
 
-def training_augmentation():
-    """Flips, small rotations/scales, colour, blur, noise and compression: what changes between
-    caves, cameras and dives. albumentations moves the mask with the image (nearest)."""
-    import albumentations as A
-
-    return A.Compose([
-        A.HorizontalFlip(p=0.5),
-        A.VerticalFlip(p=0.2),
-        A.Affine(scale=(0.85, 1.2), rotate=(-20, 20), translate_percent=(-0.05, 0.05), p=0.5),
-        A.RandomBrightnessContrast(brightness_limit=0.3, contrast_limit=0.3, p=0.6),
-        A.HueSaturationValue(hue_shift_limit=20, sat_shift_limit=40, val_shift_limit=20, p=0.6),
-        A.RandomGamma(gamma_limit=(70, 150), p=0.3),
-        A.OneOf([A.GaussianBlur(blur_limit=(3, 5)), A.MotionBlur(blur_limit=(3, 7))], p=0.3),
-        A.GaussNoise(std_range=(0.02, 0.08), p=0.3),
-        A.ImageCompression(quality_range=(40, 95), p=0.3),
-    ])
-
-
 class CavelineDataset(Dataset):
-    """Samples resized to `size` = (width, height); returns dict(image 3xHxW, mask 1xHxW, weight)."""
+    """Samples resized to `size` = (width, height); returns dict(image 3xHxW, mask 1xHxW, weight).
+    `augment`: False, True (the strong augmentation of clvit.data.augment) or a strength name."""
 
-    def __init__(self, samples: list[Sample], size: tuple[int, int], augment: bool = False):
+    def __init__(self, samples: list[Sample], size: tuple[int, int], augment: bool | str = False):
         self.samples = list(samples)
         self.size = size
-        self.augment = training_augmentation() if augment else None
+        strength = "strong" if augment is True else augment
+        self.augment = training_augmentation(strength, size) if strength else None
 
     def __len__(self) -> int:
         return len(self.samples)
