@@ -72,6 +72,7 @@ class TrainConfig:
     lambda_ce: float = 1.0                  # paper Eq. 3
     lambda_dice: float = 1.0
     lambda_thin: float | None = None        # skeleton-recall term (clvit.losses); None: the recipe's
+    augment: str | None = None              # strong | basic (clvit.data.augment); None: the recipe's
     threshold: float = 0.5
     seed: int = 0
     pretrained: str | None = None           # local .safetensors backbone weights
@@ -108,6 +109,7 @@ class TrainConfig:
         d["lr"] = self.lr if self.lr is not None else r["lr"]
         d["weight_decay"] = self.weight_decay if self.weight_decay is not None else r["weight_decay"]
         d["lambda_thin"] = self.lambda_thin if self.lambda_thin is not None else r["lambda_thin"]
+        d["augment"] = self.augment or r["augment"]
         return TrainConfig(**d)
 
     def to_json(self) -> dict:
@@ -400,7 +402,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
     workers = data_workers(cfg.workers, device, ctx.local_world)
     loader_options = dict(num_workers=workers, pin_memory=device.type == "cuda", persistent_workers=workers > 0,
                           worker_init_fn=_quiet_worker if workers else None)
-    train_set = SeededDataset(CavelineDataset(train_samples, cfg.size, augment=RECIPES[cfg.recipe]["augment"]), cfg.seed)
+    train_set = SeededDataset(CavelineDataset(train_samples, cfg.size, augment=cfg.augment), cfg.seed)
     n = len(train_set)
     sampler = EpochSampler(n, cfg.seed, world=ctx.world, rank=ctx.rank)
     loader = DataLoader(train_set, batch_size=cfg.batch, sampler=sampler, drop_last=False, **loader_options)

@@ -7,7 +7,11 @@ import cv2
 import numpy as np
 import pytest
 
-from clvit.data.augment import geometric_transforms, photometric_transforms, training_augmentation
+from clvit.data.augment import (
+    geometric_transforms,
+    photometric_transforms,
+    training_augmentation,
+)
 
 SIZE = (160, 96)
 

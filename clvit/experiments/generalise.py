@@ -82,11 +82,12 @@ class LineErrors:
 def generalise(out: str | Path, families=DEFAULT_FAMILIES, model: str = "clvit-light", size=(320, 180),
                train_frames: int = 300, val_frames: int = 30, test_frames: int = 30, epochs: int = 8,
                minutes: float | None = None, batch: int = 8, seed: int = 0, weights: str | Path | None = None,
-               model_kwargs: dict | None = None, progress: bool = True) -> dict:
+               model_kwargs: dict | None = None, train_options: dict | None = None, progress: bool = True) -> dict:
     """Run the protocol; returns (and writes to OUT/generalise.json) the scores per family.
 
     With `weights` an existing checkpoint is scored instead of training one (the report then
-    cannot say which families trained it, unless it was trained by this protocol)."""
+    cannot say which families trained it, unless it was trained by this protocol). `train_options`
+    are more TrainConfig fields (e.g. max_steps, augment, lambda_thin)."""
     from ..data.synth import FAMILIES, BroadSpace, write_dataset
 
     out = Path(out)
@@ -118,7 +119,7 @@ def generalise(out: str | Path, families=DEFAULT_FAMILIES, model: str = "clvit-l
     train_record = None
     if weights is None:
         weights, train_record = _train(out, data, model, size, epochs, minutes, batch, seed, model_kwargs or {},
-                                       progress, say)
+                                       train_options or {}, progress, say)
     say(f"[3/3] scoring {weights} and the classic detector on each family")
     sites = {name: _score(data, name, weights) for name in families}
     sites[VAL_SITE] = _score(data, VAL_SITE, weights)
@@ -137,17 +138,19 @@ def generalise(out: str | Path, families=DEFAULT_FAMILIES, model: str = "clvit-l
     return result
 
 
-def _train(out, data, model, size, epochs, minutes, batch, seed, model_kwargs, progress, say):
+def _train(out, data, model, size, epochs, minutes, batch, seed, model_kwargs, options, progress, say):
     from ..train import TrainConfig, train
 
     say(f"[2/3] training {model} for {epochs} epochs" + (f" (at most {minutes:g} min)" if minutes else ""))
     cfg = TrainConfig(model=model, data=str(data), train_sites=[TRAIN_SITE], val_site=VAL_SITE, out=str(out / "run"),
                       size=tuple(size), epochs=epochs, batch=batch, seed=seed, max_minutes=minutes,
-                      model_kwargs=model_kwargs, progress=progress)
+                      model_kwargs=model_kwargs, progress=progress, **options)
     result = train(cfg)
     last = result.history[-1] if result.history else {}
-    return result.best, {"epochs": last.get("epoch"), "minutes": round(last.get("seconds", 0.0) / 60, 2),
-                         "recipe": cfg.recipe}
+    used = cfg.resolved()
+    return result.best, {"epochs": last.get("epoch"), "steps": last.get("step"),
+                         "minutes": round(last.get("seconds", 0.0) / 60, 2), "recipe": used.recipe,
+                         "augment": used.augment, "lambda_thin": used.lambda_thin}
 
 
 def _score(data: Path, site: str, weights) -> dict:
