@@ -6,6 +6,7 @@ from ._registry import create_model, list_models, register_model
 
 # Importing the model files registers their constructors.
 from . import clvit  # noqa: F401,E402
+from . import efficientnet_lite  # noqa: F401,E402
 
 try:  # the paper's baselines live in their own module
     importlib.import_module(f"{__name__}.baselines")
