@@ -41,6 +41,7 @@ def main() -> None:
     ap.add_argument("--families", default="tannic,thin_white,open_water")
     ap.add_argument("--runs", default="sites,broad", help="comma-separated: sites, broad, broad-basic")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--sites-weights", default=None, help="score this sites-trained checkpoint instead of training one")
     args = ap.parse_args()
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
     out, size, families = Path(args.out), parse_size(args.size), args.families.split(",")
@@ -49,7 +50,10 @@ def main() -> None:
     summary = {"command": " ".join(os.sys.argv), "load_average_1min_start": round(os.getloadavg()[0], 2), "runs": {}}
     for run in args.runs.split(","):
         t0 = time.perf_counter()
-        if run == "sites":
+        if run == "sites" and args.sites_weights:
+            result = generalise(out / "sites", weights=args.sites_weights, **common)
+            result["trained_on"] = "site styles florida, mexico, spain (basic augmentation, no thin term)"
+        elif run == "sites":
             data = out / "sites-data"
             write_dataset(data, SITES, per_site=args.train_frames // 3, challenge=30, size=size, seed=args.seed,
                           progress=False)

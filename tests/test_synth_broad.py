@@ -63,8 +63,8 @@ def test_asked_width_is_the_masks_width(width_px):
 
 
 def test_sub_pixel_line_has_a_one_pixel_mask():
-    for _, mask, meta, length in _plain_frames(0.4, "white"):
-        assert meta["width_px"] == 0.4
+    for _, mask, meta, length in _plain_frames(0.6, "white"):
+        assert meta["width_px"] == 0.6
         assert mask.sum() / length == pytest.approx(1.0, rel=0.15)
 
 
@@ -84,7 +84,7 @@ def test_asked_colour_is_the_lines_colour(colour, check):
 
 
 def test_thinner_line_is_fainter_at_the_same_place():
-    thin = render_frame("broad", frame_rng(0, "plain", 3), SIZE, line_width_px=0.4, line_colour="white", **PLAIN)
+    thin = render_frame("broad", frame_rng(0, "plain", 3), SIZE, line_width_px=0.5, line_colour="white", **PLAIN)
     thick = render_frame("broad", frame_rng(0, "plain", 3), SIZE, line_width_px=2.0, line_colour="white", **PLAIN)
     on = (thin[1] > 0) & (thick[1] > 0)
     assert on.sum() > 50
@@ -101,7 +101,7 @@ def test_every_factor_lands_in_lines_jsonl_and_stays_in_range(tmp_path):
         look = r["look"]
         assert set(look) == fields and r["style"] == "broad"
         assert space.line_width_px_at_960[0] <= look["line_width_px_at_960"] <= space.line_width_px_at_960[1]
-        assert look["line_width_px"] == pytest.approx(look["line_width_px_at_960"] * 128 / 960, abs=1e-3)
+        assert look["line_width_px"] == pytest.approx(max(look["line_width_px_at_960"] * 128 / 960, 0.5), abs=1e-3)
         assert look["water"] in space.water and look["scene"] in space.scenes
         assert look["line_colour"] in space.line_colours and 20 <= look["jpeg_quality"] <= 95
         assert 0 <= look["turbidity"] <= 1 and look["lights"] in (1, 2)
@@ -131,7 +131,9 @@ def test_held_out_family_is_never_drawn_for_training_and_always_for_testing():
             assert family.contains(sample_look(np.random.default_rng(i), test, (960, 540))), name
     thin = sample_look(np.random.default_rng(0), space.only(FAMILIES["thin_white"]), (480, 270))
     assert thin.line_colour == "white" and 0.5 <= thin.line_width_px_at_960 <= 2.0
-    assert thin.line_width_px == pytest.approx(thin.line_width_px_at_960 / 2)
+    assert thin.line_width_px == pytest.approx(max(thin.line_width_px_at_960 / 2, 0.5))
+    tiny = sample_look(np.random.default_rng(0), space, (96, 54), line_width_px_at_960=1.0)
+    assert tiny.line_width_px == 0.5  # 0.1 px would be invisible at 96 wide
 
 
 def test_named_spaces_render_into_their_own_folders(tmp_path):

@@ -94,6 +94,7 @@ LINE_COLOURS = {
     "orange": (1.00, 0.50, 0.10), "green": (0.35, 0.85, 0.25), "black": (0.10, 0.10, 0.10),
 }
 LINE_WEAR = ("new", "faded", "dirty")
+MIN_LINE_PX = 0.5  # in the frame's pixels: thinner is invisible at that size, yet its mask would say "line"
 LINE_LAYOUTS = ("single", "junction", "tee", "crossing")
 DISTRACTORS = ("diver", "bubbles", "hose", "robot")
 
@@ -201,7 +202,7 @@ class Look:
     line_srgb: RGB
     line_wear: str              # new, faded or dirty
     line_width_px_at_960: float
-    line_width_px: float        # in this frame's pixels
+    line_width_px: float        # in this frame's pixels: the width at 960 scaled, at least MIN_LINE_PX
     line_layout: str            # single, junction, tee or crossing
     sag: float                  # of the span, as a fraction of its length
     curvature: float            # lateral wander between tie-offs, fraction of the frame diagonal
@@ -286,7 +287,7 @@ def _draw_look(rng, space: BroadSpace, size, fixed) -> Look:
         turbidity=turbidity, lights=int(1 + (rng.random() < 0.4)), hot_spot=float(rng.uniform(0.1, 1.2)),
         falloff_exponent=float(rng.uniform(1.4, 2.4)), ambient=float(rng.uniform(0.0, 0.05) ** 1.5),
         line_colour=line_colour, line_srgb=tuple(float(v) for v in srgb), line_wear=wear,
-        line_width_px_at_960=width_960, line_width_px=width_960 * scale,
+        line_width_px_at_960=width_960, line_width_px=max(width_960 * scale, MIN_LINE_PX),
         line_layout=choose(LINE_LAYOUTS) if rng.random() < 0.45 else "single",
         sag=float(rng.uniform(0.0, 0.12)), curvature=float(rng.uniform(0.0, 0.05)),
         twist=float(rng.uniform(0.0, 0.5)), fuzz=float(rng.uniform(0.0, 0.5)), loop=bool(rng.random() < 0.12),
@@ -302,6 +303,8 @@ def _draw_look(rng, space: BroadSpace, size, fixed) -> Look:
         rolling_shutter_px=float(rng.uniform(-12, 12) * scale) if rng.random() < 0.15 else 0.0,
     )
     look.update(fixed)
+    if "line_width_px_at_960" in fixed and "line_width_px" not in fixed:
+        look["line_width_px"] = max(float(fixed["line_width_px_at_960"]) * scale, MIN_LINE_PX)
     if "line_width_px" in fixed and "line_width_px_at_960" not in fixed:
         look["line_width_px_at_960"] = float(fixed["line_width_px"]) / scale
     if "line_colour" in fixed and "line_srgb" not in fixed:

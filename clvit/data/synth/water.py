@@ -27,7 +27,7 @@ def lamp_and_water(f):
         cand = np.stack([rng.uniform(0, w, 24), rng.uniform(0, h, 24)], 1)
         dist = np.min(np.linalg.norm(cand[:, None, :] - f.points[None, :, :], axis=2), axis=1)
         lamp = cand[int(np.argmax(dist))]
-    elif cond == "over_saturation" or rng.random() < 0.7:
+    elif cond == "over_saturation" or rng.random() < (0.7 if look is None else 0.9):  # broad: fewer lines in the dark
         lamp = point_along(f.points, rng.uniform(0.2, 0.8))[0] + rng.normal(0, 0.1 * w, 2)
     else:
         lamp = np.array([rng.uniform(0.1, 0.9) * w, rng.uniform(0.1, 0.9) * h])
