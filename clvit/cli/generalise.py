@@ -25,6 +25,9 @@ def add_experiment_command(exp_sub) -> None:
     p.add_argument("--test-frames", type=int, default=30, metavar="N", help="frames per held-out family")
     p.add_argument("--epochs", type=int, default=8)
     p.add_argument("--minutes", type=float, default=None, help="training time budget")
+    p.add_argument("--max-steps", type=int, default=None, metavar="N", help="stop training after N optimiser steps")
+    p.add_argument("--pretrained", default=None, metavar="FILE",
+                   help="encoder weights (.safetensors), e.g. from 'python -m clvit.models.lite0_weights'")
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--weights", default=None, metavar="CKPT", help="score this checkpoint instead of training one")
@@ -40,6 +43,8 @@ def _run(args) -> int:
                         model=args.model, size=parse_size(args.size), train_frames=args.train_frames,
                         val_frames=args.val_frames, test_frames=args.test_frames, epochs=args.epochs,
                         minutes=args.minutes, batch=args.batch, seed=args.seed, weights=args.weights,
+                        train_options={k: v for k, v in (("max_steps", args.max_steps), ("pretrained", args.pretrained))
+                                       if v is not None},
                         progress=not args.json)
     sys.stdout.write((json.dumps(result, indent=2) if args.json else generalise_markdown(result)).rstrip("\n") + "\n")
     return 0
