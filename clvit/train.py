@@ -51,7 +51,7 @@ RECIPES = {
                   augment="basic", lambda_thin=0.0),
     # From scratch on a CPU: AdamW with warm-up and cosine decay at a small size.
     "cpu": dict(optimizer="adamw", lr=2e-3, weight_decay=1e-4, size=(320, 180), schedule="cosine",
-                augment="strong", lambda_thin=0.5),
+                augment="strong", lambda_thin=0.0),  # the skeleton-recall term measured no gain (BENCHMARKS)
 }
 AMP_MODES = ("auto", "bf16", "fp16", "off")
 

@@ -64,3 +64,14 @@ def test_per_image_and_differentiable():
     assert values.shape == (2,) and values[1].item() == pytest.approx(0.0)  # no caveline: nothing to recall
     values.sum().backward()
     assert logits.grad[0].abs().sum() > 0 and logits.grad[1].abs().sum() == 0
+
+
+def test_training_loss_adds_the_thin_term_when_asked():
+    from clvit.train import caveline_loss
+
+    line = _mask(lambda m: cv2.line(m, (5, 20), (55, 20), 1, 1))
+    logits = torch.randn_like(line)
+    base = caveline_loss(logits, line)
+    assert caveline_loss(logits, line, lambda_thin=0.0).item() == pytest.approx(base.item())
+    with_thin = caveline_loss(logits, line, lambda_thin=2.0).item()
+    assert with_thin == pytest.approx(base.item() + 2.0 * skeleton_recall_loss(logits, line).item(), rel=1e-5)
