@@ -16,6 +16,11 @@ Outputs in the folder, every picture at the frame's own resolution:
 - <bag>_clvit.bag / <bag>_clvit/   for a ROS 1 / ROS 2 bag input (see clvit.bags)
 
 <name> is the image's stem for images and folders, the zero-padded frame number otherwise.
+
+A folder that already holds these outputs (an earlier run) is refused unless `overwrite=True`
+(`--overwrite`), which first removes the earlier run's outputs: a re-run that fails part-way
+never leaves old results mixed with new ones, nor erases them unasked. Other files in the
+folder are left alone.
 """
 
 from __future__ import annotations
@@ -31,8 +36,8 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from .errors import ClvitError
-from .io import IMAGE_SUFFIXES, list_images, read_image, write_image
+from .errors import ClvitError, quote_path
+from .io import IMAGE_SUFFIXES, MAX_IMAGE_PIXELS, check_image_size, list_images, make_folder, read_image, write_image
 from .lines import LineParams, LineResult, detect_lines
 from .navigation import NavigationFilter, NavigationParams, NavigationState
 
@@ -66,17 +71,31 @@ class FrameSource:
 
 
 class ImageSource(FrameSource):
+    """One image, or a folder's images. In a folder an unreadable file (a broken download, a
+    macOS '._' file) is skipped with a warning and counted in `skipped`; a lone image is not."""
+
     def __init__(self, paths: list[Path], kind: str):
         self.paths, self.kind, self.total = paths, kind, len(paths)
+        self.skipped: list[str] = []
 
     def frames(self, every: int = 1) -> Iterator[Frame]:
+        from tqdm import tqdm
+
         used: set[str] = set()
         for index, path in enumerate(self.paths):
             if index % every:
                 continue
+            try:
+                image = read_image(path)
+            except ClvitError as e:
+                if self.kind != "folder":
+                    raise
+                self.skipped.append(str(path))
+                tqdm.write(f"warning: skipped {e}", file=sys.stderr)  # the message names the file
+                continue
             name = path.stem if path.stem not in used else f"{path.stem}_{path.suffix.lstrip('.')}"
             used.add(name)
-            yield Frame(index, read_image(path), name, str(path))
+            yield Frame(index, image, name, str(path))
 
 
 class CaptureSource(FrameSource):
@@ -96,7 +115,11 @@ class CaptureSource(FrameSource):
         if not self.capture.isOpened():
             if kind == "camera":
                 raise ClvitError(f"camera {target}: not available (no such device, or it is busy)")
-            raise ClvitError(f"{label}: not a readable video (unknown format, corrupt, or no codec)")
+            raise ClvitError(f"{quote_path(label)}: not a readable video (unknown format, corrupt, or no codec)")
+        width, height = (int(self.capture.get(p) or 0) for p in (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT))
+        if width * height > MAX_IMAGE_PIXELS:  # a size of 0 is unknown until the first frame
+            self.capture.release()
+            check_image_size(width, height, label, "video frame")
         count = int(self.capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
         self.total = count if kind == "video" and count > 0 else None
         fps = self.capture.get(cv2.CAP_PROP_FPS) or 0.0
@@ -113,7 +136,7 @@ class CaptureSource(FrameSource):
             ok, bgr = self.capture.read()
             if not ok or bgr is None:
                 if index == 0:
-                    raise ClvitError(f"{self.label}: no frame could be read")
+                    raise ClvitError(f"{quote_path(self.label)}: no frame could be read")
                 return
             if self.kind == "camera":
                 timestamp = time.time()
@@ -137,8 +160,7 @@ class RosbagSource(FrameSource):
         self.bag = BagSource(path, topic)
         self.total, self.topic, self.is_ros2 = self.bag.total, self.bag.topic, self.bag.is_ros2
         self.path = self.bag.path
-        duration_s = self.bag.reader.duration / 1e9
-        self.fps = (self.total - 1) / duration_s if self.total > 1 and duration_s > 0 else None
+        self.fps = self.bag.fps  # the camera's rate, from the image topic's own messages
 
     def frames(self, every: int = 1) -> Iterator[Frame]:
         for index, bag_frame in self.bag.frames(every):
@@ -159,15 +181,15 @@ def open_source(input: str | os.PathLike, topic: str | None = None) -> FrameSour
         return CaptureSource(int(text), f"camera:{text}", "camera")
     path = Path(text)
     if not path.exists():
-        raise ClvitError(f"{path}: no such file or folder")
+        raise ClvitError(f"{quote_path(path)}: no such file or folder")
     if is_bag(path):
         return RosbagSource(path, topic)
     if topic is not None:
-        raise ClvitError(f"{path}: --topic is for ROS bags, and this is not one")
+        raise ClvitError(f"{quote_path(path)}: --topic is for ROS bags, and this is not one")
     if path.is_dir():
         images = list_images(path)
         if not images:
-            raise ClvitError(f"{path}: no images in this folder ({', '.join(IMAGE_SUFFIXES)}) and not a ROS 2 bag")
+            raise ClvitError(f"{quote_path(path)}: no images in this folder ({', '.join(IMAGE_SUFFIXES)}) and not a ROS 2 bag")
         return ImageSource(images, "folder")
     if path.suffix.lower() in IMAGE_SUFFIXES:
         return ImageSource([path], "image")
@@ -231,7 +253,7 @@ class OverlayVideo:
             self.size = (w, h)
             self.writer = cv2.VideoWriter(str(self.tmp_path), cv2.VideoWriter_fourcc(*VIDEO_FOURCC), self.fps, self.size)
             if not self.writer.isOpened():
-                raise ClvitError(f"{self.path}: OpenCV cannot write {VIDEO_FOURCC} video here")
+                raise ClvitError(f"{quote_path(self.path)}: OpenCV cannot write {VIDEO_FOURCC} video here")
         if (w, h) != self.size:  # a bag may change resolution; a video cannot
             overlay_rgb = cv2.resize(overlay_rgb, self.size, interpolation=cv2.INTER_AREA)
         self.writer.write(cv2.cvtColor(overlay_rgb, cv2.COLOR_RGB2BGR))
@@ -258,29 +280,44 @@ class DetectSummary:
     overlay_video: str | None = None
     bag: str | None = None
     topic: str | None = None
+    skipped_files: list = field(default_factory=list)  # unreadable files of a folder input
     latencies_ms: list = field(default_factory=list, repr=False)
 
     def to_dict(self) -> dict:
         return {"input": self.input, "kind": self.kind, "out": self.out, "frames": self.frames,
                 "frames_with_line": self.frames_with_line, "mean_latency_ms": self.mean_latency_ms,
                 "lines_jsonl": self.lines_jsonl, "overlay_video": self.overlay_video,
-                "bag": self.bag, "topic": self.topic}
+                "bag": self.bag, "topic": self.topic, "skipped_files": self.skipped_files}
 
 
 def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLike, *,
                   topic: str | None = None, every: int = 1, max_frames: int | None = None,
                   line_params: LineParams | None = None, nav_params: NavigationParams | None = None,
-                  save_images: bool = True, progress: bool = True) -> DetectSummary:
+                  save_images: bool = True, progress: bool = True, namespace: str | None = None,
+                  overwrite: bool = False) -> DetectSummary:
     """Detect the caveline in every `every`-th frame of INPUT with `predictor`
     (clvit.inference.Predictor) and write the outputs listed in the module docstring to
-    `out_dir`. Raises ClvitError for bad input; what was processed before stays written."""
-    from tqdm import tqdm
+    `out_dir`. A bag's detections go under `namespace` (default: clvit.ros_topics.default_namespace
+    of the image topic). Raises ClvitError for bad input; what was processed before stays written.
+    An `out_dir` holding an earlier run's outputs is refused unless `overwrite`."""
+    from .progress import progress_bar
 
     if every < 1:
         raise ClvitError(f"--every {every}: must be 1 or more")
-    source = open_source(input, topic)
+    if namespace:
+        from .ros_topics import check_namespace
+
+        check_namespace(namespace)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    earlier = earlier_outputs(out)
+    if earlier and not overwrite:
+        names = ", ".join(p.name + ("/" if p.is_dir() else "") for p in earlier)
+        raise ClvitError(f"{quote_path(out)}: holds the outputs of an earlier run ({names}); choose another "
+                         "--out, or pass --overwrite to replace them")
+    source = open_source(input, topic)
+    for path in earlier:
+        _remove_output(path)
+    make_folder(out)
     line_params = replace(line_params or LineParams(), probability_threshold=predictor.meta.threshold)
     navigation = NavigationFilter(nav_params)
     summary = DetectSummary(str(input), source.kind, str(out), lines_jsonl=str(out / "lines.jsonl"),
@@ -290,18 +327,19 @@ def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLik
         video = OverlayVideo(out / "overlay.mp4", (source.fps or 30.0) / every)
     if source.kind == "bag":
         from .bags import DetectionBagWriter
+        from .ros_topics import default_namespace
 
         name = source.path.stem if source.path.is_file() else source.path.name
         bag_out = out / (f"{name}_clvit" + ("" if source.is_ros2 else ".bag"))
-        bag_writer = DetectionBagWriter(bag_out, ros2=source.is_ros2)
+        bag_writer = DetectionBagWriter(bag_out, ros2=source.is_ros2, mcap=source.bag.is_mcap,
+                                        namespace=namespace or default_namespace(source.topic))
 
     total = source.total
     if total is not None:
         total = (total + every - 1) // every
         if max_frames is not None:
             total = min(total, max_frames)
-    bar = tqdm(total=total, unit="frame", desc="detect", file=sys.stderr, disable=not progress,
-               dynamic_ncols=True)
+    bar = progress_bar(total=total, unit="frame", desc="detect", enabled=progress)
     try:
         with open(out / "lines.jsonl", "w") as jsonl:  # appended frame by frame, on purpose
             for frame in source.frames(every):
@@ -325,9 +363,30 @@ def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLik
             summary.overlay_video = str(video_path) if video_path else None
         if bag_writer is not None:
             summary.bag = str(bag_writer.close())
+    summary.skipped_files = list(getattr(source, "skipped", []))
+    if summary.skipped_files and not summary.frames:
+        raise ClvitError(f"{quote_path(input)}: none of its {len(summary.skipped_files)} images could be read")
     if summary.latencies_ms:
         summary.mean_latency_ms = round(float(np.mean(summary.latencies_ms)), 2)
     return summary
+
+
+def earlier_outputs(out: Path) -> list[Path]:
+    """The outputs of an earlier run_detection in `out` (see the module docstring)."""
+    if not out.is_dir():
+        return []
+    fixed = [out / name for name in ("lines.jsonl", "masks", "overlays", "overlay.mp4")]
+    bags = sorted(p for p in out.iterdir() if p.name.endswith(("_clvit", "_clvit.bag")))
+    return [p for p in fixed if p.exists()] + bags
+
+
+def _remove_output(path: Path) -> None:
+    import shutil
+
+    try:
+        shutil.rmtree(path) if path.is_dir() else path.unlink()
+    except OSError as e:
+        raise ClvitError(f"{quote_path(path)}: cannot remove the earlier run's output ({e.strerror})") from None
 
 
 def _process_frame(frame: Frame, predictor, line_params: LineParams, navigation: NavigationFilter,

@@ -15,13 +15,14 @@
 - `for_onnx_runtime`: squeeze-excite gates written as ops that ONNX Runtime keeps in its blocked
   (NCHWc) layout; `export_onnx` applies it to every export.
 
-tests/test_speed_equivalence.py checks each against the unchanged model. What each is worth, and
-the int8/bf16 measurements that were not adopted, are in the README's speed section.
+tests/test_speed_equivalence.py checks each against the unchanged model. Why each exists is in
+docs/speed.md; what each is worth, and the int8/bf16 measurements, in BENCHMARKS.md.
 """
 
 from __future__ import annotations
 
 import copy
+import itertools
 
 import torch
 import torch.nn as nn
@@ -41,7 +42,7 @@ def fuse_batchnorm(model: nn.Module, inplace: bool = False) -> nn.Module:
     model = model if inplace else copy.deepcopy(model)
     for parent in list(model.modules()):
         children = list(parent.named_children())
-        for (conv_name, conv), (bn_name, bn) in zip(children, children[1:]):
+        for (conv_name, conv), (bn_name, bn) in itertools.pairwise(children):
             if not (type(conv) is nn.Conv2d and isinstance(bn, nn.BatchNorm2d) and bn.track_running_stats
                     and conv.out_channels == bn.num_features):
                 continue
@@ -76,6 +77,11 @@ class _BlockedLayoutSqueezeExcite(nn.Module):
     (nearest, so copied) to x's size, every op has a blocked-layout kernel and no reorder is left
     (where the channel count is a multiple of the CPU's block, 16 with AVX-512).
     """
+
+    conv_reduce: nn.Module  # timm's submodules, which this class's forward reuses
+    act1: nn.Module
+    conv_expand: nn.Module
+    gate: nn.Module
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         gate = self.gate(self.conv_expand(self.act1(self.conv_reduce(nn.functional.adaptive_avg_pool2d(x, 1)))))

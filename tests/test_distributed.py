@@ -71,6 +71,7 @@ def test_sampler_position_is_counted_in_samples_whatever_the_world_size():
             assert set(dealt[n - skip:]) <= set(perm[skip:])    # padding repeats, never adds
 
 
+@pytest.mark.distributed
 def test_two_processes_keep_identical_weights_and_resume_in_one(synthetic_root, tmp_path):
     run = tmp_path / "ddp"
     # 16 samples, 2 per process: 4 steps per epoch. Stop after 3, mid-epoch, validation on.
@@ -97,6 +98,7 @@ def test_two_processes_keep_identical_weights_and_resume_in_one(synthetic_root, 
     assert tensor_hashes(run / "last.safetensors") != r0["hashes"]
 
 
+@pytest.mark.distributed
 def test_one_process_run_resumes_under_torchrun_from_the_command_line(synthetic_root, tmp_path):
     run = tmp_path / "single"
     # bf16 autocast on the CPU: the mixed-precision code path that GPUs take, tried here for real.
@@ -115,7 +117,7 @@ def test_one_process_run_resumes_under_torchrun_from_the_command_line(synthetic_
 
 def test_resume_cannot_change_what_the_run_learns(synthetic_root, tmp_path, capsys):
     from clvit.cli import main
-    from clvit.config import save_run_config
+    from clvit.train.config import save_run_config
 
     run = tmp_path / "r"
     run.mkdir()
@@ -158,14 +160,15 @@ def test_bad_device_is_one_error_line(tmp_path, capsys):
 
 
 def test_compile_unavailable_is_a_clear_error_before_anything_is_written(synthetic_root, tmp_path, monkeypatch):
-    import clvit.train
+    import clvit.train.trainer
 
-    monkeypatch.setattr(clvit.train, "_compile_supported", lambda: False)
+    monkeypatch.setattr(clvit.train.trainer, "_compile_supported", lambda: False)
     with pytest.raises(ClvitError, match="--compile: torch.compile does not support"):
         train(TrainConfig(**tiny(synthetic_root, tmp_path / "c", compile=True)))
     assert not (tmp_path / "c").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(os.environ.get("CLVIT_TEST_COMPILE") != "1",
                     reason="torch.compile of even the tiny model takes minutes on 2 shared cores "
                     "(inductor builds C++); set CLVIT_TEST_COMPILE=1 to run it")

@@ -85,8 +85,8 @@ def test_killed_process_resumes_from_the_command_line(synthetic_root, tmp_path):
     step_at_kill = json.loads(read_safetensors(run / "state.safetensors")[1]["loop"])["step"]
     # Resume with a small budget: it must continue from the saved step, not from zero.
     out = subprocess.run([sys.executable, "-c",
-                          "from clvit.cli.train import _config_of_run; from clvit.train import train;"
-                          f"c=_config_of_run({str(run)!r}); c.max_steps={step_at_kill}+2; c.progress=False;"
+                          "from clvit.cli.train import config_of_run; from clvit.train import train;"
+                          f"c=config_of_run({str(run)!r}); c.max_steps={step_at_kill}+2; c.progress=False;"
                           "train(c, resume=True)"], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert read_meta(run / "last.safetensors").extra["step"] == step_at_kill + 2
@@ -100,3 +100,16 @@ def test_refuses_to_overwrite_a_run_and_checks_sites(synthetic_root, tmp_path):
         train(tiny_config(synthetic_root, tmp_path / "s", val_site="spain"))
     with pytest.raises(ClvitError, match="nothing to resume"):
         train(tiny_config(synthetic_root, tmp_path / "none"), resume=True)
+
+
+def test_epoch_lines_go_to_stderr_so_json_stdout_stays_one_document(synthetic_root, tmp_path, capsys):
+    train(tiny_config(synthetic_root, tmp_path / "r", epochs=1, val_site=None, progress=True))
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert json.loads(captured.err.strip().splitlines()[-1])["epoch"] == 1
+
+
+def test_unknown_model_leaves_no_run_folder(synthetic_root, tmp_path):
+    with pytest.raises(ClvitError, match="unknown model"):
+        train(tiny_config(synthetic_root, tmp_path / "r", model="no-such-model"))
+    assert not (tmp_path / "r").exists()

@@ -156,7 +156,7 @@ def _train(out, data, model, size, epochs, minutes, batch, seed, model_kwargs, o
 def _score(data: Path, site: str, weights) -> dict:
     """Model and classic detector on the same frames of one site."""
     from ..data.dataset import find_samples
-    from ..demo import classic_caveline_mask
+    from .demo import classic_caveline_mask
     from ..inference import Predictor
     from ..lines import detect_lines
 
