@@ -39,7 +39,8 @@ def parse_sites(sites, extra=()) -> list[str]:
 
 
 def write_dataset(out, sites=SITES, per_site: int = 100, challenge: int = 0, size=(960, 540), seed: int = 0,
-                  preview: bool = False, progress: bool = True, spaces: dict[str, BroadSpace] | None = None) -> dict:
+                  preview: bool = False, progress: bool = True,
+                  spaces: dict[str, BroadSpace] | None = None) -> dict:
     """Render `per_site` frames for each site (and `challenge` CL-Challenge frames) into
 
         OUT/<site>/images/<site>_<index>.jpg   the frame (the camera's own JPEG, stored as is)
