@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+import sys
+
 from ..train.config import TrainConfig
 from ._common import (
     add_config_arguments,
@@ -50,6 +53,7 @@ def add_command(sub) -> None:
                    help="small setting for a 2-core CPU (< 1 h): small size, few epochs, subsampled sites")
     p.add_argument("--json", action="store_true", help="print table1.json to stdout")
     p.set_defaults(handler=run_table1)
+    add_generalise(exp_sub)
 
 
 def run_table1(args) -> int:
@@ -61,4 +65,49 @@ def run_table1(args) -> int:
                                accept_iou=args.accept_iou, auto_error=args.auto_error, cases=args.cases,
                                **config_from_args(args, TrainConfig, only=TRAIN_OPTIONS))
     report(args, result, table1.table1_markdown(result))
+    return 0
+
+
+def add_generalise(exp_sub) -> None:
+    from ..data.synth import FAMILIES
+
+    p = exp_sub.add_parser(
+        "generalise", help="hold out whole families of rendered looks, train on the rest, test on them",
+        description="Render the broad space without the held-out families (training and validation frames) and "
+        "each family alone (test frames), train a model, and report IoU, tolerance F1 and the dominant line's "
+        "angle and offset error per family next to the classic top-hat detector on the same frames. Writes "
+        "OUT/generalise.json and OUT/generalise.md. Rendered data only. Families (clvit.data.synth.FAMILIES): "
+        + ", ".join(FAMILIES) + ".")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for the data, the run, generalise.json/md")
+    p.add_argument("--families", default="tannic,thin_white,open_water", help="comma-separated held-out families")
+    p.add_argument("--model", default="clvit-light", help="registry name (see 'clvit models')")
+    p.add_argument("--size", default="320x180", metavar="WxH", help="render and training size (default 320x180)")
+    p.add_argument("--train-frames", type=int, default=300, metavar="N", help="training frames (default 300)")
+    p.add_argument("--val-frames", type=int, default=30, metavar="N",
+                   help="validation frames, from the training space: they pick the best epoch (default 30)")
+    p.add_argument("--test-frames", type=int, default=30, metavar="N", help="frames per held-out family")
+    p.add_argument("--epochs", type=int, default=8, help="training epochs (default 8)")
+    p.add_argument("--minutes", type=float, default=None, help="training time budget")
+    p.add_argument("--max-steps", type=int, default=None, metavar="N", help="stop training after N optimiser steps")
+    p.add_argument("--pretrained", default=None, metavar="FILE",
+                   help="encoder weights (.safetensors), e.g. from 'python -m clvit.models.lite0_weights'")
+    p.add_argument("--batch", type=int, default=8, help="images per step (default 8)")
+    p.add_argument("--seed", type=int, default=0, help="rendering and training seed (default 0)")
+    p.add_argument("--weights", default=None, metavar="CKPT", help="score this checkpoint instead of training one")
+    p.add_argument("--json", action="store_true", help="print generalise.json to stdout")
+    p.set_defaults(handler=run_generalise)
+
+
+def run_generalise(args) -> int:
+    from ..experiments.generalise import generalise, generalise_markdown
+    from ..io import parse_size
+
+    result = generalise(args.out, families=[f.strip() for f in args.families.split(",") if f.strip()],
+                        model=args.model, size=parse_size(args.size), train_frames=args.train_frames,
+                        val_frames=args.val_frames, test_frames=args.test_frames, epochs=args.epochs,
+                        minutes=args.minutes, batch=args.batch, seed=args.seed, weights=args.weights,
+                        train_options={k: v for k, v in (("max_steps", args.max_steps), ("pretrained", args.pretrained))
+                                       if v is not None},
+                        progress=not args.json)
+    sys.stdout.write((json.dumps(result, indent=2) if args.json else generalise_markdown(result)).rstrip("\n") + "\n")
     return 0

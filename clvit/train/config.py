@@ -45,9 +45,11 @@ Precision = Literal["auto", "bf16", "fp16", "off"]
 RECIPES: dict[str, dict] = {
     # The paper's: RMSprop, lr 1e-5, momentum 0.9, weight decay 1e-8, 960x540. Made for
     # pretrained backbones; from scratch it learns very slowly.
-    "paper": dict(optimizer="rmsprop", lr=1e-5, weight_decay=1e-8, size=(960, 540), schedule="constant"),
+    "paper": dict(optimizer="rmsprop", lr=1e-5, weight_decay=1e-8, size=(960, 540), schedule="constant",
+                  augment="basic", lambda_thin=0.0),
     # From scratch on a CPU: AdamW with warm-up and cosine decay at a small size.
-    "cpu": dict(optimizer="adamw", lr=2e-3, weight_decay=1e-4, size=(320, 180), schedule="cosine"),
+    "cpu": dict(optimizer="adamw", lr=2e-3, weight_decay=1e-4, size=(320, 180), schedule="cosine",
+                augment="strong", lambda_thin=0.0),  # the skeleton-recall term measured no gain (BENCHMARKS)
 }
 AMP_MODES = typing.get_args(Precision)
 
@@ -91,6 +93,10 @@ class TrainConfig:
     weight_decay: float | None = setting(None, min=0, default_text="the recipe's", help="weight decay")
     lambda_ce: float = setting(1.0, min=0, help="weight of the cross-entropy loss (paper Eq. 3)")
     lambda_dice: float = setting(1.0, min=0, help="weight of the Dice loss (paper Eq. 3)")
+    lambda_thin: float | None = setting(None, min=0, default_text="the recipe's",
+                                        help="weight of the skeleton-recall loss (clvit.losses)")
+    augment: str | None = setting(None, metavar="STRENGTH", default_text="the recipe's",
+                                  help="training augmentation: strong | basic (clvit.data.augment)")
     threshold: float = setting(0.5, min=0, max=1, help="caveline probability threshold for the metrics and "
                                "the checkpoint")
     seed: int = setting(0, min=0, max=2**32 - 1, help="sample order, augmentation and initial weights")
@@ -133,6 +139,10 @@ class TrainConfig:
         d["size"] = tuple(self.size or r["size"])
         d["lr"] = self.lr if self.lr is not None else r["lr"]
         d["weight_decay"] = self.weight_decay if self.weight_decay is not None else r["weight_decay"]
+        d["lambda_thin"] = self.lambda_thin if self.lambda_thin is not None else r["lambda_thin"]
+        d["augment"] = self.augment or r["augment"]
+        if d["augment"] not in ("strong", "basic"):
+            raise ClvitError(f"augment {d['augment']!r}: choose one of strong, basic")
         return TrainConfig(**d)
 
     def to_json(self) -> dict:

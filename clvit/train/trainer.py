@@ -126,7 +126,7 @@ class Trainer:
         loader_options: dict[str, Any] = dict(num_workers=workers, pin_memory=device.type == "cuda",
                                               persistent_workers=workers > 0,
                                               worker_init_fn=_quiet_worker if workers else None)
-        train_set = SeededDataset(CavelineDataset(self.train_samples, size, augment=True), cfg.seed)
+        train_set = SeededDataset(CavelineDataset(self.train_samples, size, augment=cfg.augment), cfg.seed)
         self.n = len(train_set)
         self.sampler = EpochSampler(self.n, cfg.seed, world=ctx.world, rank=ctx.rank)
         self.loader = DataLoader(train_set, batch_size=cfg.batch, sampler=self.sampler, drop_last=False,
@@ -190,7 +190,7 @@ class Trainer:
         try:
             with torch.autocast(self.device.type, dtype=self.amp) if self.amp else nullcontext():
                 logits = self.model(x)
-            loss = caveline_loss(logits.float(), y, w, cfg.lambda_ce, cfg.lambda_dice)
+            loss = caveline_loss(logits.float(), y, w, cfg.lambda_ce, cfg.lambda_dice, lambda_thin=cfg.lambda_thin)
             self.optimizer.zero_grad(set_to_none=True)
             self.scaler.scale(loss).backward()  # DDP averages the gradients over processes here
         except Exception as e:  # compilation happens here, at the first step (and on a new batch size)
@@ -352,7 +352,7 @@ def validate(model, loader, cfg: TrainConfig, device, amp: torch.dtype | None = 
         with torch.autocast(device.type, dtype=amp) if amp else nullcontext():
             logits = model(x)
         logits = logits.float()
-        losses.append(caveline_loss(logits, y, None, cfg.lambda_ce, cfg.lambda_dice).item() * len(x))
+        losses.append(caveline_loss(logits, y, None, cfg.lambda_ce, cfg.lambda_dice, lambda_thin=cfg.lambda_thin).item() * len(x))
         pred = (torch.sigmoid(logits) > cfg.threshold).cpu().numpy()
         for p, t in zip(pred[:, 0], y.cpu().numpy()[:, 0], strict=True):
             scores.update(p, t)
