@@ -324,7 +324,8 @@ def _quiet_stdout():
 
 def format_table(rows: list[dict]) -> str:
     """A plain-text table like the paper's Table II, one line per model, plus the conventions."""
-    head = (f"{'model':<16}{'runtime':<16}{'params M':>9}{'MB':>8}{'GFLOPs':>9}{'median ms':>11}{'p90 ms':>10}{'CPU ms':>10}"
+    w = max(16, *(len(r["model"]) + 2 for r in rows))
+    head = (f"{'model':<{w}}{'runtime':<16}{'params M':>9}{'MB':>8}{'GFLOPs':>9}{'median ms':>11}{'p90 ms':>10}{'CPU ms':>10}"
             f"{'FPS':>8}{'x DLv3+':>9}{'best x':>8}{'peak MB':>9}{'paper FPS':>11}{'paper x':>9}")
     lines = [head, "-" * len(head)]
     for r in rows:
@@ -334,7 +335,7 @@ def format_table(rows: list[dict]) -> str:
         peak = f"{r['peak_mem_mb']:.0f}" if r.get("peak_mem_mb") is not None else "-"
         config = f"{r['runtime']} {r['precision']}"
         lines.append(
-            f"{name:<16}{config:<16}{r['params'] / 1e6:>9.2f}{r['size_mb']:>8.1f}{r['gflops']:>9.1f}"
+            f"{name:<{w}}{config:<16}{r['params'] / 1e6:>9.2f}{r['size_mb']:>8.1f}{r['gflops']:>9.1f}"
             f"{r['latency_ms_median']:>11.1f}{r['latency_ms_p90']:>10.1f}{r['cpu_ms_median']:>10.0f}{r['fps']:>8.2f}"
             f"{r['fps_ratio_vs_deeplabv3plus']:>9.2f}{r['best_fps_ratio_vs_deeplabv3plus']:>8.2f}"
             f"{peak:>9}{paper:>11}{paper_ratio:>9}"

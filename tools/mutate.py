@@ -40,7 +40,7 @@ TARGETS: dict[str, list[str]] = {
     "clvit/navigation.py": ["tests/test_navigation.py", "tests/test_navigation_properties.py", "tests/test_lines.py",
                             "tests/test_control.py"],
     "clvit/checkpoint.py": ["tests/test_checkpoint.py", "tests/test_checkpoint_meta.py"],
-    "clvit/io.py": ["tests/test_io.py", "tests/test_io_files.py", "tests/test_weak_hardening.py", "tests/test_formats.py"],
+    "clvit/io.py": ["tests/test_io.py", "tests/test_io_files.py", "tests/weak/test_weak_hardening.py", "tests/weak/test_formats.py"],
     # next: "clvit/control.py", "clvit/camera.py", "clvit/weak/formats/coco.py", ... with their tests
 }
 

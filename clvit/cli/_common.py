@@ -70,6 +70,24 @@ def number_between(low: float | None = None, high: float | None = None):
     return parse
 
 
+def positive_number(text: str) -> float:
+    """An argparse type: a number above 0 (a rate, a timeout)."""
+    value = number_between(0)(text)
+    if value == 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a number above 0")
+    return value
+
+
+positive_number.__name__ = "number"
+
+
+def port_number(text: str) -> int:
+    """An argparse type: a TCP/UDP port 0..65535 (0: any free one)."""
+    if not text.isdigit() or int(text) > 65535:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number (0 to 65535; 0: any free one)")
+    return int(text)
+
+
 def size_arg(text: str) -> tuple[int, int]:
     """'320x180' -> (320, 180), width x height in px, each at least 16."""
     from ..errors import ClvitError

@@ -6,23 +6,7 @@ import argparse
 import json
 import sys
 
-
-def _positive(kind):
-    def parse(text: str):
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        if value <= 0:
-            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
-        return value
-    return parse
-
-
-def _port(text: str) -> int:
-    if not text.isdigit() or not 0 <= int(text) <= 65535:
-        raise argparse.ArgumentTypeError(f"expected a TCP port 0..65535 (0: any free one), got {text!r}")
-    return int(text)
+from ._common import add_runtime_arguments, port_number, positive_int, positive_number
 
 
 def _target(text: str) -> tuple[int, int]:
@@ -60,34 +44,32 @@ def add_command(sub) -> None:
                    "pipeline if OpenCV has GStreamer), video file, or ROS 1 .bag / ROS 2 bag folder")
     f.add_argument("--weights", required=True,
                    help="checkpoint (.safetensors), exported model (.onnx) or OpenVINO IR (.xml)")
-    f.add_argument("--runtime", choices=("torch", "onnx", "openvino"), default=None,
-                   help="default: the one the weights file is for (.onnx -> onnx, .xml -> openvino, else torch)")
-    f.add_argument("--threads", type=_positive(int), help="CPU threads for the model")
-    f.add_argument("--no-spin", action="store_true", help="onnx runtime: idle worker threads sleep instead of spinning")
+    add_runtime_arguments(f, spin=True)
+    f.add_argument("--threads", type=positive_int, help="CPU threads for the model")
     f.add_argument("--camera", metavar="CAM.yaml", help="camera file (intrinsics + mount, see docs/follow.md): "
                    "the signal in metres and radians the controller needs")
     f.add_argument("--control", metavar="GAINS.yaml", help="controller gains (flat YAML of clvit.control.ControlGains)")
     f.add_argument("--topic", help="image topic of a bag (needed when it has several)")
     f.add_argument("--as-fast-as-possible", action="store_true",
                    help="a video or bag: every frame in turn, none dropped, instead of at its own rate")
-    f.add_argument("--max-frames", type=_positive(int), metavar="N", help="stop after N frames read")
+    f.add_argument("--max-frames", type=positive_int, metavar="N", help="stop after N frames read")
     f.add_argument("--frame-id", default="camera_optical_frame",
                    help="frame_id of the camera's messages (a bag's own frame_id wins); default camera_optical_frame")
     f.add_argument("--ns", type=_namespace, default="/clvit", help="ROS namespace of the topics (default /clvit)")
     f.add_argument("--mavlink", metavar="URL", help="send commands over MAVLink: udpout:HOST:PORT, tcp:HOST:PORT, "
                    "udpin:HOST:PORT or a serial device[,BAUD]")
-    f.add_argument("--mavlink-rate", type=_positive(float), default=10.0, metavar="HZ",
+    f.add_argument("--mavlink-rate", type=positive_number, default=10.0, metavar="HZ",
                    help="most setpoints per second (default 10)")
     f.add_argument("--mavlink-target", type=_target, default=(1, 1), metavar="SYS:COMP",
                    help="the autopilot's system and component id (default 1:1)")
-    f.add_argument("--foxglove", type=_port, nargs="?", const=8765, metavar="PORT",
+    f.add_argument("--foxglove", type=port_number, nargs="?", const=8765, metavar="PORT",
                    help="live view: Foxglove WebSocket server on 127.0.0.1 (default port 8765)")
     f.add_argument("--record", metavar="OUT.mcap", help="record the topics (ROS 2 messages) to an MCAP file")
-    f.add_argument("--camera-timeout", type=_positive(float), default=1.0, metavar="S",
+    f.add_argument("--camera-timeout", type=positive_number, default=1.0, metavar="S",
                    help="no frame for S seconds -> neutral (default 1)")
-    f.add_argument("--detector-timeout", type=_positive(float), default=2.0, metavar="S",
+    f.add_argument("--detector-timeout", type=positive_number, default=2.0, metavar="S",
                    help="detector busy on one frame for S seconds -> neutral (default 2)")
-    f.add_argument("--first-frame-timeout", type=_positive(float), default=10.0, metavar="S",
+    f.add_argument("--first-frame-timeout", type=positive_number, default=10.0, metavar="S",
                    help="no first frame within S seconds (opening included) is an error (default 10)")
     f.add_argument("--json", action="store_true",
                    help="JSON Lines on stdout: one object per processed frame, then {\"summary\": ...}")
@@ -109,7 +91,8 @@ def run_follow(args) -> int:
 
     camera = load_camera(args.camera) if args.camera else None
     gains = load_gains(args.control) if args.control else None
-    predictor = Predictor.from_weights(args.weights, runtime=args.runtime, threads=args.threads, spin=not args.no_spin)
+    predictor = Predictor.from_weights(args.weights, runtime=args.runtime, threads=args.threads, spin=not args.no_spin,
+                                       precision=args.precision)
     if camera is None:
         sys.stderr.write("warning: no --camera: the signal has no metres, so the commands stay neutral (watch only)\n")
     outputs = []

@@ -5,6 +5,8 @@ from __future__ import annotations
 import getpass
 
 
+from ._common import port_number
+
 
 def default_expert() -> str:
     try:
@@ -27,19 +29,11 @@ def add_command(sub) -> None:
                    help="address to listen on (default 127.0.0.1; anything else exposes the project to the network)")
     p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
                    help="beyond the loopback: another name the expert opens the app by (repeatable)")
-    p.add_argument("--port", type=_port, default=8765, help="port (default 8765; 0 picks a free one)")
+    p.add_argument("--port", type=port_number, default=8765, help="port (default 8765; 0 picks a free one)")
     p.add_argument("--open", action="store_true", help="open the app in the default web browser")
     p.add_argument("--by", default=None, metavar="NAME",
                    help="expert name recorded with each decision (default: your user name)")
     p.set_defaults(handler=_review)
-
-
-def _port(text: str) -> int:
-    import argparse
-
-    if not text.isdigit() or int(text) > 65535:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a port number (0 to 65535)")
-    return int(text)
 
 
 def _check_address(host: str, port: int) -> None:

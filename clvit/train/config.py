@@ -94,7 +94,7 @@ class TrainConfig:
     lambda_ce: float = setting(1.0, min=0, help="weight of the cross-entropy loss (paper Eq. 3)")
     lambda_dice: float = setting(1.0, min=0, help="weight of the Dice loss (paper Eq. 3)")
     lambda_thin: float | None = setting(None, min=0, default_text="the recipe's",
-                                        help="weight of the skeleton-recall loss (clvit.losses)")
+                                        help="weight of the skeleton-recall loss (clvit.train.loss)")
     augment: str | None = setting(None, metavar="STRENGTH", default_text="the recipe's",
                                   help="training augmentation: strong | basic (clvit.data.augment)")
     threshold: float = setting(0.5, min=0, max=1, help="caveline probability threshold for the metrics and "

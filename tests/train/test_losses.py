@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from clvit.losses import cldice_loss, skeleton_recall_loss, soft_skeleton
+from clvit.train.loss import cldice_loss, skeleton_recall_loss, soft_skeleton
 
 
 def _mask(draw, shape=(40, 60)) -> torch.Tensor:

@@ -13,7 +13,7 @@ import pytest
 from clvit.weak.project import Project
 from conftest import TINY_CLVIT
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.distributed

@@ -49,7 +49,7 @@ class Server:
         self.log = project.parent / "server.log"
 
     def start(self) -> None:
-        env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+        env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
         with open(self.log, "a") as log:
             self.process = subprocess.Popen([sys.executable, "-c", SERVE, str(self.project), str(self.port)],
                                             stdout=subprocess.PIPE, stderr=log, text=True, env=env)

@@ -38,7 +38,7 @@ def test_run_config_round_trips_through_yaml_and_json(tmp_path):
 
 @pytest.mark.skipif(shutil.which("git") is None, reason="git is not installed")
 def test_git_commit_is_that_of_the_source_tree():
-    package = Path(__file__).resolve().parents[1] / "clvit"
+    package = Path(__file__).resolve().parents[2] / "clvit"
     head = subprocess.run(["git", "-C", str(package), "rev-parse", "HEAD"], capture_output=True, text=True)
     info = git_revision()
     if head.returncode == 0:

@@ -27,7 +27,7 @@ from clvit.live.loop import NEUTRAL, CapturedFrame, Detection, FrameResult
 from clvit.navigation import NavigationState
 from clvit.ros_topics import FOLLOW_TOPICS, resolve_topic
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 W, H = 64, 48
 
 

@@ -16,7 +16,7 @@ from clvit.errors import ClvitError
 from clvit.train import EpochSampler, TrainConfig, amp_dtype, train
 from conftest import TINY_CLVIT
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 # Each rank trains, then writes a hash of every tensor of its in-memory model: identical weights
 # on both ranks means DDP really averaged the gradients (no rank drifted off on its own data).
