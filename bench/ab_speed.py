@@ -56,8 +56,9 @@ def main() -> None:
         for label, checkout in (("this", Path.cwd()), ("baseline", args.baseline)):
             path = Path(tmp) / f"{label}.onnx"
             export(checkout.resolve(), args.model, path, args.size)
-            sessions[label] = ort.InferenceSession(str(path), session_options(args.threads, spin=False),
-                                                   providers=["CPUExecutionProvider"])
+            sessions[label] = ort.InferenceSession(
+                str(path), session_options(args.threads, spin=False), providers=["CPUExecutionProvider"]
+            )
     for session in sessions.values():  # warm-up
         session.run(None, {"image": frame})
     wall_s: dict[str, list[float]] = {label: [] for label in sessions}

@@ -39,8 +39,12 @@ def make_inputs(folder: Path, frames: int, fps: float) -> tuple[Path, Path, Path
     onnx_path = folder / "clvit-light-960x540.onnx"
     if not onnx_path.exists():
         torch.manual_seed(0)
-        export_onnx(create_model("clvit-light").eval(), onnx_path, (W, H),
-                    meta=ModelMeta(model="clvit-light", width=W, height=H))
+        export_onnx(
+            create_model("clvit-light").eval(),
+            onnx_path,
+            (W, H),
+            meta=ModelMeta(model="clvit-light", width=W, height=H),
+        )
     video = folder / "line-960x540.mp4"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), fps, (W, H))
     rng = np.random.default_rng(0)
@@ -51,8 +55,9 @@ def make_inputs(folder: Path, frames: int, fps: float) -> tuple[Path, Path, Path
         writer.write(image)
     writer.release()
     camera = folder / "cam.yaml"
-    camera.write_text("width: 960\nheight: 540\nfx: 700.0\nfy: 700.0\ncx: 479.5\ncy: 269.5\n"
-                      "mount: {height_m: 0.8, pitch_deg: 45}\n")
+    camera.write_text(
+        "width: 960\nheight: 540\nfx: 700.0\nfy: 700.0\ncx: 479.5\ncy: 269.5\nmount: {height_m: 0.8, pitch_deg: 45}\n"
+    )
     return onnx_path, video, camera
 
 
@@ -103,8 +108,16 @@ def foxglove_client(port: int, stop: threading.Event) -> threading.Thread:
                     message = json.loads(data)
                     if message.get("op") == "advertise":
                         new = [c["id"] for c in message["channels"]]
-                        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                            {"id": len(channels) + i, "channelId": cid} for i, cid in enumerate(new)]}))
+                        ws.send(
+                            json.dumps(
+                                {
+                                    "op": "subscribe",
+                                    "subscriptions": [
+                                        {"id": len(channels) + i, "channelId": cid} for i, cid in enumerate(new)
+                                    ],
+                                }
+                            )
+                        )
                         channels += new
 
     thread = threading.Thread(target=view, daemon=True)
@@ -127,24 +140,58 @@ def run_follow(args, onnx_path, video, camera, outputs: list[str], helpers) -> d
             extra += ["--foxglove", str(port)]
             foxglove_client(port, stop)
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS=str(args.threads))
-    command = [sys.executable, "-m", "clvit", "follow", str(video), "--weights", str(onnx_path), "--threads",
-               str(args.threads), "--camera", str(camera), "--json", "--first-frame-timeout", "60",
-               "--detector-timeout", "10", *extra]
+    command = [
+        sys.executable,
+        "-m",
+        "clvit",
+        "follow",
+        str(video),
+        "--weights",
+        str(onnx_path),
+        "--threads",
+        str(args.threads),
+        "--camera",
+        str(camera),
+        "--json",
+        "--first-frame-timeout",
+        "60",
+        "--detector-timeout",
+        "10",
+        *extra,
+    ]
     done = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     stop.set()
     if done.returncode != 0:
         raise SystemExit(f"follow failed: {done.stderr[-2000:]}")
     records = [json.loads(line) for line in done.stdout.splitlines()]
-    frames = [r for r in records if "frame" in r][args.skip:]
+    frames = [r for r in records if "frame" in r][args.skip :]
     summary = records[-1]["summary"]
     total = np.array([r["latency_ms"]["total"] for r in frames])
     stages = {k: float(np.median([r["latency_ms"][k] for r in frames])) for k in frames[0]["latency_ms"]}
-    return {"outputs": "+".join(outputs) or "none", "frames": len(frames), "fps": summary["fps"],
-            "dropped": summary["dropped"], "total_ms_median": float(np.median(total)),
-            "total_ms_p95": float(np.percentile(total, 95)), "stages_ms_median": stages,
-            "command": " ".join(["clvit", "follow", "VIDEO", "--weights", "MODEL", "--threads", str(args.threads),
-                                 "--camera", "cam.yaml", "--json", *[e if not e.startswith(("udpout", "/")) and
-                                                                      not e.isdigit() else "..." for e in extra]])}
+    return {
+        "outputs": "+".join(outputs) or "none",
+        "frames": len(frames),
+        "fps": summary["fps"],
+        "dropped": summary["dropped"],
+        "total_ms_median": float(np.median(total)),
+        "total_ms_p95": float(np.percentile(total, 95)),
+        "stages_ms_median": stages,
+        "command": " ".join(
+            [
+                "clvit",
+                "follow",
+                "VIDEO",
+                "--weights",
+                "MODEL",
+                "--threads",
+                str(args.threads),
+                "--camera",
+                "cam.yaml",
+                "--json",
+                *[e if not e.startswith(("udpout", "/")) and not e.isdigit() else "..." for e in extra],
+            ]
+        ),
+    }
 
 
 def time_outputs(video: Path, repeats: int = 40) -> dict:
@@ -167,9 +214,13 @@ def time_outputs(video: Path, repeats: int = 40) -> dict:
 
     def result(i):
         frame = CapturedFrame(i, image, time.time_ns(), "camera_optical_frame", 0.0, 0.0)
-        return FrameResult(Detection(frame, mask, LineResult(W, H, line, [line]), line, nav, 0.0, 1.0, 1.0),
-                           Command(0.4, 0.0, 0.1, "follow"), None,
-                           {"capture": 1.0, "inference": 1.0, "lines": 1.0, "control": 1.0, "total": 4.0}, 0)
+        return FrameResult(
+            Detection(frame, mask, LineResult(W, H, line, [line]), line, nav, 0.0, 1.0, 1.0),
+            Command(0.4, 0.0, 0.1, "follow"),
+            None,
+            {"capture": 1.0, "inference": 1.0, "lines": 1.0, "control": 1.0, "total": 4.0},
+            0,
+        )
 
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -225,18 +276,25 @@ def main() -> None:
             load.append(os.getloadavg()[0])
             print(json.dumps(runs[-1]), flush=True)
     calls = time_outputs(video)
-    report = {"runs": runs, "output_calls": calls, "load_average_1min": load,
-              "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
+    report = {
+        "runs": runs,
+        "output_calls": calls,
+        "load_average_1min": load,
+        "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
+    }
     print(json.dumps(calls, indent=1))
     print("load average (1 min) during the runs:", [round(v, 1) for v in load])
-    print("| outputs | frames | fps | dropped | total ms median | total ms p95 | capture | inference | lines "
-          "| control |")
+    print(
+        "| outputs | frames | fps | dropped | total ms median | total ms p95 | capture | inference | lines | control |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in runs:
         s = r["stages_ms_median"]
-        print(f"| {r['outputs']} | {r['frames']} | {r['fps']} | {r['dropped']} | {r['total_ms_median']:.1f} | "
-              f"{r['total_ms_p95']:.1f} | {s['capture']:.1f} | {s['inference']:.1f} | {s['lines']:.1f} "
-              f"| {s['control']:.1f} |")
+        print(
+            f"| {r['outputs']} | {r['frames']} | {r['fps']} | {r['dropped']} | {r['total_ms_median']:.1f} | "
+            f"{r['total_ms_p95']:.1f} | {s['capture']:.1f} | {s['inference']:.1f} | {s['lines']:.1f} "
+            f"| {s['control']:.1f} |"
+        )
     if args.save:
         Path(args.save).write_text(json.dumps(report, indent=1) + "\n")
 

@@ -34,7 +34,6 @@ from clvit.io import parse_size, write_json  # noqa: E402
 from clvit.models.lite0_weights import convert_lite0_weights  # noqa: E402
 from clvit.train import TrainConfig, train  # noqa: E402
 
-
 # run -> (model, TrainConfig fields beyond strong augmentation and lambda_thin 0.5)
 BROAD_RUNS = {
     "broad": ("clvit-light", {}),
@@ -59,8 +58,16 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
     out, size, families = Path(args.out), parse_size(args.size), args.families.split(",")
-    common = dict(families=families, size=size, train_frames=args.train_frames, val_frames=30,
-                  test_frames=args.test_frames, epochs=1000, seed=args.seed, progress=False)
+    common = dict(
+        families=families,
+        size=size,
+        train_frames=args.train_frames,
+        val_frames=30,
+        test_frames=args.test_frames,
+        epochs=1000,
+        seed=args.seed,
+        progress=False,
+    )
     summary = {"command": " ".join(os.sys.argv), "load_average_1min_start": round(os.getloadavg()[0], 2), "runs": {}}
     for run in args.runs.split(","):
         t0 = time.perf_counter()
@@ -69,11 +76,23 @@ def main() -> None:
             result["trained_on"] = "site styles florida, mexico, spain (basic augmentation, no thin term)"
         elif run == "sites":
             data = out / "sites-data"
-            write_dataset(data, SITES, per_site=args.train_frames // 3, challenge=30, size=size, seed=args.seed,
-                          progress=False)
-            cfg = TrainConfig(model="clvit-light", data=str(data), train_sites=list(SITES), val_site="challenge",
-                              out=str(out / "sites-run"), size=size, epochs=1000, max_steps=args.steps,
-                              seed=args.seed, augment="basic", lambda_thin=0.0, progress=False)
+            write_dataset(
+                data, SITES, per_site=args.train_frames // 3, challenge=30, size=size, seed=args.seed, progress=False
+            )
+            cfg = TrainConfig(
+                model="clvit-light",
+                data=str(data),
+                train_sites=list(SITES),
+                val_site="challenge",
+                out=str(out / "sites-run"),
+                size=size,
+                epochs=1000,
+                max_steps=args.steps,
+                seed=args.seed,
+                augment="basic",
+                lambda_thin=0.0,
+                progress=False,
+            )
             best = train(cfg).best
             result = generalise(out / "sites", weights=best, **common)
             result["trained_on"] = "site styles florida, mexico, spain (basic augmentation, no thin term)"
@@ -88,8 +107,12 @@ def main() -> None:
         result["wall_seconds"] = round(time.perf_counter() - t0, 1)
         write_json(out / run / "generalise.json", result)
         summary["runs"][run] = result
-        print(json.dumps({run: {k: {who: v[who]["iou"] for who in ("model", "classic")}
-                                for k, v in result["families"].items()}}), flush=True)
+        print(
+            json.dumps(
+                {run: {k: {who: v[who]["iou"] for who in ("model", "classic")} for k, v in result["families"].items()}}
+            ),
+            flush=True,
+        )
     summary["load_average_1min_end"] = round(os.getloadavg()[0], 2)
     write_json(out / "summary.json", summary)
 

@@ -58,8 +58,9 @@ def onnx_cuda_rows(onnx_path, x, warmup, runs):
     import onnxruntime as ort
 
     if "CUDAExecutionProvider" not in ort.get_available_providers():
-        print("gpu_check: note: onnxruntime has no CUDA provider (pip install onnxruntime-gpu): skipped",
-              file=sys.stderr)
+        print(
+            "gpu_check: note: onnxruntime has no CUDA provider (pip install onnxruntime-gpu): skipped", file=sys.stderr
+        )
         return
     session = ort.InferenceSession(str(onnx_path), providers=["CUDAExecutionProvider"])
     feed = {session.get_inputs()[0].name: x.numpy()}
@@ -122,16 +123,27 @@ def main() -> int:
             onnx_path = export_onnx(create_model(name).eval(), Path(tmp) / f"{name}.onnx", size=(width, height))
             backends = [("torch", torch_rows(name, x, args.device, args.warmup, args.runs))]
             if args.device == "cuda":
-                backends += [("onnx-cuda", onnx_cuda_rows(onnx_path, x, args.warmup, args.runs)),
-                             ("tensorrt", tensorrt_rows(onnx_path, x, args.warmup, args.runs))]
+                backends += [
+                    ("onnx-cuda", onnx_cuda_rows(onnx_path, x, args.warmup, args.runs)),
+                    ("tensorrt", tensorrt_rows(onnx_path, x, args.warmup, args.runs)),
+                ]
             for runtime, measured in backends:
                 for precision, latencies in measured:
                     median = statistics.median(latencies)
-                    rows.append({"model": name, "runtime": runtime, "precision": precision, "device": gpu,
-                                 "width": width, "height": height, "runs": len(latencies),
-                                 "latency_ms_median": round(median, 3),
-                                 "latency_ms_p90": round(float(np.percentile(latencies, 90)), 3),
-                                 "fps": round(1000 / median, 2)})
+                    rows.append(
+                        {
+                            "model": name,
+                            "runtime": runtime,
+                            "precision": precision,
+                            "device": gpu,
+                            "width": width,
+                            "height": height,
+                            "runs": len(latencies),
+                            "latency_ms_median": round(median, 3),
+                            "latency_ms_p90": round(float(np.percentile(latencies, 90)), 3),
+                            "fps": round(1000 / median, 2),
+                        }
+                    )
                     print(f"{name:<14} {runtime:<10} {precision:<5} {median:8.2f} ms", file=sys.stderr)
     reference = {(r["runtime"], r["precision"]): r["fps"] for r in rows if r["model"] == "deeplabv3plus"}
     for r in rows:

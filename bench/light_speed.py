@@ -26,8 +26,9 @@ import torch
 REFERENCE = "deeplabv3plus"
 
 
-def build_runners(models: list[str], runtimes: list[str], size: tuple[int, int], threads: int, tmp: Path,
-                  ort_spinning: bool = False) -> dict:
+def build_runners(
+    models: list[str], runtimes: list[str], size: tuple[int, int], threads: int, tmp: Path, ort_spinning: bool = False
+) -> dict:
     """(model, runtime) -> a function running one forward on a fixed random frame."""
     import onnxruntime as ort
 
@@ -40,9 +41,11 @@ def build_runners(models: list[str], runtimes: list[str], size: tuple[int, int],
     for name in models:
         model = create_model(name).eval()
         if "torch" in runtimes:
+
             def forward(model=model):
                 with torch.inference_mode():
                     model(x)
+
             runners[(name, "torch")] = forward
         if "onnx" in runtimes:
             path = tmp / f"{name}.onnx"
@@ -69,10 +72,17 @@ def measure(runners: dict, rounds: int) -> dict:
             cpu[key].append(1000 * (time.process_time() - c0))
     rows = []
     for (name, runtime), times in wall.items():
-        rows.append({"model": name, "runtime": runtime, "wall_ms_min": round(min(times), 1),
-                     "wall_ms_median": round(statistics.median(times), 1),
-                     "cpu_ms_median": round(statistics.median(cpu[(name, runtime)]), 1),
-                     "fps": round(1000 / min(times), 2), "rounds": rounds})
+        rows.append(
+            {
+                "model": name,
+                "runtime": runtime,
+                "wall_ms_min": round(min(times), 1),
+                "wall_ms_median": round(statistics.median(times), 1),
+                "cpu_ms_median": round(statistics.median(cpu[(name, runtime)]), 1),
+                "fps": round(1000 / min(times), 2),
+                "rounds": rounds,
+            }
+        )
     for row in rows:
         ref = next((r for r in rows if r["model"] == REFERENCE and r["runtime"] == row["runtime"]), None)
         row["fps_ratio_vs_deeplabv3plus"] = round(row["fps"] / ref["fps"], 2) if ref else None
@@ -88,9 +98,12 @@ def main() -> None:
     ap.add_argument("--size", default="960x540", help="WIDTHxHEIGHT px")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--spin", action="store_true",
-                    help="ONNX Runtime worker threads spin while idle (its default and clvit's; off here "
-                    "because the sessions take turns)")
+    ap.add_argument(
+        "--spin",
+        action="store_true",
+        help="ONNX Runtime worker threads spin while idle (its default and clvit's; off here "
+        "because the sessions take turns)",
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
@@ -99,8 +112,9 @@ def main() -> None:
     if REFERENCE not in models:
         models.append(REFERENCE)
     with tempfile.TemporaryDirectory(prefix="clvit-light-speed-") as tmp:
-        runners = build_runners(models, args.runtimes.split(","), parse_size(args.size), args.threads, Path(tmp),
-                                ort_spinning=args.spin)
+        runners = build_runners(
+            models, args.runtimes.split(","), parse_size(args.size), args.threads, Path(tmp), ort_spinning=args.spin
+        )
         rows = measure(runners, args.rounds)
     if args.json:
         print(json.dumps(rows, indent=2))
@@ -109,8 +123,10 @@ def main() -> None:
     print(f"{args.size}, batch 1, {args.threads} threads, {args.rounds} rounds round robin, {spin}")
     print(f"{'model':<20}{'runtime':<8}{'min ms':>9}{'median ms':>11}{'CPU ms':>9}{'FPS':>8}{'x DLv3+':>9}")
     for r in rows:
-        print(f"{r['model']:<20}{r['runtime']:<8}{r['wall_ms_min']:>9.1f}{r['wall_ms_median']:>11.1f}"
-              f"{r['cpu_ms_median']:>9.1f}{r['fps']:>8.2f}{r['fps_ratio_vs_deeplabv3plus']:>9.2f}")
+        print(
+            f"{r['model']:<20}{r['runtime']:<8}{r['wall_ms_min']:>9.1f}{r['wall_ms_median']:>11.1f}"
+            f"{r['cpu_ms_median']:>9.1f}{r['fps']:>8.2f}{r['fps_ratio_vs_deeplabv3plus']:>9.2f}"
+        )
 
 
 if __name__ == "__main__":

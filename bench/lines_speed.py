@@ -40,8 +40,16 @@ def degrade(mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         cv2.circle(prob, (x, y), int(rng.integers(10, 30)), 0.0, -1)
     for _ in range(3):  # blobs
         x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
-        cv2.ellipse(prob, (x, y), (int(rng.integers(15, 40)), int(rng.integers(10, 30))), float(rng.uniform(0, 180)),
-                    0, 360, float(rng.uniform(0.6, 1.0)), -1)
+        cv2.ellipse(
+            prob,
+            (x, y),
+            (int(rng.integers(15, 40)), int(rng.integers(10, 30))),
+            float(rng.uniform(0, 180)),
+            0,
+            360,
+            float(rng.uniform(0.6, 1.0)),
+            -1,
+        )
     prob[rng.random((h, w)) < 0.002] = 0.9  # salt
     return np.clip(prob, 0, 1)
 
@@ -54,9 +62,12 @@ def time_masks(masks, repeat: int = 3) -> dict:
             detect_lines(mask)
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
-    return {"ms_median": round(1000 * float(np.median(wall)), 2),
-            "ms_p90": round(1000 * float(np.percentile(wall, 90)), 2),
-            "cpu_ms_median": round(1000 * float(np.median(cpu)), 2), "masks": len(masks)}
+    return {
+        "ms_median": round(1000 * float(np.median(wall)), 2),
+        "ms_p90": round(1000 * float(np.percentile(wall, 90)), 2),
+        "cpu_ms_median": round(1000 * float(np.median(cpu)), 2),
+        "masks": len(masks),
+    }
 
 
 def main() -> None:
@@ -68,23 +79,38 @@ def main() -> None:
     cv2.setNumThreads(1)
     width, height = parse_size(args.size)
     rng = np.random.default_rng(0)
-    clean = [render_frame(SITES[i % len(SITES)], frame_rng(3, "lines", i), (width, height))[1] for i in range(args.masks)]
+    clean = [
+        render_frame(SITES[i % len(SITES)], frame_rng(3, "lines", i), (width, height))[1] for i in range(args.masks)
+    ]
     clean = [(m > 0).astype(np.uint8) for m in clean]
     noisy = [degrade(m, rng) for m in clean]
     detect_lines(noisy[0])  # first-call costs
-    cases = {"rendered_binary": time_masks(clean), "model_like_probability": time_masks(noisy),
-             "empty": time_masks([np.zeros((height, width), np.uint8)] * 10)}
+    cases = {
+        "rendered_binary": time_masks(clean),
+        "model_like_probability": time_masks(noisy),
+        "empty": time_masks([np.zeros((height, width), np.uint8)] * 10),
+    }
     found = sum(detect_lines(m).dominant is not None for m in noisy)
-    result = {"size": [width, height], "cases": cases, "noisy_with_dominant_line": f"{found}/{len(noisy)}",
-              "nproc": os.cpu_count(), "cpu": cpu_model(), "load_average_1min": round(os.getloadavg()[0], 2)}
+    result = {
+        "size": [width, height],
+        "cases": cases,
+        "noisy_with_dominant_line": f"{found}/{len(noisy)}",
+        "nproc": os.cpu_count(),
+        "cpu": cpu_model(),
+        "load_average_1min": round(os.getloadavg()[0], 2),
+    }
     if args.json:
         print(json.dumps(result, indent=2))
     else:
         for name, v in cases.items():
-            print(f"{name:<24} median {v['ms_median']:6.2f} ms  p90 {v['ms_p90']:6.2f} ms  "
-                  f"cpu median {v['cpu_ms_median']:6.2f} ms  ({v['masks']} masks)")
-        print(f"at {width}x{height}, one core ({result['cpu']}, nproc {result['nproc']}, "
-              f"load {result['load_average_1min']}); dominant line found in {found}/{len(noisy)} model-like masks")
+            print(
+                f"{name:<24} median {v['ms_median']:6.2f} ms  p90 {v['ms_p90']:6.2f} ms  "
+                f"cpu median {v['cpu_ms_median']:6.2f} ms  ({v['masks']} masks)"
+            )
+        print(
+            f"at {width}x{height}, one core ({result['cpu']}, nproc {result['nproc']}, "
+            f"load {result['load_average_1min']}); dominant line found in {found}/{len(noisy)} model-like masks"
+        )
 
 
 if __name__ == "__main__":

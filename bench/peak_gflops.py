@@ -31,7 +31,7 @@ def measure(threads: int, repeats: int = 5) -> dict:
     torch.set_num_threads(threads)
     n = 2048
     a, b = torch.randn(n, n), torch.randn(n, n)
-    matmul = best_gflops(lambda: a @ b, 2 * n ** 3, repeats)
+    matmul = best_gflops(lambda: a @ b, 2 * n**3, repeats)
     # a decoder-like conv: 128 -> 128 channels, 3x3, at 240x135
     x, w = torch.randn(1, 128, 136, 240), torch.randn(128, 128, 3, 3)
     conv_flops = 2 * 128 * 128 * 9 * 136 * 240
@@ -40,7 +40,7 @@ def measure(threads: int, repeats: int = 5) -> dict:
     result = {"threads": threads, "matmul_fp32_gflops": round(matmul, 1), "conv3x3_fp32_gflops": round(conv, 1)}
     if hasattr(torch, "bfloat16"):
         a16, b16 = a.bfloat16(), b.bfloat16()
-        result["matmul_bf16_gflops"] = round(best_gflops(lambda: a16 @ b16, 2 * n ** 3, repeats), 1)
+        result["matmul_bf16_gflops"] = round(best_gflops(lambda: a16 @ b16, 2 * n**3, repeats), 1)
     return result
 
 

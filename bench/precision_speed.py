@@ -35,8 +35,13 @@ def _session(path: Path, threads: int):
 
 
 def int8_model(fp32_path: Path, out_path: Path, calibration: list[np.ndarray]) -> Path:
-    from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType, quant_pre_process,
-                                          quantize_static)
+    from onnxruntime.quantization import (
+        CalibrationDataReader,
+        QuantFormat,
+        QuantType,
+        quant_pre_process,
+        quantize_static,
+    )
 
     class Frames(CalibrationDataReader):
         def __init__(self):
@@ -48,8 +53,15 @@ def int8_model(fp32_path: Path, out_path: Path, calibration: list[np.ndarray]) -
 
     prepared = out_path.with_suffix(".pre.onnx")
     quant_pre_process(str(fp32_path), str(prepared), skip_symbolic_shape=True)
-    quantize_static(str(prepared), str(out_path), Frames(), quant_format=QuantFormat.QDQ, per_channel=True,
-                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
+    quantize_static(
+        str(prepared),
+        str(out_path),
+        Frames(),
+        quant_format=QuantFormat.QDQ,
+        per_channel=True,
+        activation_type=QuantType.QUInt8,
+        weight_type=QuantType.QInt8,
+    )
     return out_path
 
 
@@ -69,6 +81,7 @@ def runners(model, size, threads: int, tmp: Path, calibration: list[np.ndarray])
         def run(batch):
             with torch.inference_mode():
                 return net(torch.from_numpy(batch).to(dtype)).float().numpy()
+
         return run
 
     out = {name: (lambda batch, s=s: s.run(None, {"image": batch})[0]) for name, s in sessions.items()}
@@ -122,8 +135,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="clvit-precision-") as tmp:
         tmp = Path(tmp)
         rng = np.random.default_rng(0)
-        calib_full = ([normalised(read_image(s.image), (960, 540)) for s in samples[:8]]
-                      or [rng.standard_normal((1, 3, 540, 960), dtype=np.float32) for _ in range(4)])
+        calib_full = [normalised(read_image(s.image), (960, 540)) for s in samples[:8]] or [
+            rng.standard_normal((1, 3, 540, 960), dtype=np.float32) for _ in range(4)
+        ]
         full = runners(model, (960, 540), args.threads, tmp, calib_full)
         report["latency_ms"] = time_interleaved(full, calib_full[0], args.runs)
         report["fps"] = {k: round(1000 / v, 2) for k, v in report["latency_ms"].items()}

@@ -50,9 +50,14 @@ def module_times_ms(model: torch.nn.Module, x: torch.Tensor, runs: int, depth: i
     starts: dict[str, float] = {}
     handles = []
     for name, module in timed_modules(model, x, depth):
-        handles.append(module.register_forward_pre_hook(lambda m, a, n=name: starts.__setitem__(n, time.perf_counter())))
-        handles.append(module.register_forward_hook(
-            lambda m, a, o, n=name: spans.__setitem__(n, spans[n] + time.perf_counter() - starts[n])))
+        handles.append(
+            module.register_forward_pre_hook(lambda m, a, n=name: starts.__setitem__(n, time.perf_counter()))
+        )
+        handles.append(
+            module.register_forward_hook(
+                lambda m, a, o, n=name: spans.__setitem__(n, spans[n] + time.perf_counter() - starts[n])
+            )
+        )
     with torch.inference_mode():
         model(x)
         spans.clear()
@@ -96,17 +101,25 @@ def onnx_profile(model: torch.nn.Module, size: tuple[int, int], threads: int, ru
             session.run(None, {"image": x})
         events = json.loads(Path(session.end_profiling()).read_text())
     nodes = [e for e in events if e.get("cat") == "Node" and e["name"].endswith("_kernel_time")]
-    nodes = nodes[len(nodes) // (runs + 1):]  # the first run warms up
+    nodes = nodes[len(nodes) // (runs + 1) :]  # the first run warms up
     by_part: dict[str, float] = defaultdict(float)
     by_node: dict[tuple[str, str], float] = defaultdict(float)
     for e in nodes:
-        name, op = e["name"][:-len("_kernel_time")], e["args"]["op_name"]
+        name, op = e["name"][: -len("_kernel_time")], e["args"]["op_name"]
         part = name.strip("/").split("/")[0]
-        part = part if part in ("encoder", "decoder") else "layout reorders" if op.startswith("Reorder") else "rest (refiner, head, glue)"
+        part = (
+            part
+            if part in ("encoder", "decoder")
+            else "layout reorders"
+            if op.startswith("Reorder")
+            else "rest (refiner, head, glue)"
+        )
         by_part[part] += e["dur"] / 1000 / runs
         by_node[(name, op)] += e["dur"] / 1000 / runs
-    print(f"ONNX Runtime, {width}x{height}, {threads} threads: {wall_ms:.1f} ms per run unprofiled, "
-          f"{sum(by_part.values()):.1f} ms of kernel time profiled")
+    print(
+        f"ONNX Runtime, {width}x{height}, {threads} threads: {wall_ms:.1f} ms per run unprofiled, "
+        f"{sum(by_part.values()):.1f} ms of kernel time profiled"
+    )
     for part, ms in sorted(by_part.items(), key=lambda kv: -kv[1]):
         print(f"  {part:<40}{ms:9.1f} ms")
     print("slowest nodes:")
@@ -144,11 +157,15 @@ def main() -> None:
     print(f"  {'(rest: functional glue, e.g. upsampling)':<40}{total - sum(times.values()):9.1f} ms")
 
     from torch.profiler import ProfilerActivity, profile
+
     with torch.inference_mode(), profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
         for _ in range(args.runs):
             model(x)
-    print(prof.key_averages(group_by_input_shape=True).table(sort_by="self_cpu_time_total", row_limit=args.ops,
-                                                               max_name_column_width=28, max_shapes_column_width=60))
+    print(
+        prof.key_averages(group_by_input_shape=True).table(
+            sort_by="self_cpu_time_total", row_limit=args.ops, max_name_column_width=28, max_shapes_column_width=60
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -49,17 +49,32 @@ def main() -> None:
     size = (320, 180)
     data = Path(args.data) if args.data else out / "data"
     if not (data / "mexico" / "lines.jsonl").exists():
-        write_dataset(data, ["florida", "spain", "mexico"], per_site=args.per_site, size=size, seed=args.seed,
-                      progress=False)
+        write_dataset(
+            data, ["florida", "spain", "mexico"], per_site=args.per_site, size=size, seed=args.seed, progress=False
+        )
     results = {}
     for name in args.models.split(","):
         t0 = time.perf_counter()
-        cfg = TrainConfig(model=name, data=str(data), train_sites=["florida", "spain"], val_site="mexico",
-                          out=str(out / name), size=size, epochs=args.epochs, batch=args.batch, seed=args.seed,
-                          model_kwargs=json.loads(args.model_kwargs), progress=False)
+        cfg = TrainConfig(
+            model=name,
+            data=str(data),
+            train_sites=["florida", "spain"],
+            val_site="mexico",
+            out=str(out / name),
+            size=size,
+            epochs=args.epochs,
+            batch=args.batch,
+            seed=args.seed,
+            model_kwargs=json.loads(args.model_kwargs),
+            progress=False,
+        )
         result = train(cfg)
-        row = {"model": name, "steps": result.history[-1]["step"], "train_minutes": round(result.history[-1]["seconds"] / 60, 1),
-               "wall_minutes": round((time.perf_counter() - t0) / 60, 1)}
+        row = {
+            "model": name,
+            "steps": result.history[-1]["step"],
+            "train_minutes": round(result.history[-1]["seconds"] / 60, 1),
+            "wall_minutes": round((time.perf_counter() - t0) / 60, 1),
+        }
         for which, path in (("last", result.last), ("best", result.best)):
             scores = evaluate(path, data, ["mexico"], progress=False)["sites"]["mexico"]
             row[which] = {k: round(scores[k], 4) for k in KEYS}

@@ -17,8 +17,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from clvit.data.synth import BROAD_SITE, CHALLENGE_SITE, SITES, frame_rng, render_frame  # noqa: E402
 from clvit.bench import cpu_model  # noqa: E402,F401 - lines_speed.py imports it from here too
+from clvit.data.synth import BROAD_SITE, CHALLENGE_SITE, SITES, frame_rng, render_frame  # noqa: E402
 from clvit.io import parse_size  # noqa: E402
 
 
@@ -40,31 +40,44 @@ def main() -> None:
             render_frame(style, rng, size)
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
-        per_style[style] = {"ms_median": round(1000 * float(np.median(wall)), 1),
-                            "ms_p90": round(1000 * float(np.percentile(wall, 90)), 1),
-                            "cpu_ms_median": round(1000 * float(np.median(cpu)), 1)}
+        per_style[style] = {
+            "ms_median": round(1000 * float(np.median(wall)), 1),
+            "ms_p90": round(1000 * float(np.percentile(wall, 90)), 1),
+            "cpu_ms_median": round(1000 * float(np.median(cpu)), 1),
+        }
     # CPU time too: on a shared machine the wall clock also counts other people's work
     presets = [v for k, v in per_style.items() if k != BROAD_SITE]
     wall_ms = float(np.mean([v["ms_median"] for v in presets]))
     cpu_ms = float(np.mean([v["cpu_ms_median"] for v in presets]))
     broad = per_style[BROAD_SITE]
-    result = {"size": list(size), "frames_per_style": args.frames, "per_style": per_style,
-              "frames_per_second": round(1000 / wall_ms, 1), "frames_per_cpu_second": round(1000 / cpu_ms, 1),
-              "broad_frames_per_second": round(1000 / broad["ms_median"], 1),
-              "broad_frames_per_cpu_second": round(1000 / broad["cpu_ms_median"], 1),
-              "broad_cost_vs_site_styles": round(broad["cpu_ms_median"] / cpu_ms, 2),
-              "nproc": os.cpu_count(), "cpu": cpu_model(), "load_average_1min": round(os.getloadavg()[0], 2)}
+    result = {
+        "size": list(size),
+        "frames_per_style": args.frames,
+        "per_style": per_style,
+        "frames_per_second": round(1000 / wall_ms, 1),
+        "frames_per_cpu_second": round(1000 / cpu_ms, 1),
+        "broad_frames_per_second": round(1000 / broad["ms_median"], 1),
+        "broad_frames_per_cpu_second": round(1000 / broad["cpu_ms_median"], 1),
+        "broad_cost_vs_site_styles": round(broad["cpu_ms_median"] / cpu_ms, 2),
+        "nproc": os.cpu_count(),
+        "cpu": cpu_model(),
+        "load_average_1min": round(os.getloadavg()[0], 2),
+    }
     if args.json:
         print(json.dumps(result, indent=2))
     else:
         for style, v in per_style.items():
-            print(f"{style:<10} median {v['ms_median']:6.1f} ms  p90 {v['ms_p90']:6.1f} ms  "
-                  f"cpu median {v['cpu_ms_median']:6.1f} ms")
-        print(f"site styles: {result['frames_per_second']} frames/s wall, {result['frames_per_cpu_second']} frames "
-              f"per CPU second; broad: {result['broad_frames_per_second']} frames/s wall, "
-              f"{result['broad_frames_per_cpu_second']} per CPU second ({result['broad_cost_vs_site_styles']}x the CPU "
-              f"time of a site-style frame) at {size[0]}x{size[1]}, one core "
-              f"({result['cpu']}, nproc {result['nproc']}, load {result['load_average_1min']})")
+            print(
+                f"{style:<10} median {v['ms_median']:6.1f} ms  p90 {v['ms_p90']:6.1f} ms  "
+                f"cpu median {v['cpu_ms_median']:6.1f} ms"
+            )
+        print(
+            f"site styles: {result['frames_per_second']} frames/s wall, {result['frames_per_cpu_second']} frames "
+            f"per CPU second; broad: {result['broad_frames_per_second']} frames/s wall, "
+            f"{result['broad_frames_per_cpu_second']} per CPU second ({result['broad_cost_vs_site_styles']}x the CPU "
+            f"time of a site-style frame) at {size[0]}x{size[1]}, one core "
+            f"({result['cpu']}, nproc {result['nproc']}, load {result['load_average_1min']})"
+        )
 
 
 if __name__ == "__main__":

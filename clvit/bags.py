@@ -11,9 +11,9 @@ metadata version 8 (which ROS 2 Humble reads) in the input's storage (mcap stays
 from __future__ import annotations
 
 import shutil
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import cv2
 import numpy as np
@@ -40,25 +40,30 @@ def is_bag(path: Path) -> bool:
 
 
 def _storage_files(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.iterdir() if p.suffix in ROS2_STORAGE_SUFFIXES and p.is_file()
-                  and not p.name.startswith("."))
+    return sorted(
+        p for p in folder.iterdir() if p.suffix in ROS2_STORAGE_SUFFIXES and p.is_file() and not p.name.startswith(".")
+    )
 
 
 def _bag_to_open(path: Path) -> Path:
     """What rosbags opens for `path`: a ROS 2 bag's folder when it has metadata.yaml, else a
     lone storage file itself; ClvitError for a recording that did not finish."""
     if path.name.endswith(UNFINISHED_ROS1):
-        raise ClvitError(f"{quote_path(path)}: a ROS 1 recording that did not finish (no index); run "
-                         f"'rosbag reindex {path.name}' and rename it to {path.name[:-len('.active')]}")
+        raise ClvitError(
+            f"{quote_path(path)}: a ROS 1 recording that did not finish (no index); run "
+            f"'rosbag reindex {path.name}' and rename it to {path.name[: -len('.active')]}"
+        )
     if path.is_file() and path.suffix in ROS2_STORAGE_SUFFIXES:
         return path.parent if (path.parent / "metadata.yaml").is_file() else path
     if path.is_dir() and not (path / "metadata.yaml").is_file():
         files = _storage_files(path)
         if len(files) == 1:
             return files[0]
-        raise ClvitError(f"{quote_path(path)}: a ROS 2 bag folder without metadata.yaml (a recording that did "
-                         f"not finish?) and {len(files)} storage files; run 'ros2 bag reindex {path.name}', or "
-                         "give one of the files")
+        raise ClvitError(
+            f"{quote_path(path)}: a ROS 2 bag folder without metadata.yaml (a recording that did "
+            f"not finish?) and {len(files)} storage files; run 'ros2 bag reindex {path.name}', or "
+            "give one of the files"
+        )
     return path
 
 
@@ -89,8 +94,10 @@ class BagSource:
             self.reader.open()
         except Exception as e:  # rosbags raises several reader error classes
             hint = "; a recording that did not finish may need 'ros2 bag reindex'" if path.suffix == ".mcap" else ""
-            raise ClvitError(f"{quote_path(path)}: not a readable ROS bag "
-                             f"({str(e).splitlines()[0] if str(e) else type(e).__name__}){hint}") from None
+            raise ClvitError(
+                f"{quote_path(path)}: not a readable ROS bag "
+                f"({str(e).splitlines()[0] if str(e) else type(e).__name__}){hint}"
+            ) from None
         self.is_ros2 = self.reader.is2
         self.is_mcap = self.is_ros2 and (path.suffix == ".mcap" or any(path.glob("*.mcap")))
         image_topics = sorted({c.topic for c in self.reader.connections if c.msgtype in IMAGE_TYPES})
@@ -135,8 +142,10 @@ class BagSource:
                 return
             except Exception as e:  # rosbags, SQLite and MCAP readers raise their own kinds
                 detail = str(e).splitlines()[0][:200] if str(e) else ""
-                raise ClvitError(f"{quote_path(self.path)}: damaged bag, reading {self.topic} stopped "
-                                 f"({type(e).__name__}{': ' + detail if detail else ''})") from None
+                raise ClvitError(
+                    f"{quote_path(self.path)}: damaged bag, reading {self.topic} stopped "
+                    f"({type(e).__name__}{': ' + detail if detail else ''})"
+                ) from None
             yield item
 
     def frames(self, every: int = 1) -> Iterator[tuple[int, BagFrame]]:
@@ -150,8 +159,10 @@ class BagSource:
             except ClvitError as e:
                 raise ClvitError(f"{quote_path(self.path)}: {self.topic} at t={bag_time_ns} ns: {e}") from None
             except Exception as e:
-                raise ClvitError(f"{quote_path(self.path)}: {self.topic} at t={bag_time_ns} ns: cannot decode "
-                                 f"message ({type(e).__name__}: {e})") from None
+                raise ClvitError(
+                    f"{quote_path(self.path)}: {self.topic} at t={bag_time_ns} ns: cannot decode "
+                    f"message ({type(e).__name__}: {e})"
+                ) from None
             stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             yield index, BagFrame(image, bag_time_ns, stamp_ns or bag_time_ns, msg.header.frame_id)
 
@@ -166,11 +177,19 @@ def _topic_list(reader, image_topics: list[str]) -> str:
     return "none; the bag has " + (", ".join(others) if others else "no topics at all")
 
 
-_DIRECT = {"rgb8": None, "bgr8": cv2.COLOR_BGR2RGB, "rgba8": cv2.COLOR_RGBA2RGB,
-           "bgra8": cv2.COLOR_BGRA2RGB, "mono8": cv2.COLOR_GRAY2RGB, "8UC1": cv2.COLOR_GRAY2RGB,
-           "8UC3": cv2.COLOR_BGR2RGB, "bayer_rggb8": cv2.COLOR_BayerRGGB2RGB,
-           "bayer_bggr8": cv2.COLOR_BayerBGGR2RGB, "bayer_gbrg8": cv2.COLOR_BayerGBRG2RGB,
-           "bayer_grbg8": cv2.COLOR_BayerGRBG2RGB}
+_DIRECT = {
+    "rgb8": None,
+    "bgr8": cv2.COLOR_BGR2RGB,
+    "rgba8": cv2.COLOR_RGBA2RGB,
+    "bgra8": cv2.COLOR_BGRA2RGB,
+    "mono8": cv2.COLOR_GRAY2RGB,
+    "8UC1": cv2.COLOR_GRAY2RGB,
+    "8UC3": cv2.COLOR_BGR2RGB,
+    "bayer_rggb8": cv2.COLOR_BayerRGGB2RGB,
+    "bayer_bggr8": cv2.COLOR_BayerBGGR2RGB,
+    "bayer_gbrg8": cv2.COLOR_BayerGBRG2RGB,
+    "bayer_grbg8": cv2.COLOR_BayerGRBG2RGB,
+}
 
 
 def image_message_to_rgb(msg) -> np.ndarray:
@@ -183,9 +202,12 @@ def image_message_to_rgb(msg) -> np.ndarray:
     data = np.frombuffer(bytes(msg.data), np.uint8)
     grey16 = encoding in ("mono16", "16UC1")
     if encoding not in _DIRECT and not grey16:
-        raise ClvitError(f"image encoding {encoding!r} not supported (use one of "
-                         f"{', '.join(list(_DIRECT) + ['mono16', '16UC1'])})")
-    channels = 2 if grey16 else 4 if encoding in ("rgba8", "bgra8") else 3 if encoding in ("rgb8", "bgr8", "8UC3") else 1
+        raise ClvitError(
+            f"image encoding {encoding!r} not supported (use one of {', '.join(list(_DIRECT) + ['mono16', '16UC1'])})"
+        )
+    channels = (
+        2 if grey16 else 4 if encoding in ("rgba8", "bgra8") else 3 if encoding in ("rgb8", "bgr8", "8UC3") else 1
+    )
     if step < width * channels or data.size < height * step:
         raise ClvitError(f"image message is truncated ({data.size} bytes for {width}x{height} {encoding})")
     if grey16:
@@ -216,8 +238,11 @@ class DetectionBagWriter:
         if ros2:
             from rosbags.rosbag2 import StoragePlugin, Writer
 
-            self.writer = Writer(self.tmp_path, version=HUMBLE_METADATA_VERSION,
-                                 storage_plugin=StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3)
+            self.writer = Writer(
+                self.tmp_path,
+                version=HUMBLE_METADATA_VERSION,
+                storage_plugin=StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3,
+            )
         else:
             from rosbags.rosbag1 import Writer
 
@@ -226,15 +251,15 @@ class DetectionBagWriter:
         self.namespace = namespace
         self.connections: dict = {}
 
-    def write(self, frame: BagFrame, mask: np.ndarray, overlay_rgb: np.ndarray, dominant,
-              navigation: dict) -> None:
+    def write(self, frame: BagFrame, mask: np.ndarray, overlay_rgb: np.ndarray, dominant, navigation: dict) -> None:
         """One frame's detections: mask (uint8 {0,1}), overlay (RGB), dominant Line or None,
         navigation fields (NavigationState.to_dict())."""
         header = self.messages.header(frame.stamp_ns, frame.frame_id)
         for topic, msg in self.messages.detection(header, mask, overlay_rgb, dominant, navigation):
             if topic not in self.connections:  # the floor line only appears with a camera model
                 self.connections[topic] = self.writer.add_connection(
-                    resolve_topic(self.namespace, topic), topic.msgtype, typestore=self.messages.typestore)
+                    resolve_topic(self.namespace, topic), topic.msgtype, typestore=self.messages.typestore
+                )
             self.writer.write(self.connections[topic], frame.bag_time_ns, self.messages.serialize(topic, msg))
         self.messages.seq += 1
 

@@ -60,13 +60,13 @@ class BenchConfig:
     models: list[str] = field(default_factory=lambda: list(DEFAULT_MODELS))
     width: int = 960
     height: int = 540
-    threads: int | None = None      # None: torch's default (all cores)
+    threads: int | None = None  # None: torch's default (all cores)
     runtimes: list[str] = field(default_factory=lambda: ["torch"])  # torch, onnx, openvino
     precisions: list[str] = field(default_factory=lambda: ["fp32"])  # fp32, bf16, int8 (openvino)
-    warmup: int = 2                 # untimed forwards first (allocator, caches, lazy init)
-    runs: int = 20                  # timed forwards
+    warmup: int = 2  # untimed forwards first (allocator, caches, lazy init)
+    runs: int = 20  # timed forwards
     max_seconds: float | None = None  # stop a model's timed runs after this long (at least 3 runs)
-    spin: bool = True               # onnx: idle worker threads spin (clvit.export.session_options)
+    spin: bool = True  # onnx: idle worker threads spin (clvit.export.session_options)
 
 
 def run_bench(cfg: BenchConfig, progress: bool = True) -> list[dict]:
@@ -138,8 +138,9 @@ def configurations(runtimes: list[str], precisions: list[str]) -> list[tuple[str
             if runtime != "openvino" and precision != "fp32":
                 continue
             if runtime == "openvino" and precision != "fp32" and not features.get(precision):
-                print(f"bench: note: this CPU has no {precision} support, openvino {precision} skipped",
-                      file=sys.stderr)
+                print(
+                    f"bench: note: this CPU has no {precision} support, openvino {precision} skipped", file=sys.stderr
+                )
                 continue
             combos.append((runtime, precision))
     if not combos:
@@ -147,8 +148,9 @@ def configurations(runtimes: list[str], precisions: list[str]) -> list[tuple[str
     return combos
 
 
-def bench_model(name: str, cfg: BenchConfig, threads: int, progress: bool = True, runtime: str = "torch",
-                precision: str = "fp32") -> dict:
+def bench_model(
+    name: str, cfg: BenchConfig, threads: int, progress: bool = True, runtime: str = "torch", precision: str = "fp32"
+) -> dict:
     """Build `name` (random weights: speed does not depend on them) and time it at batch 1."""
     from .models import create_model
     from .optimize import optimize_for_cpu
@@ -276,8 +278,17 @@ def _export_onnx(model: torch.nn.Module, x: torch.Tensor, path: Path, log) -> Pa
             # DPT's position-embedding resize (antialiased bicubic) has no TorchScript-exporter
             # symbolic; the torch.export-based exporter handles it at a fixed size.
             log(f"{e}; retrying with the torch.export-based exporter")
-            torch.onnx.export(model, (x,), str(path), input_names=["image"], output_names=["logits"],
-                              opset_version=18, dynamo=True, external_data=False, verbose=False)
+            torch.onnx.export(
+                model,
+                (x,),
+                str(path),
+                input_names=["image"],
+                output_names=["logits"],
+                opset_version=18,
+                dynamo=True,
+                external_data=False,
+                verbose=False,
+            )
             return path
 
 
@@ -325,13 +336,18 @@ def _quiet_stdout():
 def format_table(rows: list[dict]) -> str:
     """A plain-text table like the paper's Table II, one line per model, plus the conventions."""
     w = max(16, *(len(r["model"]) + 2 for r in rows))
-    head = (f"{'model':<{w}}{'runtime':<16}{'params M':>9}{'MB':>8}{'GFLOPs':>9}{'median ms':>11}{'p90 ms':>10}{'CPU ms':>10}"
-            f"{'FPS':>8}{'x DLv3+':>9}{'best x':>8}{'peak MB':>9}{'paper FPS':>11}{'paper x':>9}")
+    head = (
+        f"{'model':<{w}}{'runtime':<16}{'params M':>9}{'MB':>8}{'GFLOPs':>9}{'median ms':>11}{'p90 ms':>10}"
+        f"{'CPU ms':>10}"
+        f"{'FPS':>8}{'x DLv3+':>9}{'best x':>8}{'peak MB':>9}{'paper FPS':>11}{'paper x':>9}"
+    )
     lines = [head, "-" * len(head)]
     for r in rows:
         name = r["model"] + ("*" if not r.get("requested", True) else "")
         paper = f"{r['paper_cpu_fps']:.2f}" if r.get("paper_cpu_fps") else "-"
-        paper_ratio = f"{r['paper_fps_ratio_vs_deeplabv3plus']:.2f}" if r.get("paper_fps_ratio_vs_deeplabv3plus") else "-"
+        paper_ratio = (
+            f"{r['paper_fps_ratio_vs_deeplabv3plus']:.2f}" if r.get("paper_fps_ratio_vs_deeplabv3plus") else "-"
+        )
         peak = f"{r['peak_mem_mb']:.0f}" if r.get("peak_mem_mb") is not None else "-"
         config = f"{r['runtime']} {r['precision']}"
         lines.append(
@@ -359,6 +375,7 @@ def format_table(rows: list[dict]) -> str:
 
 
 # --- process memory (Linux /proc) -------------------------------------------------------------
+
 
 def _proc_status_mb(field_name: str) -> float | None:
     """A memory line of /proc/self/status (VmRSS, VmHWM) in 1e6 bytes, None off Linux."""
@@ -413,4 +430,5 @@ def _logger(enabled: bool):
     def log(message: str) -> None:
         if enabled:
             print(f"bench: {message}", file=sys.stderr, flush=True)
+
     return log

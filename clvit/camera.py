@@ -88,8 +88,15 @@ class CameraModel:
             return self
         sx, sy = width / self.width, height / self.height
         # pixel centres stay pixel centres: x' + 0.5 = (x + 0.5) * s
-        return replace(self, width=width, height=height, fx=self.fx * sx, fy=self.fy * sy,
-                       cx=(self.cx + 0.5) * sx - 0.5, cy=(self.cy + 0.5) * sy - 0.5)
+        return replace(
+            self,
+            width=width,
+            height=height,
+            fx=self.fx * sx,
+            fy=self.fy * sy,
+            cx=(self.cx + 0.5) * sx - 0.5,
+            cy=(self.cy + 0.5) * sy - 0.5,
+        )
 
     def body_from_optical(self) -> np.ndarray:
         """Rotation whose columns are the image's right, down and optical axes in the vehicle
@@ -156,8 +163,12 @@ def _clip_to_image(ends: np.ndarray, width: int, height: int) -> np.ndarray:
     itself when none is: distortion models hold only over the image."""
     start, delta = ends[0], ends[1] - ends[0]
     t0, t1 = 0.0, 1.0
-    for p, q in ((-delta[0], start[0]), (delta[0], width - 1 - start[0]),
-                 (-delta[1], start[1]), (delta[1], height - 1 - start[1])):
+    for p, q in (
+        (-delta[0], start[0]),
+        (delta[0], width - 1 - start[0]),
+        (-delta[1], start[1]),
+        (delta[1], height - 1 - start[1]),
+    ):
         if p == 0:
             if q < 0:
                 return ends
@@ -172,8 +183,9 @@ def _clip_to_image(ends: np.ndarray, width: int, height: int) -> np.ndarray:
     return np.array([start + t0 * delta, start + t1 * delta])
 
 
-def floor_line_from_signal(camera: CameraModel, heading_error_deg: float, lateral_offset_px: float,
-                           width: int, height: int) -> FloorLine | None:
+def floor_line_from_signal(
+    camera: CameraModel, heading_error_deg: float, lateral_offset_px: float, width: int, height: int
+) -> FloorLine | None:
     """floor_line for the pixel signal of clvit.navigation (heading error, lateral offset)."""
     camera = camera.scaled_to(width, height)
     a = math.radians(heading_error_deg + 90.0)  # the image line's angle, clvit.lines convention
@@ -186,6 +198,7 @@ def floor_line_from_signal(camera: CameraModel, heading_error_deg: float, latera
 
 # --- loading ---------------------------------------------------------------------------------
 
+
 def check_camera(camera: CameraModel) -> None:
     """Raise ClvitError for values no real mounted camera has."""
     if camera.width < 1 or camera.height < 1:
@@ -196,14 +209,17 @@ def check_camera(camera: CameraModel) -> None:
     if camera.fx <= 0 or camera.fy <= 0:
         raise ClvitError(f"focal lengths fx={camera.fx:g}, fy={camera.fy:g} must be positive")
     if camera.height_m <= 0:
-        raise ClvitError(f"impossible mount: height_m {camera.height_m:g} must be above the line's "
-                         "plane (> 0)")
+        raise ClvitError(f"impossible mount: height_m {camera.height_m:g} must be above the line's plane (> 0)")
     if not 0 < camera.pitch_rad <= math.pi / 2:
-        raise ClvitError(f"impossible mount: pitch {math.degrees(camera.pitch_rad):g} deg looks at or "
-                         "above the horizon; it must be in (0, 90] deg down")
+        raise ClvitError(
+            f"impossible mount: pitch {math.degrees(camera.pitch_rad):g} deg looks at or "
+            "above the horizon; it must be in (0, 90] deg down"
+        )
     if len(camera.distortion) not in _DISTORTION_LENGTHS:
-        raise ClvitError(f"{len(camera.distortion)} distortion coefficients; expected one of "
-                         f"{', '.join(map(str, _DISTORTION_LENGTHS[1:]))}")
+        raise ClvitError(
+            f"{len(camera.distortion)} distortion coefficients; expected one of "
+            f"{', '.join(map(str, _DISTORTION_LENGTHS[1:]))}"
+        )
 
 
 def load_camera(path: str | Path) -> CameraModel:
@@ -243,8 +259,17 @@ def load_camera(path: str | Path) -> CameraModel:
             pitch_rad = _number(mount["pitch_rad"], "mount.pitch_rad")
         if not all(isinstance(v, int) and not isinstance(v, bool) for v in (width, height)):
             raise ClvitError(f"image size {width!r}x{height!r}: expected whole numbers of pixels")
-        return CameraModel(width=width, height=height, fx=fx, fy=fy, cx=cx, cy=cy, height_m=height_m,
-                           pitch_rad=pitch_rad, distortion=tuple(_numbers(distortion, "distortion")))
+        return CameraModel(
+            width=width,
+            height=height,
+            fx=fx,
+            fy=fy,
+            cx=cx,
+            cy=cy,
+            height_m=height_m,
+            pitch_rad=pitch_rad,
+            distortion=tuple(_numbers(distortion, "distortion")),
+        )
     except KeyError as e:
         missing = e.args[0]
         if missing == "pitch_rad":

@@ -37,12 +37,12 @@ MAX_MODEL_PARAMETERS = 500_000_000
 
 @dataclass
 class ModelMeta:
-    model: str                      # registry name, e.g. "clvit-light"
-    width: int = 960                # input size the model was trained at (frames are resized to it)
+    model: str  # registry name, e.g. "clvit-light"
+    width: int = 960  # input size the model was trained at (frames are resized to it)
     height: int = 540
     mean: tuple = IMAGENET_MEAN
     std: tuple = IMAGENET_STD
-    threshold: float = 0.5          # probability above which a pixel is caveline
+    threshold: float = 0.5  # probability above which a pixel is caveline
     version: str = __version__
     model_kwargs: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)  # free-form: training sites, epoch, metrics
@@ -51,7 +51,7 @@ class ModelMeta:
         return json.dumps(asdict(self))
 
     @classmethod
-    def from_json(cls, text: str) -> "ModelMeta":
+    def from_json(cls, text: str) -> ModelMeta:
         """Parse and check against MetaSchema (pydantic.ValidationError when out of bounds)."""
         return cls(**dict(MetaSchema.model_validate_json(text)))
 
@@ -100,15 +100,19 @@ def check_model(name: str, kwargs: dict, size: tuple[int, int], where: str) -> i
             model = create_model(name, **kwargs)
             n_parameters = sum(p.numel() for p in model.parameters())
             if n_parameters > MAX_MODEL_PARAMETERS:
-                raise ClvitError(f"model_kwargs {json.dumps(kwargs)} make {name} {n_parameters:,} parameters "
-                                 f"(at most {MAX_MODEL_PARAMETERS:,})")
+                raise ClvitError(
+                    f"model_kwargs {json.dumps(kwargs)} make {name} {n_parameters:,} parameters "
+                    f"(at most {MAX_MODEL_PARAMETERS:,})"
+                )
             model.eval()(torch.empty(1, 3, size[1], size[0]))
     except ClvitError as e:
         raise ClvitError(f"{where}: {e}") from None
     except Exception as e:  # TypeError (unknown argument), RuntimeError (negative size), ...
         detail = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise ClvitError(f"{where}: model {name!r} with model_kwargs {json.dumps(kwargs)} cannot be built "
-                         f"or run at {size[0]}x{size[1]} ({type(e).__name__}: {detail[:200]})") from None
+        raise ClvitError(
+            f"{where}: model {name!r} with model_kwargs {json.dumps(kwargs)} cannot be built "
+            f"or run at {size[0]}x{size[1]} ({type(e).__name__}: {detail[:200]})"
+        ) from None
     return n_parameters
 
 
@@ -162,7 +166,9 @@ def meta_from_header(header: dict[str, str], path: Path, missing: str) -> ModelM
         raise ClvitError(f"{quote_path(path)}: damaged clvit metadata ({_schema_problem(e)})") from None
 
 
-def load_model(path: str | Path, device: str | torch.device = "cpu", expect_model: str | None = None) -> tuple[nn.Module, ModelMeta]:
+def load_model(
+    path: str | Path, device: str | torch.device = "cpu", expect_model: str | None = None
+) -> tuple[nn.Module, ModelMeta]:
     """Rebuild the model a checkpoint was saved from and load its weights (eval mode)."""
     from .models import create_model
 
@@ -184,8 +190,15 @@ def load_weights(model: nn.Module, tensors: dict[str, torch.Tensor], path: Path)
     unexpected = [k for k in tensors if k not in own]
     wrong_shape = [k for k in own if k in tensors and tensors[k].shape != own[k].shape]
     if missing or unexpected or wrong_shape:
-        detail = (f"missing {missing[0]!r}" if missing else f"unexpected {unexpected[0]!r}" if unexpected
-                  else f"shape of {wrong_shape[0]!r}")
-        raise ClvitError(f"{path}: weights do not fit model ({detail}; {len(missing)} missing, "
-                         f"{len(unexpected)} unexpected, {len(wrong_shape)} mis-shaped tensors)")
+        detail = (
+            f"missing {missing[0]!r}"
+            if missing
+            else f"unexpected {unexpected[0]!r}"
+            if unexpected
+            else f"shape of {wrong_shape[0]!r}"
+        )
+        raise ClvitError(
+            f"{path}: weights do not fit model ({detail}; {len(missing)} missing, "
+            f"{len(unexpected)} unexpected, {len(wrong_shape)} mis-shaped tensors)"
+        )
     model.load_state_dict(tensors)

@@ -71,8 +71,12 @@ class Command:
     mode: str = "stopped"  # one of MODES
 
     def to_dict(self) -> dict:
-        return {"surge_m_s": round(self.surge_m_s, 3), "sway_m_s": round(self.sway_m_s, 3),
-                "yaw_rate_rad_s": round(self.yaw_rate_rad_s, 4), "mode": self.mode}
+        return {
+            "surge_m_s": round(self.surge_m_s, 3),
+            "sway_m_s": round(self.sway_m_s, 3),
+            "yaw_rate_rad_s": round(self.yaw_rate_rad_s, 4),
+            "mode": self.mode,
+        }
 
 
 @dataclass(frozen=True)
@@ -82,8 +86,9 @@ class ControllerState:
     integral_rad: float = 0.0  # the integral term of the steering angle
 
 
-def control_step(signal, state: ControllerState, dt_s: float,
-                 gains: ControlGains = ControlGains()) -> tuple[Command, ControllerState]:
+def control_step(
+    signal, state: ControllerState, dt_s: float, gains: ControlGains = ControlGains()
+) -> tuple[Command, ControllerState]:
     """One controller step. `signal` is a clvit.navigation.NavigationState from a filter with a
     camera model (or anything with `heading_error_rad`, `cross_track_m`, `line_lost`); a
     signal without a metric line counts as lost."""
@@ -92,10 +97,12 @@ def control_step(signal, state: ControllerState, dt_s: float,
     if seen:
         lost_s = 0.0
         speed = max(last.surge_m_s, 0.0)
-        integral = _clip(state.integral_rad + g.integral_gain_per_s * signal.cross_track_m * dt_s,
-                         g.max_integral_rad)
-        steer = signal.heading_error_rad + math.atan(g.cross_track_gain * signal.cross_track_m
-                                                     / (speed + g.softening_m_s)) + integral
+        integral = _clip(state.integral_rad + g.integral_gain_per_s * signal.cross_track_m * dt_s, g.max_integral_rad)
+        steer = (
+            signal.heading_error_rad
+            + math.atan(g.cross_track_gain * signal.cross_track_m / (speed + g.softening_m_s))
+            + integral
+        )
         yaw_rate = g.heading_gain_per_s * steer
         sway = g.sway_gain_per_s * signal.cross_track_m
         surge = g.surge_m_s * max(0.25, math.cos(steer))

@@ -29,9 +29,9 @@ import json
 import os
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Iterator
 
 import cv2
 import numpy as np
@@ -55,6 +55,7 @@ class Frame:
 
 
 # --- inputs ----------------------------------------------------------------------------
+
 
 class FrameSource:
     """Base: `kind`, `total` (frames, or None when unknown), `frames(every)`, `close()`."""
@@ -143,8 +144,7 @@ class CaptureSource(FrameSource):
             else:
                 position_ms = self.capture.get(cv2.CAP_PROP_POS_MSEC)
                 timestamp = index / self.fps if self.fps else position_ms / 1000.0
-            yield Frame(index, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), f"{index:06d}", self.label,
-                        round(timestamp, 6))
+            yield Frame(index, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), f"{index:06d}", self.label, round(timestamp, 6))
             index += 1
 
     def close(self) -> None:
@@ -164,8 +164,7 @@ class RosbagSource(FrameSource):
 
     def frames(self, every: int = 1) -> Iterator[Frame]:
         for index, bag_frame in self.bag.frames(every):
-            yield Frame(index, bag_frame.image, f"{index:06d}", str(self.path),
-                        bag_frame.stamp_ns / 1e9, bag_frame)
+            yield Frame(index, bag_frame.image, f"{index:06d}", str(self.path), bag_frame.stamp_ns / 1e9, bag_frame)
 
     def close(self) -> None:
         self.bag.close()
@@ -189,7 +188,9 @@ def open_source(input: str | os.PathLike, topic: str | None = None) -> FrameSour
     if path.is_dir():
         images = list_images(path)
         if not images:
-            raise ClvitError(f"{quote_path(path)}: no images in this folder ({', '.join(IMAGE_SUFFIXES)}) and not a ROS 2 bag")
+            raise ClvitError(
+                f"{quote_path(path)}: no images in this folder ({', '.join(IMAGE_SUFFIXES)}) and not a ROS 2 bag"
+            )
         return ImageSource(images, "folder")
     if path.suffix.lower() in IMAGE_SUFFIXES:
         return ImageSource([path], "image")
@@ -203,8 +204,9 @@ DOMINANT_RGB = (255, 40, 40)
 OTHER_LINE_RGB = (255, 210, 0)
 
 
-def draw_overlay(image_rgb: np.ndarray, mask: np.ndarray, result: LineResult,
-                 navigation: NavigationState | None = None) -> np.ndarray:
+def draw_overlay(
+    image_rgb: np.ndarray, mask: np.ndarray, result: LineResult, navigation: NavigationState | None = None
+) -> np.ndarray:
     """The frame with the mask tinted, the other lines thin, the dominant line thick, and the
     heading error / lateral offset (or 'line lost') printed top left. RGB uint8, same size."""
     overlay = image_rgb.copy()
@@ -215,15 +217,26 @@ def draw_overlay(image_rgb: np.ndarray, mask: np.ndarray, result: LineResult,
     h, w = overlay.shape[:2]
     scale = max(0.35, min(w, h) / 540)  # line and text sizes follow the frame size
     for line in result.lines[1:]:
-        cv2.line(overlay, (round(line.x1), round(line.y1)), (round(line.x2), round(line.y2)),
-                 OTHER_LINE_RGB, max(1, round(2 * scale)), cv2.LINE_AA)
+        cv2.line(
+            overlay,
+            (round(line.x1), round(line.y1)),
+            (round(line.x2), round(line.y2)),
+            OTHER_LINE_RGB,
+            max(1, round(2 * scale)),
+            cv2.LINE_AA,
+        )
     if result.dominant is not None:
         d = result.dominant
-        cv2.line(overlay, (round(d.x1), round(d.y1)), (round(d.x2), round(d.y2)), DOMINANT_RGB,
-                 max(2, round(4 * scale)), cv2.LINE_AA)
+        cv2.line(
+            overlay,
+            (round(d.x1), round(d.y1)),
+            (round(d.x2), round(d.y2)),
+            DOMINANT_RGB,
+            max(2, round(4 * scale)),
+            cv2.LINE_AA,
+        )
     if navigation is not None and not navigation.line_lost:
-        text = (f"heading {navigation.heading_error_deg:+.1f} deg  "
-                f"offset {navigation.lateral_offset_px:+.0f} px")
+        text = f"heading {navigation.heading_error_deg:+.1f} deg  offset {navigation.lateral_offset_px:+.0f} px"
     elif navigation is not None:
         text = "line lost"
     elif result.dominant is not None:
@@ -251,7 +264,9 @@ class OverlayVideo:
         h, w = overlay_rgb.shape[:2]
         if self.writer is None:
             self.size = (w, h)
-            self.writer = cv2.VideoWriter(str(self.tmp_path), cv2.VideoWriter_fourcc(*VIDEO_FOURCC), self.fps, self.size)
+            self.writer = cv2.VideoWriter(
+                str(self.tmp_path), cv2.VideoWriter_fourcc(*VIDEO_FOURCC), self.fps, self.size
+            )
             if not self.writer.isOpened():
                 raise ClvitError(f"{quote_path(self.path)}: OpenCV cannot write {VIDEO_FOURCC} video here")
         if (w, h) != self.size:  # a bag may change resolution; a video cannot
@@ -267,6 +282,7 @@ class OverlayVideo:
 
 
 # --- the loop --------------------------------------------------------------------------
+
 
 @dataclass
 class DetectSummary:
@@ -284,17 +300,36 @@ class DetectSummary:
     latencies_ms: list = field(default_factory=list, repr=False)
 
     def to_dict(self) -> dict:
-        return {"input": self.input, "kind": self.kind, "out": self.out, "frames": self.frames,
-                "frames_with_line": self.frames_with_line, "mean_latency_ms": self.mean_latency_ms,
-                "lines_jsonl": self.lines_jsonl, "overlay_video": self.overlay_video,
-                "bag": self.bag, "topic": self.topic, "skipped_files": self.skipped_files}
+        return {
+            "input": self.input,
+            "kind": self.kind,
+            "out": self.out,
+            "frames": self.frames,
+            "frames_with_line": self.frames_with_line,
+            "mean_latency_ms": self.mean_latency_ms,
+            "lines_jsonl": self.lines_jsonl,
+            "overlay_video": self.overlay_video,
+            "bag": self.bag,
+            "topic": self.topic,
+            "skipped_files": self.skipped_files,
+        }
 
 
-def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLike, *,
-                  topic: str | None = None, every: int = 1, max_frames: int | None = None,
-                  line_params: LineParams | None = None, nav_params: NavigationParams | None = None,
-                  save_images: bool = True, progress: bool = True, namespace: str | None = None,
-                  overwrite: bool = False) -> DetectSummary:
+def run_detection(
+    input: str | os.PathLike,
+    predictor,
+    out_dir: str | os.PathLike,
+    *,
+    topic: str | None = None,
+    every: int = 1,
+    max_frames: int | None = None,
+    line_params: LineParams | None = None,
+    nav_params: NavigationParams | None = None,
+    save_images: bool = True,
+    progress: bool = True,
+    namespace: str | None = None,
+    overwrite: bool = False,
+) -> DetectSummary:
     """Detect the caveline in every `every`-th frame of INPUT with `predictor`
     (clvit.inference.Predictor) and write the outputs listed in the module docstring to
     `out_dir`. A bag's detections go under `namespace` (default: clvit.ros_topics.default_namespace
@@ -312,16 +347,19 @@ def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLik
     earlier = earlier_outputs(out)
     if earlier and not overwrite:
         names = ", ".join(p.name + ("/" if p.is_dir() else "") for p in earlier)
-        raise ClvitError(f"{quote_path(out)}: holds the outputs of an earlier run ({names}); choose another "
-                         "--out, or pass --overwrite to replace them")
+        raise ClvitError(
+            f"{quote_path(out)}: holds the outputs of an earlier run ({names}); choose another "
+            "--out, or pass --overwrite to replace them"
+        )
     source = open_source(input, topic)
     for path in earlier:
         _remove_output(path)
     make_folder(out)
     line_params = replace(line_params or LineParams(), probability_threshold=predictor.meta.threshold)
     navigation = NavigationFilter(nav_params)
-    summary = DetectSummary(str(input), source.kind, str(out), lines_jsonl=str(out / "lines.jsonl"),
-                            topic=getattr(source, "topic", None))
+    summary = DetectSummary(
+        str(input), source.kind, str(out), lines_jsonl=str(out / "lines.jsonl"), topic=getattr(source, "topic", None)
+    )
     video = bag_writer = None
     if source.kind in ("video", "camera", "bag"):
         video = OverlayVideo(out / "overlay.mp4", (source.fps or 30.0) / every)
@@ -331,8 +369,12 @@ def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLik
 
         name = source.path.stem if source.path.is_file() else source.path.name
         bag_out = out / (f"{name}_clvit" + ("" if source.is_ros2 else ".bag"))
-        bag_writer = DetectionBagWriter(bag_out, ros2=source.is_ros2, mcap=source.bag.is_mcap,
-                                        namespace=namespace or default_namespace(source.topic))
+        bag_writer = DetectionBagWriter(
+            bag_out,
+            ros2=source.is_ros2,
+            mcap=source.bag.is_mcap,
+            namespace=namespace or default_namespace(source.topic),
+        )
 
     total = source.total
     if total is not None:
@@ -343,8 +385,7 @@ def run_detection(input: str | os.PathLike, predictor, out_dir: str | os.PathLik
     try:
         with open(out / "lines.jsonl", "w") as jsonl:  # appended frame by frame, on purpose
             for frame in source.frames(every):
-                record = _process_frame(frame, predictor, line_params, navigation, out, save_images,
-                                        video, bag_writer)
+                record = _process_frame(frame, predictor, line_params, navigation, out, save_images, video, bag_writer)
                 if source.kind == "bag":
                     record["topic"] = source.topic
                 jsonl.write(json.dumps(record) + "\n")
@@ -389,8 +430,16 @@ def _remove_output(path: Path) -> None:
         raise ClvitError(f"{quote_path(path)}: cannot remove the earlier run's output ({e.strerror})") from None
 
 
-def _process_frame(frame: Frame, predictor, line_params: LineParams, navigation: NavigationFilter,
-                   out: Path, save_images: bool, video: OverlayVideo | None, bag_writer) -> dict:
+def _process_frame(
+    frame: Frame,
+    predictor,
+    line_params: LineParams,
+    navigation: NavigationFilter,
+    out: Path,
+    save_images: bool,
+    video: OverlayVideo | None,
+    bag_writer,
+) -> dict:
     probability = predictor.probability(frame.image)
     latency_ms = predictor.last_latency_ms
     start = time.perf_counter()

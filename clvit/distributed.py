@@ -62,8 +62,10 @@ def env_ranks() -> tuple[int, int, int, int]:
     local_rank = _env_int("LOCAL_RANK", 0)
     local_world = _env_int("LOCAL_WORLD_SIZE", world)
     if world < 1 or not 0 <= rank < world or not 0 <= local_rank < max(local_world, 1):
-        raise ClvitError(f"RANK={rank}, LOCAL_RANK={local_rank}, WORLD_SIZE={world}: inconsistent "
-                         "(start several processes with torchrun, not by hand)")
+        raise ClvitError(
+            f"RANK={rank}, LOCAL_RANK={local_rank}, WORLD_SIZE={world}: inconsistent "
+            "(start several processes with torchrun, not by hand)"
+        )
     return world, rank, local_rank, local_world
 
 
@@ -80,15 +82,20 @@ def resolve_device(name: str, local_rank: int = 0, world: int = 1) -> torch.devi
         base = "cuda" if torch.cuda.is_available() else "mps" if has_mps and world == 1 else "cpu"
     if base == "cuda":
         if not torch.cuda.is_available():
-            raise ClvitError(f"--device {name}: no CUDA GPU visible to PyTorch (torch {torch.__version__}); "
-                             "use --device cpu")
+            raise ClvitError(
+                f"--device {name}: no CUDA GPU visible to PyTorch (torch {torch.__version__}); use --device cpu"
+            )
         if world > 1:
             if index:
-                raise ClvitError(f"--device {name}: with several processes each takes GPU LOCAL_RANK; "
-                                 "give --device cuda (choose GPUs with CUDA_VISIBLE_DEVICES)")
+                raise ClvitError(
+                    f"--device {name}: with several processes each takes GPU LOCAL_RANK; "
+                    "give --device cuda (choose GPUs with CUDA_VISIBLE_DEVICES)"
+                )
             if local_rank >= torch.cuda.device_count():
-                raise ClvitError(f"LOCAL_RANK {local_rank}: this machine has only {torch.cuda.device_count()} "
-                                 "GPU(s); start at most that many processes per node")
+                raise ClvitError(
+                    f"LOCAL_RANK {local_rank}: this machine has only {torch.cuda.device_count()} "
+                    "GPU(s); start at most that many processes per node"
+                )
             return torch.device("cuda", local_rank)
         return torch.device(name if index else "cuda")
     if base == "mps":

@@ -12,7 +12,9 @@ from .io import read_image, read_mask
 from .metrics import SegmentationScores
 
 
-def score_predictor(predictor: Predictor, samples: list[Sample], progress: bool = False) -> dict[str, SegmentationScores]:
+def score_predictor(
+    predictor: Predictor, samples: list[Sample], progress: bool = False
+) -> dict[str, SegmentationScores]:
     """Accumulated scores of `predictor` over `samples` (all with masks): one per site, and "all"."""
     from .progress import progress_bar
 
@@ -29,15 +31,28 @@ def evaluate_predictor(predictor: Predictor, samples: list[Sample], progress: bo
     return score_predictor(predictor, samples, progress)["all"].result()
 
 
-def evaluate(weights: str | Path, data: str | Path, sites: list[str], runtime: str | None = None,
-             threads: int | None = None, progress: bool = True, precision: str = "auto") -> dict:
+def evaluate(
+    weights: str | Path,
+    data: str | Path,
+    sites: list[str],
+    runtime: str | None = None,
+    threads: int | None = None,
+    progress: bool = True,
+    precision: str = "auto",
+) -> dict:
     """Per-site metrics, and (for several sites) the metrics over all their pixels together."""
     predictor = Predictor.from_weights(weights, runtime=runtime, threads=threads, precision=precision)
     scores = score_predictor(predictor, find_samples(data, sites), progress)
-    result = {"weights": str(weights), "model": predictor.meta.model, "runtime": predictor.runtime, "precision": predictor.precision,
-              "width": predictor.meta.width, "height": predictor.meta.height,
-              "threshold": predictor.meta.threshold,
-              "sites": {site: scores[site].result() for site in sites}}
+    result = {
+        "weights": str(weights),
+        "model": predictor.meta.model,
+        "runtime": predictor.runtime,
+        "precision": predictor.precision,
+        "width": predictor.meta.width,
+        "height": predictor.meta.height,
+        "threshold": predictor.meta.threshold,
+        "sites": {site: scores[site].result() for site in sites},
+    }
     if len(sites) > 1:
         result["all"] = scores["all"].result()
     return result

@@ -39,9 +39,14 @@ DEFAULT_OPSET = 17
 DYNAMIC_MIN_OPSET = 18  # the torch.export-based exporter starts there
 
 
-def export_onnx(model, path: str | os.PathLike, size: tuple[int, int] = (960, 540),
-                dynamic: bool = False, meta: ModelMeta | None = None,
-                opset: int | None = None) -> Path:
+def export_onnx(
+    model,
+    path: str | os.PathLike,
+    size: tuple[int, int] = (960, 540),
+    dynamic: bool = False,
+    meta: ModelMeta | None = None,
+    opset: int | None = None,
+) -> Path:
     """Export `model` (B,3,H,W) -> (B,1,H,W) to ONNX at `size` = (width, height), check it with
     onnx.checker, store `meta` (with width/height set to `size`) in its metadata, and write it
     atomically. `dynamic` leaves height and width free (batch 1). Without `meta` a default
@@ -72,22 +77,37 @@ def export_onnx(model, path: str | os.PathLike, size: tuple[int, int] = (960, 54
                     height_dim = torch.export.Dim("height", min=64, max=1920)
                     width_dim = torch.export.Dim("width", min=64, max=1920)
                     forward_arg = next(iter(_forward_parameters(model)))
-                    torch.onnx.export(model, (example,), str(tmp_path), input_names=[INPUT_NAME],
-                                      output_names=[OUTPUT_NAME], opset_version=opset, dynamo=True,
-                                      external_data=False,
-                                      dynamic_shapes={forward_arg: {2: height_dim, 3: width_dim}})
+                    torch.onnx.export(
+                        model,
+                        (example,),
+                        str(tmp_path),
+                        input_names=[INPUT_NAME],
+                        output_names=[OUTPUT_NAME],
+                        opset_version=opset,
+                        dynamo=True,
+                        external_data=False,
+                        dynamic_shapes={forward_arg: {2: height_dim, 3: width_dim}},
+                    )
                 else:
-                    torch.onnx.export(model, (example,), str(tmp_path), input_names=[INPUT_NAME],
-                                      output_names=[OUTPUT_NAME], opset_version=opset, dynamo=False,
-                                      do_constant_folding=True)
+                    torch.onnx.export(
+                        model,
+                        (example,),
+                        str(tmp_path),
+                        input_names=[INPUT_NAME],
+                        output_names=[OUTPUT_NAME],
+                        opset_version=opset,
+                        dynamo=False,
+                        do_constant_folding=True,
+                    )
             except Exception as e:  # the exporters raise many kinds; the first line says what
                 sys.stderr.write(chatter.getvalue())
                 raise ClvitError(f"{path}: ONNX export failed ({type(e).__name__}: {str(e).splitlines()[0]})") from e
         proto = onnx.load(str(tmp_path))
 
     # the runner resizes frames to meta.width x meta.height: for a fixed export that is `size`
-    meta = dataclasses.replace(meta, width=width, height=height,
-                               extra={**meta.extra, "onnx": {"opset": opset, "dynamic": dynamic}})
+    meta = dataclasses.replace(
+        meta, width=width, height=height, extra={**meta.extra, "onnx": {"opset": opset, "dynamic": dynamic}}
+    )
     onnx.helper.set_model_props(proto, {META_KEY: meta.to_json()})
     onnx.checker.check_model(proto)
     write_bytes(path, proto.SerializeToString())
@@ -117,8 +137,10 @@ class OnnxRunner:
         try:
             return self.session.run([OUTPUT_NAME], {INPUT_NAME: batch_nchw})[0]
         except Exception as e:  # onnxruntime's errors are not a public class hierarchy
-            raise ClvitError(f"{self.path}: ONNX Runtime could not run this input "
-                             f"{tuple(batch_nchw.shape)} ({str(e).splitlines()[0]})") from None
+            raise ClvitError(
+                f"{self.path}: ONNX Runtime could not run this input "
+                f"{tuple(batch_nchw.shape)} ({str(e).splitlines()[0]})"
+            ) from None
 
 
 def read_onnx_meta(path: str | os.PathLike) -> ModelMeta:
@@ -131,7 +153,9 @@ def read_onnx_meta(path: str | os.PathLike) -> ModelMeta:
     except FileNotFoundError:
         raise ClvitError(f"{path}: no such ONNX file") from None
     except Exception as e:
-        raise ClvitError(f"{path}: not a readable ONNX model ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+        raise ClvitError(
+            f"{path}: not a readable ONNX model ({str(e).splitlines()[0] if str(e) else type(e).__name__})"
+        ) from None
     props = {p.key: p.value for p in proto.metadata_props}
     return meta_from_header(props, path, "not exported by 'clvit export'")
 

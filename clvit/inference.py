@@ -13,8 +13,8 @@ from __future__ import annotations
 import contextlib
 import tempfile
 import time
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -52,7 +52,7 @@ class Predictor:
         self.precision = "fp32"  # what the model computes in (OpenVINO may run bf16 or int8)
 
     @classmethod
-    def from_model(cls, model: torch.nn.Module, meta: ModelMeta) -> "Predictor":
+    def from_model(cls, model: torch.nn.Module, meta: ModelMeta) -> Predictor:
         model.eval()
         device = next(model.parameters()).device
         if device.type == "cpu":  # a copy with batch norms fused, channels-last: same outputs, faster
@@ -67,8 +67,15 @@ class Predictor:
         return cls(run, meta, "torch")
 
     @classmethod
-    def from_weights(cls, path: str | Path, runtime: str | None = None, threads: int | None = None,
-                     device: str = "cpu", spin: bool = True, precision: str = "auto") -> "Predictor":
+    def from_weights(
+        cls,
+        path: str | Path,
+        runtime: str | None = None,
+        threads: int | None = None,
+        device: str = "cpu",
+        spin: bool = True,
+        precision: str = "auto",
+    ) -> Predictor:
         """A .safetensors checkpoint, an exported .onnx file or an OpenVINO .xml IR.
 
         `runtime`: torch, onnx (ONNX Runtime; `spin`: see clvit.export.session_options) or
@@ -99,7 +106,7 @@ class Predictor:
         return cls.from_model(model, meta)
 
     @classmethod
-    def _openvino(cls, path: Path, precision: str, threads: int | None) -> "Predictor":
+    def _openvino(cls, path: Path, precision: str, threads: int | None) -> Predictor:
         from . import openvino_ir
 
         if path.suffix == ".xml":
@@ -107,8 +114,9 @@ class Predictor:
         elif path.suffix == ".onnx":
             from .export import read_onnx_meta
 
-            runner = openvino_ir.compile_ir(openvino_ir.onnx_to_openvino(path), read_onnx_meta(path), path,
-                                            precision, threads)
+            runner = openvino_ir.compile_ir(
+                openvino_ir.onnx_to_openvino(path), read_onnx_meta(path), path, precision, threads
+            )
         else:
             with _exported_onnx(path) as onnx_path:
                 ov_model = openvino_ir.onnx_to_openvino(onnx_path)
@@ -131,7 +139,7 @@ class Predictor:
         logits = self._run_logits(batch)
         self.last_latency_ms = (time.perf_counter() - start) * 1000 / len(frames)
         out = []
-        for frame, logit in zip(frames, logits):
+        for frame, logit in zip(frames, logits, strict=True):
             full = F.interpolate(logit[None], size=frame.shape[:2], mode="bilinear", align_corners=False)
             out.append(torch.sigmoid(full)[0, 0].numpy())
         return out

@@ -17,9 +17,10 @@ import contextlib
 import json
 import os
 import tempfile
+from collections.abc import Iterator
 from io import BytesIO
 from pathlib import Path
-from typing import IO, Iterator
+from typing import IO
 
 import cv2
 import numpy as np
@@ -153,8 +154,10 @@ def check_image_size(width: int, height: int, where: str, what: str = "image") -
     if width < 1 or height < 1:
         raise ClvitError(f"{where}: {what} is {width}x{height} pixels (empty)")
     if width * height > MAX_IMAGE_PIXELS:
-        raise ClvitError(f"{where}: {what} claims {width}x{height} pixels, more than the "
-                         f"{MAX_IMAGE_PIXELS:,} clvit reads (clvit.io.MAX_IMAGE_PIXELS)")
+        raise ClvitError(
+            f"{where}: {what} claims {width}x{height} pixels, more than the "
+            f"{MAX_IMAGE_PIXELS:,} clvit reads (clvit.io.MAX_IMAGE_PIXELS)"
+        )
 
 
 def image_size(path: str | os.PathLike, what: str = "image") -> tuple[int, int]:
@@ -181,8 +184,9 @@ def _header_size(where: str, data: bytes | Path, what: str) -> tuple[int, int]:
             with Image.open(BytesIO(data) if isinstance(data, bytes) else data) as image:
                 width, height = image.size
     except Image.DecompressionBombError:
-        raise ClvitError(f"{where}: {what} claims more than the {MAX_IMAGE_PIXELS:,} pixels "
-                         "clvit reads (clvit.io.MAX_IMAGE_PIXELS)") from None
+        raise ClvitError(
+            f"{where}: {what} claims more than the {MAX_IMAGE_PIXELS:,} pixels clvit reads (clvit.io.MAX_IMAGE_PIXELS)"
+        ) from None
     except Exception:  # Pillow raises many kinds for a broken header; all mean the same here
         raise ClvitError(f"{where}: not a readable {what} (corrupt, truncated or unknown format)") from None
     check_image_size(width, height, where, what)
@@ -320,8 +324,10 @@ def _count_expanded_nodes(root, path: Path) -> int:
             n = 1
         in_progress.discard(key)
         if n > MAX_YAML_NODES:
-            raise ClvitError(f"{quote_path(path)}: YAML expands to more than {MAX_YAML_NODES:,} values "
-                             "(aliases repeated inside aliases)")
+            raise ClvitError(
+                f"{quote_path(path)}: YAML expands to more than {MAX_YAML_NODES:,} values "
+                "(aliases repeated inside aliases)"
+            )
         counts[key] = n
         return n
 

@@ -60,8 +60,7 @@ import numpy as np
 REFERENCE_SIZE = (960, 540)  # the paper's input size; pixel thresholds below are given at it
 
 
-_FLOOR_PX = {"vote_band_px": 2.0, "merge_collinear_px": 3.0, "max_segment_gap_px": 2.0,
-             "nms_distance_px": 6.0}
+_FLOOR_PX = {"vote_band_px": 2.0, "merge_collinear_px": 3.0, "max_segment_gap_px": 2.0, "nms_distance_px": 6.0}
 
 
 @dataclass
@@ -87,11 +86,14 @@ class LineParams:
     min_votes_px: float = 150.0  # support (pixel count, probability-weighted) a line needs
     max_lines: int = 8
 
-    def scaled_to(self, width: int, height: int) -> "LineParams":
+    def scaled_to(self, width: int, height: int) -> LineParams:
         """These parameters with pixel thresholds scaled from 960x540 to `width` x `height`."""
         scale = math.hypot(width, height) / math.hypot(*REFERENCE_SIZE)
-        px_fields = {f.name: getattr(self, f.name) * scale for f in dataclasses.fields(self)
-                     if f.name.endswith("_px") and f.name != "working_max_side_px"}
+        px_fields = {
+            f.name: getattr(self, f.name) * scale
+            for f in dataclasses.fields(self)
+            if f.name.endswith("_px") and f.name != "working_max_side_px"
+        }
         # a line is a few pixels wide in any mask: width-like thresholds keep a floor
         for name, floor_px in _FLOOR_PX.items():
             px_fields[name] = max(px_fields[name], floor_px)
@@ -114,9 +116,15 @@ class Line:
     votes: float
 
     def to_dict(self) -> dict:
-        return {"x1": round(self.x1, 1), "y1": round(self.y1, 1), "x2": round(self.x2, 1),
-                "y2": round(self.y2, 1), "angle_deg": round(self.angle_deg, 2),
-                "offset_px": round(self.offset_px, 1), "votes": int(round(self.votes))}
+        return {
+            "x1": round(self.x1, 1),
+            "y1": round(self.y1, 1),
+            "x2": round(self.x2, 1),
+            "y2": round(self.y2, 1),
+            "angle_deg": round(self.angle_deg, 2),
+            "offset_px": round(self.offset_px, 1),
+            "votes": int(round(self.votes)),
+        }
 
 
 @dataclass
@@ -127,14 +135,18 @@ class LineResult:
     lines: list[Line] = field(default_factory=list)  # all survivors, dominant first
 
     def to_dict(self, source: str | None = None) -> dict:
-        out = {"source": source} if source is not None else {}
-        out.update(width=self.width, height=self.height,
-                   dominant=self.dominant.to_dict() if self.dominant else None,
-                   lines=[line.to_dict() for line in self.lines])
+        out: dict[str, object] = {"source": source} if source is not None else {}
+        out.update(
+            width=self.width,
+            height=self.height,
+            dominant=self.dominant.to_dict() if self.dominant else None,
+            lines=[line.to_dict() for line in self.lines],
+        )
         return out
 
 
 # --- geometry ---------------------------------------------------------------------------
+
 
 def line_angle_deg(x1: float, y1: float, x2: float, y2: float) -> float:
     """Direction of the line through two points, from the +x axis, in [0, 180)."""
@@ -171,24 +183,26 @@ def segment_distance_px(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     b = np.asarray(b, np.float64)[None, :, :]
     ax1, ay1, ax2, ay2 = (a[..., i] for i in range(4))
     bx1, by1, bx2, by2 = (b[..., i] for i in range(4))
-    distance = np.minimum.reduce([
-        _point_segment_distance_px(ax1, ay1, bx1, by1, bx2, by2),
-        _point_segment_distance_px(ax2, ay2, bx1, by1, bx2, by2),
-        _point_segment_distance_px(bx1, by1, ax1, ay1, ax2, ay2),
-        _point_segment_distance_px(bx2, by2, ax1, ay1, ax2, ay2),
-    ])
+    distance = np.minimum.reduce(
+        [
+            _point_segment_distance_px(ax1, ay1, bx1, by1, bx2, by2),
+            _point_segment_distance_px(ax2, ay2, bx1, by1, bx2, by2),
+            _point_segment_distance_px(bx1, by1, ax1, ay1, ax2, ay2),
+            _point_segment_distance_px(bx2, by2, ax1, ay1, ax2, ay2),
+        ]
+    )
 
     def side(px, py, x1, y1, x2, y2):
         return np.sign((x2 - x1) * (py - y1) - (y2 - y1) * (px - x1))
 
-    crosses = ((side(bx1, by1, ax1, ay1, ax2, ay2) * side(bx2, by2, ax1, ay1, ax2, ay2) < 0)
-               & (side(ax1, ay1, bx1, by1, bx2, by2) * side(ax2, ay2, bx1, by1, bx2, by2) < 0))
+    crosses = (side(bx1, by1, ax1, ay1, ax2, ay2) * side(bx2, by2, ax1, ay1, ax2, ay2) < 0) & (
+        side(ax1, ay1, bx1, by1, bx2, by2) * side(ax2, ay2, bx1, by1, bx2, by2) < 0
+    )
     return np.where(crosses, 0.0, distance)
 
 
 def _segment_angles_deg(segments: np.ndarray) -> np.ndarray:
-    return np.degrees(np.arctan2(segments[:, 3] - segments[:, 1],
-                                 segments[:, 2] - segments[:, 0])) % 180.0
+    return np.degrees(np.arctan2(segments[:, 3] - segments[:, 1], segments[:, 2] - segments[:, 0])) % 180.0
 
 
 def _fit_segment(xs, ys, weights) -> tuple[np.ndarray, float]:
@@ -207,6 +221,7 @@ def _fit_segment(xs, ys, weights) -> tuple[np.ndarray, float]:
 
 
 # --- pipeline steps ---------------------------------------------------------------------
+
 
 def clean_mask(mask: np.ndarray, params: LineParams) -> tuple[np.ndarray, np.ndarray]:
     """Binary caveline pixels (uint8 0/255) with blobs removed, and per-pixel vote weights
@@ -233,9 +248,14 @@ def clean_mask(mask: np.ndarray, params: LineParams) -> tuple[np.ndarray, np.nda
 
 def find_segments(binary: np.ndarray, params: LineParams) -> np.ndarray:
     """Candidate segments (N,4) float64 x1,y1,x2,y2 by the probabilistic Hough transform."""
-    segments = cv2.HoughLinesP(binary, rho=1, theta=np.pi / 180, threshold=params.hough_votes,
-                               minLineLength=params.min_segment_length_px,
-                               maxLineGap=params.max_segment_gap_px)
+    segments = cv2.HoughLinesP(
+        binary,
+        rho=1,
+        theta=np.pi / 180,
+        threshold=params.hough_votes,
+        minLineLength=params.min_segment_length_px,
+        maxLineGap=params.max_segment_gap_px,
+    )
     if segments is None:
         return np.zeros((0, 4))
     return segments.reshape(-1, 4).astype(np.float64)
@@ -282,24 +302,25 @@ def _mergeable(segments: np.ndarray, params: LineParams) -> np.ndarray:
     # perpendicular distance of each midpoint to every other segment's infinite line
     mx, my = (segments[:, 0] + segments[:, 2]) / 2, (segments[:, 1] + segments[:, 3]) / 2
     nx, ny = -np.sin(np.radians(angles)), np.cos(np.radians(angles))
-    perp = np.abs(nx[None, :] * (mx[:, None] - segments[None, :, 0])
-                  + ny[None, :] * (my[:, None] - segments[None, :, 1]))
+    perp = np.abs(
+        nx[None, :] * (mx[:, None] - segments[None, :, 0]) + ny[None, :] * (my[:, None] - segments[None, :, 1])
+    )
     collinear = np.maximum(perp, perp.T) < params.merge_collinear_px
     compatible = close_in_angle & close & collinear
     np.fill_diagonal(compatible, False)
     return compatible
 
 
-def vote_lines(segments: np.ndarray, xs: np.ndarray, ys: np.ndarray, weights: np.ndarray,
-               params: LineParams) -> list[tuple[np.ndarray, float, np.ndarray]]:
+def vote_lines(
+    segments: np.ndarray, xs: np.ndarray, ys: np.ndarray, weights: np.ndarray, params: LineParams
+) -> list[tuple[np.ndarray, float, np.ndarray]]:
     """Support of each segment from caveline pixels (xs, ys, weights) within vote_band_px of
     it, then non-maxima suppression: greedily keep the best-supported line, drop the weaker
     near-duplicates (close in angle and perpendicular distance), and let a pixel vote only
     for the first kept line that claims it, so a spur next to the line cannot borrow the
     line's own pixels. Returns the survivors, strongest first, as (segment, votes, boolean
     selection of its band pixels)."""
-    in_band = [_point_segment_distance_px(xs, ys, *seg) <= params.vote_band_px
-               for seg in segments]
+    in_band = [_point_segment_distance_px(xs, ys, *seg) <= params.vote_band_px for seg in segments]
     claimed = np.zeros(len(xs), bool)
     remaining = list(range(len(segments)))
     kept: list[tuple[np.ndarray, float, np.ndarray]] = []
@@ -339,8 +360,7 @@ def detect_lines(mask: np.ndarray, params: LineParams | None = None) -> LineResu
     shrink = min(1.0, params.working_max_side_px / max(width, height))
     if shrink < 1.0:
         small = (max(1, round(width * shrink)), max(1, round(height * shrink)))
-        work = cv2.resize(mask.astype(np.float32) if mask.dtype == bool else mask, small,
-                          interpolation=cv2.INTER_AREA)
+        work = cv2.resize(mask.astype(np.float32) if mask.dtype == bool else mask, small, interpolation=cv2.INTER_AREA)
         if not np.issubdtype(mask.dtype, np.floating):
             work = (work > 0).astype(np.uint8)  # keep thin lines that area-averaging dims
     else:
@@ -359,7 +379,7 @@ def detect_lines(mask: np.ndarray, params: LineParams | None = None) -> LineResu
 
     lines = []
     sx, sy = width / work_w, height / work_h
-    for seg, votes, in_band in survivors:
+    for _seg, votes, in_band in survivors:
         refined, _ = _fit_segment(xs[in_band], ys[in_band], point_weights[in_band])
         # a Hough segment may run along one edge of a thick line: refit once more to the
         # pixels around the first fit, which is centred
@@ -367,13 +387,26 @@ def detect_lines(mask: np.ndarray, params: LineParams | None = None) -> LineResu
         if in_band.sum() >= 2:
             refined, _ = _fit_segment(xs[in_band], ys[in_band], point_weights[in_band])
         # pixel centres: index i covers [i, i+1) in the working image
-        x1, y1, x2, y2 = ((refined[0] + 0.5) * sx - 0.5, (refined[1] + 0.5) * sy - 0.5,
-                          (refined[2] + 0.5) * sx - 0.5, (refined[3] + 0.5) * sy - 0.5)
+        x1, y1, x2, y2 = (
+            (refined[0] + 0.5) * sx - 0.5,
+            (refined[1] + 0.5) * sy - 0.5,
+            (refined[2] + 0.5) * sx - 0.5,
+            (refined[3] + 0.5) * sy - 0.5,
+        )
         angle = line_angle_deg(x1, y1, x2, y2)
         # keep (x1, y1) -> (x2, y2) along (cos angle, sin angle)
         if (x2 - x1) * math.cos(math.radians(angle)) + (y2 - y1) * math.sin(math.radians(angle)) < 0:
             x1, y1, x2, y2 = x2, y2, x1, y1
         offset = line_offset_px(x1, y1, angle, width, height)
-        lines.append(Line(float(x1), float(y1), float(x2), float(y2), float(angle),
-                          float(offset), float(votes / (shrink * shrink))))
+        lines.append(
+            Line(
+                float(x1),
+                float(y1),
+                float(x2),
+                float(y2),
+                float(angle),
+                float(offset),
+                float(votes / (shrink * shrink)),
+            )
+        )
     return LineResult(width, height, lines[0] if lines else None, lines)

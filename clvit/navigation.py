@@ -92,9 +92,9 @@ def _same_line_in_range(heading_deg: float, offset_px: float) -> tuple[float, fl
 class NavigationFilter:
     """Feed it the dominant line of each frame (or None) in order; read the smoothed signal.
 
-        >>> nav = NavigationFilter()
-        >>> nav.update(None, 960, 540).line_lost
-        True
+    >>> nav = NavigationFilter()
+    >>> nav.update(None, 960, 540).line_lost
+    True
     """
 
     def __init__(self, params: NavigationParams | None = None, camera: CameraModel | None = None):
@@ -113,9 +113,8 @@ class NavigationFilter:
         if self.camera is None:
             return state
         state.metric = True
-        if state.heading_error_deg is not None:
-            floor = floor_line_from_signal(self.camera, state.heading_error_deg, state.lateral_offset_px,
-                                           width, height)
+        if state.heading_error_deg is not None and state.lateral_offset_px is not None:
+            floor = floor_line_from_signal(self.camera, state.heading_error_deg, state.lateral_offset_px, width, height)
             if floor is not None:  # a line above the horizon is no line on the floor
                 state.heading_error_rad, state.cross_track_m = floor.heading_error_rad, floor.cross_track_m
         return state
@@ -140,6 +139,7 @@ class NavigationFilter:
 
     def _jumps(self, line: Line) -> tuple[float, float]:
         """(heading, offset) change from the smoothed state to `line`, as the same line."""
+        assert self._heading_deg is not None and self._offset_px is not None  # only called with a state
         heading, offset = heading_error_deg(line), line.offset_px
         # a line near horizontal can wrap from -89 to +89: that is the same line with its
         # direction flipped, and with it the sign of its offset
@@ -175,6 +175,8 @@ class NavigationFilter:
             return NavigationState(self._heading_deg, self._offset_px, False)
 
         self._outliers_in_a_row = 0
+        assert self._heading_deg is not None and self._offset_px is not None  # set on the first line
         self._heading_deg, self._offset_px = _same_line_in_range(
-            self._heading_deg + p.smoothing * heading_jump, self._offset_px + p.smoothing * offset_jump)
+            self._heading_deg + p.smoothing * heading_jump, self._offset_px + p.smoothing * offset_jump
+        )
         return NavigationState(self._heading_deg, self._offset_px, False)

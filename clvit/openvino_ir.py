@@ -30,8 +30,8 @@ import dataclasses
 import os
 import sys
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -59,10 +59,13 @@ def cpu_features() -> dict:
             if line.startswith("flags"):
                 flags = set(line.split(":", 1)[1].split())
                 break
-    features = {"avx2": "avx2" in flags, "avx512": "avx512f" in flags,
-                "vnni": bool({"avx512_vnni", "avx_vnni"} & flags),
-                "amx": bool({"amx_bf16", "amx_int8"} & flags),
-                "bf16": bool({"avx512_bf16", "amx_bf16"} & flags)}
+    features = {
+        "avx2": "avx2" in flags,
+        "avx512": "avx512f" in flags,
+        "vnni": bool({"avx512_vnni", "avx_vnni"} & flags),
+        "amx": bool({"amx_bf16", "amx_int8"} & flags),
+        "bf16": bool({"avx512_bf16", "amx_bf16"} & flags),
+    }
     with contextlib.suppress(Exception):
         _, core = _core()
         capabilities = core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")
@@ -71,16 +74,19 @@ def cpu_features() -> dict:
     return features
 
 
-def resolve_precision(requested: str, quantised: bool, features: dict | None = None,
-                      warn=lambda message: print(message, file=sys.stderr)) -> str:
+def resolve_precision(
+    requested: str, quantised: bool, features: dict | None = None, warn=lambda message: print(message, file=sys.stderr)
+) -> str:
     """The precision a run uses for `requested` (see the module docstring); says so on stderr
     when it has to fall back."""
     if requested not in PRECISIONS:
         raise ClvitError(f"precision {requested!r}: choose one of {', '.join(PRECISIONS)}")
     features = cpu_features() if features is None else features
     if requested == "int8" and not quantised:
-        raise ClvitError("precision int8 needs a quantised OpenVINO IR: make one with "
-                         "'clvit export --format openvino --int8 --calibrate DIR'")
+        raise ClvitError(
+            "precision int8 needs a quantised OpenVINO IR: make one with "
+            "'clvit export --format openvino --int8 --calibrate DIR'"
+        )
     if requested == "auto":
         return "int8" if quantised else ("bf16" if features.get("bf16") else "fp32")
     if requested == "bf16" and not features.get("bf16"):
@@ -90,6 +96,7 @@ def resolve_precision(requested: str, quantised: bool, features: dict | None = N
 
 
 # --- export ------------------------------------------------------------------------------
+
 
 def onnx_to_openvino(onnx_path: str | os.PathLike):
     """An ov.Model read from an ONNX file written by clvit.export.export_onnx."""
@@ -109,8 +116,13 @@ def quantise_int8(ov_model, calibration: Sequence[np.ndarray]):
     with contextlib.redirect_stdout(sys.stderr):  # NNCF's progress bars are not our output
         # bias correction is off: NNCF's fast variant fails on the refiner's per-image conv
         advanced = nncf.AdvancedQuantizationParameters(disable_bias_correction=True)
-        return nncf.quantize(ov_model, dataset, subset_size=len(calibration),
-                             preset=nncf.QuantizationPreset.MIXED, advanced_parameters=advanced)
+        return nncf.quantize(
+            ov_model,
+            dataset,
+            subset_size=len(calibration),
+            preset=nncf.QuantizationPreset.MIXED,
+            advanced_parameters=advanced,
+        )
 
 
 def save_ir(ov_model, path: str | os.PathLike, meta: ModelMeta) -> Path:
@@ -135,8 +147,13 @@ def save_ir(ov_model, path: str | os.PathLike, meta: ModelMeta) -> Path:
     return path
 
 
-def export_openvino(model, path: str | os.PathLike, size: tuple[int, int] = (960, 540),
-                    meta: ModelMeta | None = None, calibration: Sequence[np.ndarray] | None = None) -> Path:
+def export_openvino(
+    model,
+    path: str | os.PathLike,
+    size: tuple[int, int] = (960, 540),
+    meta: ModelMeta | None = None,
+    calibration: Sequence[np.ndarray] | None = None,
+) -> Path:
     """Export `model` to an OpenVINO IR at `size` = (width, height), through the same ONNX graph
     `clvit export` writes; with `calibration` frames (normalised NCHW float32), quantised to int8."""
     from .export import export_onnx, read_onnx_meta
@@ -153,6 +170,7 @@ def export_openvino(model, path: str | os.PathLike, size: tuple[int, int] = (960
 
 
 # --- run ---------------------------------------------------------------------------------
+
 
 def read_ir_meta(path: str | os.PathLike) -> ModelMeta:
     """The ModelMeta stored in an IR written by `save_ir`."""
@@ -197,12 +215,14 @@ class OpenVinoRunner:
         try:
             return self.request.infer({0: batch_nchw})[self.compiled.output(0)].copy()
         except Exception as e:
-            raise ClvitError(f"{self.path}: OpenVINO could not run this input "
-                             f"{tuple(batch_nchw.shape)} ({str(e).splitlines()[0]})") from None
+            raise ClvitError(
+                f"{self.path}: OpenVINO could not run this input {tuple(batch_nchw.shape)} ({str(e).splitlines()[0]})"
+            ) from None
 
 
-def compile_ir(ov_model, meta: ModelMeta, path: Path, precision: str = "auto",
-               threads: int | None = None) -> OpenVinoRunner:
+def compile_ir(
+    ov_model, meta: ModelMeta, path: Path, precision: str = "auto", threads: int | None = None
+) -> OpenVinoRunner:
     _, core = _core()
     precision = resolve_precision(precision, is_quantised(meta))
     # int8 IRs keep their quantised layers in int8; the rest runs in bf16 where the CPU has it
@@ -229,8 +249,9 @@ def load_openvino(path: str | os.PathLike, precision: str = "auto", threads: int
 MAX_CALIBRATION_FRAMES = 300
 
 
-def calibration_frames(folder: str | os.PathLike, meta: ModelMeta, size: tuple[int, int],
-                       limit: int = 100) -> list[np.ndarray]:
+def calibration_frames(
+    folder: str | os.PathLike, meta: ModelMeta, size: tuple[int, int], limit: int = 100
+) -> list[np.ndarray]:
     """Normalised (1,3,H,W) float32 inputs from the images in `folder` (or in its
     `<site>/images/` folders), evenly spread over them, at most `limit`."""
     from .data.dataset import normalise, resize_image
@@ -239,8 +260,9 @@ def calibration_frames(folder: str | os.PathLike, meta: ModelMeta, size: tuple[i
     folder = Path(folder)
     if not folder.is_dir():
         raise ClvitError(f"{folder}: calibration folder does not exist")
-    images = list_images(folder) or sorted(p for site in sorted(folder.iterdir()) if (site / "images").is_dir()
-                                           for p in list_images(site / "images"))
+    images = list_images(folder) or sorted(
+        p for site in sorted(folder.iterdir()) if (site / "images").is_dir() for p in list_images(site / "images")
+    )
     if not images:
         raise ClvitError(f"{folder}: no images to calibrate on (expected frames, or ROOT/<site>/images/)")
     limit = max(1, min(limit, MAX_CALIBRATION_FRAMES))
@@ -248,10 +270,17 @@ def calibration_frames(folder: str | os.PathLike, meta: ModelMeta, size: tuple[i
     return [normalise(resize_image(read_image(p), size), meta.mean, meta.std)[None].numpy() for p in picked]
 
 
-def export_int8_checked(weights: str | os.PathLike, out: str | os.PathLike, size: tuple[int, int] | None,
-                        calibrate: str | os.PathLike, check_data: str | os.PathLike | None,
-                        check_sites: list[str] | None, frames: int = 100, max_iou_drop: float = 0.01,
-                        threads: int | None = None) -> dict:
+def export_int8_checked(
+    weights: str | os.PathLike,
+    out: str | os.PathLike,
+    size: tuple[int, int] | None,
+    calibrate: str | os.PathLike,
+    check_data: str | os.PathLike | None,
+    check_sites: list[str] | None,
+    frames: int = 100,
+    max_iou_drop: float = 0.01,
+    threads: int | None = None,
+) -> dict:
     """Quantise a checkpoint to an int8 IR and keep it only if, on the check sites, its IoU is
     at most `max_iou_drop` below the fp32 model's; otherwise nothing is written and the error
     says by how much it fell. Without check data the accuracy is reported as unchecked."""
@@ -267,8 +296,12 @@ def export_int8_checked(weights: str | os.PathLike, out: str | os.PathLike, size
     if not out.parent.is_dir():
         raise ClvitError(f"{out.parent}: output folder does not exist")
     samples = find_samples(check_data, check_sites) if check_data else []
-    result = {"calibration_frames": len(calibration), "check_sites": check_sites or [], "fp32_iou": None,
-              "int8_iou": None}
+    result = {
+        "calibration_frames": len(calibration),
+        "check_sites": check_sites or [],
+        "fp32_iou": None,
+        "int8_iou": None,
+    }
     with tempfile.TemporaryDirectory(prefix=f".{out.stem}.", dir=out.parent) as tmp:
         candidate = export_openvino(model, Path(tmp) / out.name, size, meta, calibration=calibration)
         if samples:
@@ -278,9 +311,11 @@ def export_int8_checked(weights: str | os.PathLike, out: str | os.PathLike, size
             result["int8_iou"] = round(evaluate_predictor(int8, samples)["iou"], 4)
             drop = result["fp32_iou"] - result["int8_iou"]
             if drop > max_iou_drop:
-                raise ClvitError(f"{out}: int8 falls {100 * drop:.1f} IoU points below fp32 on "
-                                 f"{','.join(check_sites or [])} (allowed {100 * max_iou_drop:.1f}); "
-                                 "nothing written: calibrate on more of your own frames, or use bf16")
+                raise ClvitError(
+                    f"{out}: int8 falls {100 * drop:.1f} IoU points below fp32 on "
+                    f"{','.join(check_sites or [])} (allowed {100 * max_iou_drop:.1f}); "
+                    "nothing written: calibrate on more of your own frames, or use bf16"
+                )
         os.replace(candidate.with_suffix(".bin"), out.with_suffix(".bin"))
         os.replace(candidate, out)
     return result

@@ -43,8 +43,12 @@ def fuse_batchnorm(model: nn.Module, inplace: bool = False) -> nn.Module:
     for parent in list(model.modules()):
         children = list(parent.named_children())
         for (conv_name, conv), (bn_name, bn) in itertools.pairwise(children):
-            if not (type(conv) is nn.Conv2d and isinstance(bn, nn.BatchNorm2d) and bn.track_running_stats
-                    and conv.out_channels == bn.num_features):
+            if not (
+                type(conv) is nn.Conv2d
+                and isinstance(bn, nn.BatchNorm2d)
+                and bn.track_running_stats
+                and conv.out_channels == bn.num_features
+            ):
                 continue
             setattr(parent, conv_name, fuse_conv_bn_eval(conv, bn))
             setattr(parent, bn_name, _what_follows_the_norm(bn))

@@ -32,9 +32,18 @@ def is_terminal(stream: IO) -> bool:
         return False
 
 
-def progress_bar(iterable: Iterable | None = None, *, desc: str = "", total: int | None = None, unit: str = "it",
-             enabled: bool = True, stream: IO | None = None, every: int | None = None, leave: bool = True,
-             initial: int = 0):
+def progress_bar(
+    iterable: Iterable | None = None,
+    *,
+    desc: str = "",
+    total: int | None = None,
+    unit: str = "it",
+    enabled: bool = True,
+    stream: IO | None = None,
+    every: int | None = None,
+    leave: bool = True,
+    initial: int = 0,
+):
     """A progress bar over `iterable` (or one driven by `update`) written to `stream` (default
     stderr): tqdm on a terminal, LineProgress elsewhere, nothing at all unless `enabled`."""
     stream = sys.stderr if stream is None else stream
@@ -43,18 +52,36 @@ def progress_bar(iterable: Iterable | None = None, *, desc: str = "", total: int
     if enabled and is_terminal(stream):
         from tqdm import tqdm
 
-        return tqdm(iterable, desc=desc, total=total, unit=unit, file=stream, leave=leave, initial=initial,
-                    dynamic_ncols=True)
-    return LineProgress(iterable, desc=desc, total=total, unit=unit, stream=stream if enabled else None,
-                        every=every, leave=leave, initial=initial)
+        return tqdm(
+            iterable, desc=desc, total=total, unit=unit, file=stream, leave=leave, initial=initial, dynamic_ncols=True
+        )
+    return LineProgress(
+        iterable,
+        desc=desc,
+        total=total,
+        unit=unit,
+        stream=stream if enabled else None,
+        every=every,
+        leave=leave,
+        initial=initial,
+    )
 
 
 class LineProgress:
     """Counts items and prints `desc: n/total unit, seconds, postfix` as whole lines."""
 
-    def __init__(self, iterable: Iterable | None = None, *, desc: str = "", total: int | None = None,
-                 unit: str = "it", stream: IO | None = None, every: int | None = None, leave: bool = True,
-                 initial: int = 0):
+    def __init__(
+        self,
+        iterable: Iterable | None = None,
+        *,
+        desc: str = "",
+        total: int | None = None,
+        unit: str = "it",
+        stream: IO | None = None,
+        every: int | None = None,
+        leave: bool = True,
+        initial: int = 0,
+    ):
         self.iterable, self.desc, self.total, self.unit = iterable, desc, total, unit
         self.stream, self.leave = stream, leave
         self.every = every if every is not None else (-(-total // 10) if total else 100)  # ceil(total / 10)

@@ -40,34 +40,75 @@ class Topic:
     content: str
 
 
-MASK = Topic("mask", "sensor_msgs/msg/Image", "px", "image",
-             "mono8, 255 = caveline, at the frame's resolution")
-OVERLAY = Topic("overlay/compressed", "sensor_msgs/msg/CompressedImage", "px", "image",
-                "JPEG: the frame with the mask tinted and the lines drawn")
-CAMERA = Topic("image/compressed", "sensor_msgs/msg/CompressedImage", "px", "image",
-               "JPEG of the camera frame the detector ran on")
-LINE = Topic("line", "visualization_msgs/msg/ImageMarker", "px", "image",
-             "the line the signal follows (detect: the dominant one; follow: clvit.navigation's choice) as a "
-             "LINE_STRIP of two image points (z = 0); action REMOVE when there is none")
-HEADING = Topic("navigation/heading_error", "std_msgs/msg/Float64", "rad", "",
-                "smoothed heading error in the image, + = line leans right going up; NaN when lost")
-OFFSET = Topic("navigation/lateral_offset", "std_msgs/msg/Float64", "px", "",
-               "smoothed lateral offset from the image centre, + = line right of centre; NaN when lost")
+MASK = Topic("mask", "sensor_msgs/msg/Image", "px", "image", "mono8, 255 = caveline, at the frame's resolution")
+OVERLAY = Topic(
+    "overlay/compressed",
+    "sensor_msgs/msg/CompressedImage",
+    "px",
+    "image",
+    "JPEG: the frame with the mask tinted and the lines drawn",
+)
+CAMERA = Topic(
+    "image/compressed", "sensor_msgs/msg/CompressedImage", "px", "image", "JPEG of the camera frame the detector ran on"
+)
+LINE = Topic(
+    "line",
+    "visualization_msgs/msg/ImageMarker",
+    "px",
+    "image",
+    "the line the signal follows (detect: the dominant one; follow: clvit.navigation's choice) as a "
+    "LINE_STRIP of two image points (z = 0); action REMOVE when there is none",
+)
+HEADING = Topic(
+    "navigation/heading_error",
+    "std_msgs/msg/Float64",
+    "rad",
+    "",
+    "smoothed heading error in the image, + = line leans right going up; NaN when lost",
+)
+OFFSET = Topic(
+    "navigation/lateral_offset",
+    "std_msgs/msg/Float64",
+    "px",
+    "",
+    "smoothed lateral offset from the image centre, + = line right of centre; NaN when lost",
+)
 LOST = Topic("navigation/line_lost", "std_msgs/msg/Bool", "", "", "true while the line is lost")
-FLOOR_LINE = Topic("navigation/floor_line", "geometry_msgs/msg/PoseStamped", "m, rad", BASE_FRAME,
-                   "with a camera model: the line on the floor; position = its point nearest the vehicle, "
-                   "yaw = heading error (+ = line turns left), cross-track = the position's distance, "
-                   "+ to the left; not written while lost")
-CMD_VEL = Topic("cmd_vel", "geometry_msgs/msg/TwistStamped", "m/s, rad/s", BASE_FRAME,
-                "the command sent: linear.x surge, linear.y sway (+ left), linear.z 0 (hold depth), "
-                "angular.z yaw rate (+ counter-clockwise)")
-MODE = Topic("control/mode", "std_msgs/msg/String", "", "",
-             "follow, hold, stopped, or 'neutral: <reason>' while the fail-safe holds the vehicle")
+FLOOR_LINE = Topic(
+    "navigation/floor_line",
+    "geometry_msgs/msg/PoseStamped",
+    "m, rad",
+    BASE_FRAME,
+    "with a camera model: the line on the floor; position = its point nearest the vehicle, "
+    "yaw = heading error (+ = line turns left), cross-track = the position's distance, "
+    "+ to the left; not written while lost",
+)
+CMD_VEL = Topic(
+    "cmd_vel",
+    "geometry_msgs/msg/TwistStamped",
+    "m/s, rad/s",
+    BASE_FRAME,
+    "the command sent: linear.x surge, linear.y sway (+ left), linear.z 0 (hold depth), "
+    "angular.z yaw rate (+ counter-clockwise)",
+)
+MODE = Topic(
+    "control/mode",
+    "std_msgs/msg/String",
+    "",
+    "",
+    "follow, hold, stopped, or 'neutral: <reason>' while the fail-safe holds the vehicle",
+)
 LATENCY_STAGES = ("capture", "inference", "lines", "control", "total")
-LATENCY = {stage: Topic(f"latency/{stage}", "std_msgs/msg/Float64", "s", "",
-                        f"latency of the {stage} stage of this frame" if stage != "total"
-                        else "frame captured -> command sent")
-           for stage in LATENCY_STAGES}
+LATENCY = {
+    stage: Topic(
+        f"latency/{stage}",
+        "std_msgs/msg/Float64",
+        "s",
+        "",
+        f"latency of the {stage} stage of this frame" if stage != "total" else "frame captured -> command sent",
+    )
+    for stage in LATENCY_STAGES
+}
 
 DETECT_TOPICS = (MASK, OVERLAY, LINE, HEADING, OFFSET, LOST)
 FOLLOW_TOPICS = (CAMERA, MASK, LINE, HEADING, OFFSET, LOST, FLOOR_LINE, CMD_VEL, MODE, *LATENCY.values())
@@ -77,8 +118,8 @@ ALL_TOPICS = tuple(dict.fromkeys(DETECT_TOPICS + FOLLOW_TOPICS))
 def resolve_topic(namespace: str, topic: Topic | str) -> str:
     """The absolute name of `topic` under `namespace` ('' or '/' = the root).
 
-        >>> resolve_topic("cam_left/clvit", LINE), resolve_topic("/", "cmd_vel")
-        ('/cam_left/clvit/line', '/cmd_vel')
+    >>> resolve_topic("cam_left/clvit", LINE), resolve_topic("/", "cmd_vel")
+    ('/cam_left/clvit/line', '/cmd_vel')
     """
     name = topic.name if isinstance(topic, Topic) else topic
     namespace = namespace.strip("/")
@@ -88,8 +129,8 @@ def resolve_topic(namespace: str, topic: Topic | str) -> str:
 def default_namespace(image_topic: str | None) -> str:
     """`clvit` under the namespace of a camera's image topic (its transport suffix dropped).
 
-        >>> default_namespace("/cam_left/image_raw/compressed"), default_namespace("/image"), default_namespace(None)
-        ('/cam_left/clvit', '/clvit', '/clvit')
+    >>> default_namespace("/cam_left/image_raw/compressed"), default_namespace("/image"), default_namespace(None)
+    ('/cam_left/clvit', '/clvit', '/clvit')
     """
     if not image_topic:
         return "/" + DEFAULT_NAMESPACE
@@ -107,8 +148,10 @@ def check_namespace(namespace: str) -> str:
     parts = [p for p in namespace.strip("/").split("/")] if namespace.strip("/") else []
     for part in parts:
         if not part or not (part[0].isalpha() or part[0] == "_") or not all(c.isalnum() or c == "_" for c in part):
-            raise ClvitError(f"namespace {namespace!r}: ROS names are letters, digits and _ separated by /, "
-                             "each part starting with a letter or _")
+            raise ClvitError(
+                f"namespace {namespace!r}: ROS names are letters, digits and _ separated by /, "
+                "each part starting with a letter or _"
+            )
     return namespace
 
 
@@ -135,8 +178,9 @@ class RosMessages:
 
     # --- messages -------------------------------------------------------------------------
     def header(self, stamp_ns: int, frame_id: str):
-        stamp = self.types["builtin_interfaces/msg/Time"](sec=stamp_ns // 1_000_000_000,
-                                                          nanosec=stamp_ns % 1_000_000_000)
+        stamp = self.types["builtin_interfaces/msg/Time"](
+            sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000
+        )
         if self.ros2:
             return self.types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
         return self.types["std_msgs/msg/Header"](seq=self.seq, stamp=stamp, frame_id=frame_id)
@@ -144,8 +188,14 @@ class RosMessages:
     def mask(self, header, mask: np.ndarray):
         h, w = mask.shape
         return self.types["sensor_msgs/msg/Image"](
-            header=header, height=h, width=w, encoding="mono8", is_bigendian=0, step=w,
-            data=(mask > 0).astype(np.uint8).ravel() * np.uint8(255))
+            header=header,
+            height=h,
+            width=w,
+            encoding="mono8",
+            is_bigendian=0,
+            step=w,
+            data=(mask > 0).astype(np.uint8).ravel() * np.uint8(255),
+        )
 
     def jpeg(self, header, image_rgb: np.ndarray, quality: int = 90):
         ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
@@ -157,14 +207,30 @@ class RosMessages:
         t = self.types
         marker = t["visualization_msgs/msg/ImageMarker"]
         point, colour = t["geometry_msgs/msg/Point"], t["std_msgs/msg/ColorRGBA"]
-        points = [] if dominant is None else [point(x=float(dominant.x1), y=float(dominant.y1), z=0.0),
-                                              point(x=float(dominant.x2), y=float(dominant.y2), z=0.0)]
+        points = (
+            []
+            if dominant is None
+            else [
+                point(x=float(dominant.x1), y=float(dominant.y1), z=0.0),
+                point(x=float(dominant.x2), y=float(dominant.y2), z=0.0),
+            ]
+        )
         red = colour(r=1.0, g=0.16, b=0.16, a=1.0)
-        return marker(header=header, ns="clvit", id=0, type=marker.LINE_STRIP,
-                      action=marker.ADD if dominant is not None else marker.REMOVE, position=point(x=0.0, y=0.0, z=0.0),
-                      scale=width_px, outline_color=red, filled=0, fill_color=colour(r=0.0, g=0.0, b=0.0, a=0.0),
-                      lifetime=t["builtin_interfaces/msg/Duration"](sec=0, nanosec=0),
-                      points=points, outline_colors=[])
+        return marker(
+            header=header,
+            ns="clvit",
+            id=0,
+            type=marker.LINE_STRIP,
+            action=marker.ADD if dominant is not None else marker.REMOVE,
+            position=point(x=0.0, y=0.0, z=0.0),
+            scale=width_px,
+            outline_color=red,
+            filled=0,
+            fill_color=colour(r=0.0, g=0.0, b=0.0, a=0.0),
+            lifetime=t["builtin_interfaces/msg/Duration"](sec=0, nanosec=0),
+            points=points,
+            outline_colors=[],
+        )
 
     def navigation(self, header, navigation: dict) -> list[tuple[Topic, object]]:
         """The navigation signal (clvit.navigation.NavigationState.to_dict() fields) as one typed
@@ -173,13 +239,16 @@ class RosMessages:
         t = self.types
         heading_deg, offset_px = navigation.get("heading_error_deg"), navigation.get("lateral_offset_px")
         heading_rad = math.nan if heading_deg is None else math.radians(heading_deg)
-        out = [(HEADING, t["std_msgs/msg/Float64"](data=heading_rad)),
-               (OFFSET, t["std_msgs/msg/Float64"](data=math.nan if offset_px is None else float(offset_px))),
-               (LOST, t["std_msgs/msg/Bool"](data=bool(navigation["line_lost"])))]
+        out = [
+            (HEADING, t["std_msgs/msg/Float64"](data=heading_rad)),
+            (OFFSET, t["std_msgs/msg/Float64"](data=math.nan if offset_px is None else float(offset_px))),
+            (LOST, t["std_msgs/msg/Bool"](data=bool(navigation["line_lost"]))),
+        ]
         floor_heading_rad, cross_track_m = navigation.get("heading_error_rad"), navigation.get("cross_track_m")
         if floor_heading_rad is not None and cross_track_m is not None:
-            out.append((FLOOR_LINE, self.floor_line(self._restamped(header, BASE_FRAME), floor_heading_rad,
-                                                    cross_track_m)))
+            out.append(
+                (FLOOR_LINE, self.floor_line(self._restamped(header, BASE_FRAME), floor_heading_rad, cross_track_m))
+            )
         return out
 
     def floor_line(self, header, heading_error_rad: float, cross_track_m: float):
@@ -190,8 +259,9 @@ class RosMessages:
         position = t["geometry_msgs/msg/Point"](x=-cross_track_m * s, y=cross_track_m * c, z=0.0)
         half = heading_error_rad / 2
         orientation = t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
-        return t["geometry_msgs/msg/PoseStamped"](header=header, pose=t["geometry_msgs/msg/Pose"](
-            position=position, orientation=orientation))
+        return t["geometry_msgs/msg/PoseStamped"](
+            header=header, pose=t["geometry_msgs/msg/Pose"](position=position, orientation=orientation)
+        )
 
     def command(self, header, command, failsafe: str | None = None) -> list[tuple[Topic, object]]:
         """cmd_vel (TwistStamped in base_link) and control/mode of a clvit.control.Command."""
@@ -199,20 +269,31 @@ class RosMessages:
         vector = t["geometry_msgs/msg/Vector3"]
         twist = t["geometry_msgs/msg/Twist"](
             linear=vector(x=float(command.surge_m_s), y=float(command.sway_m_s), z=0.0),
-            angular=vector(x=0.0, y=0.0, z=float(command.yaw_rate_rad_s)))
+            angular=vector(x=0.0, y=0.0, z=float(command.yaw_rate_rad_s)),
+        )
         mode = f"neutral: {failsafe}" if failsafe else command.mode
-        return [(CMD_VEL, t["geometry_msgs/msg/TwistStamped"](header=self._restamped(header, BASE_FRAME), twist=twist)),
-                (MODE, t["std_msgs/msg/String"](data=mode))]
+        return [
+            (CMD_VEL, t["geometry_msgs/msg/TwistStamped"](header=self._restamped(header, BASE_FRAME), twist=twist)),
+            (MODE, t["std_msgs/msg/String"](data=mode)),
+        ]
 
     def latency(self, latency_ms: dict) -> list[tuple[Topic, object]]:
-        return [(LATENCY[stage], self.types["std_msgs/msg/Float64"](data=float(latency_ms[stage]) / 1000.0))
-                for stage in LATENCY_STAGES if latency_ms.get(stage) is not None]
+        return [
+            (LATENCY[stage], self.types["std_msgs/msg/Float64"](data=float(latency_ms[stage]) / 1000.0))
+            for stage in LATENCY_STAGES
+            if latency_ms.get(stage) is not None
+        ]
 
-    def detection(self, header, mask: np.ndarray, overlay_rgb: np.ndarray, dominant,
-                  navigation: dict) -> list[tuple[Topic, object]]:
+    def detection(
+        self, header, mask: np.ndarray, overlay_rgb: np.ndarray, dominant, navigation: dict
+    ) -> list[tuple[Topic, object]]:
         """What `clvit detect` writes per frame (DETECT_TOPICS, plus the floor line when metric)."""
-        return [(MASK, self.mask(header, mask)), (OVERLAY, self.jpeg(header, overlay_rgb)),
-                (LINE, self.line(header, dominant)), *self.navigation(header, navigation)]
+        return [
+            (MASK, self.mask(header, mask)),
+            (OVERLAY, self.jpeg(header, overlay_rgb)),
+            (LINE, self.line(header, dominant)),
+            *self.navigation(header, navigation),
+        ]
 
     def _restamped(self, header, frame_id: str):
         if self.ros2:

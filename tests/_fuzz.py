@@ -23,9 +23,12 @@ PROFILE = os.environ.get("HYPOTHESIS_PROFILE", "fast")
 _EXAMPLES = {"fast": 50, "long": 1500}
 # Each example gets its own bounds below; hypothesis' deadline would call a slow, loaded build
 # machine "flaky".
-FUZZ = settings(max_examples=_EXAMPLES.get(PROFILE, _EXAMPLES["fast"]), deadline=None, derandomize=PROFILE != "long",
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
-                                       HealthCheck.function_scoped_fixture])
+FUZZ = settings(
+    max_examples=_EXAMPLES.get(PROFILE, _EXAMPLES["fast"]),
+    deadline=None,
+    derandomize=PROFILE != "long",
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.function_scoped_fixture],
+)
 TIME_BOUND_S = 10.0
 MEMORY_BOUND_BYTES = 1 << 30  # beyond what the process already maps
 

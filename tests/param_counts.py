@@ -40,10 +40,15 @@ def torchvision_features(name: str) -> int:
 
 
 def deeplabv3plus_decoder(encoder_out: int = 2048, skip: int = 256, c: int = 256) -> int:
-    aspp = (conv(encoder_out, c) + bn(c)  # 1x1 branch
-            + 3 * (separable(encoder_out, c) + bn(c))  # dilations 12, 24, 36
-            + conv(encoder_out, c) + bn(c)  # image pooling
-            + conv(5 * c, c) + bn(c))  # projection of the five branches
+    aspp = (
+        conv(encoder_out, c)
+        + bn(c)  # 1x1 branch
+        + 3 * (separable(encoder_out, c) + bn(c))  # dilations 12, 24, 36
+        + conv(encoder_out, c)
+        + bn(c)  # image pooling
+        + conv(5 * c, c)
+        + bn(c)
+    )  # projection of the five branches
     after_aspp = separable(c, c) + bn(c)
     skip_block = conv(skip, 48) + bn(48)
     fuse = separable(c + 48, c) + bn(c)
@@ -69,8 +74,14 @@ def clvit_light_decoder() -> int:
 
 def clvit_light_refiner_and_head(d: int = 128, maps: int = 32, queries: int = 48, layers: int = 4) -> int:
     pos_embed = d * 17 * 30  # one embedding per 16x16 patch of the 1/2-resolution maps (2x pooled) at 960x540
-    return (pos_embed + queries * d + conv(maps, d, 16, bias=True) + layers * transformer_layer(d, 1024)
-            + conv(maps, d, 3, bias=True) + conv(queries, 1, bias=True))
+    return (
+        pos_embed
+        + queries * d
+        + conv(maps, d, 16, bias=True)
+        + layers * transformer_layer(d, 1024)
+        + conv(maps, d, 3, bias=True)
+        + conv(queries, 1, bias=True)
+    )
 
 
 def clvit_light_params() -> int:

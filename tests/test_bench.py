@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+import param_counts
 import pytest
 import torch
 import torch.nn as nn
@@ -13,20 +14,52 @@ from clvit.bench import PAPER_CPU_FPS, count_flops, format_table
 from clvit.cli import main
 from clvit.models import create_model
 
-import param_counts
-
-FIELDS = {"model", "params", "size_mb", "gflops", "fps", "latency_ms_median", "latency_ms_p90", "cpu_ms_median", "peak_mem_mb",
-          "fps_ratio_vs_deeplabv3plus", "paper_cpu_fps", "paper_fps_ratio_vs_deeplabv3plus",
-          "width", "height", "threads", "runtime", "runs"}
+FIELDS = {
+    "model",
+    "params",
+    "size_mb",
+    "gflops",
+    "fps",
+    "latency_ms_median",
+    "latency_ms_p90",
+    "cpu_ms_median",
+    "peak_mem_mb",
+    "fps_ratio_vs_deeplabv3plus",
+    "paper_cpu_fps",
+    "paper_fps_ratio_vs_deeplabv3plus",
+    "width",
+    "height",
+    "threads",
+    "runtime",
+    "runs",
+}
 
 
 @pytest.fixture(scope="module")
 def bench_rows():
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     done = subprocess.run(
-        [sys.executable, "-m", "clvit", "bench", "--models", "unet,clvit-light", "--size", "64x64",
-         "--runs", "2", "--warmup", "1", "--threads", "1", "--json"],
-        capture_output=True, text=True, env=env, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "clvit",
+            "bench",
+            "--models",
+            "unet,clvit-light",
+            "--size",
+            "64x64",
+            "--runs",
+            "2",
+            "--warmup",
+            "1",
+            "--threads",
+            "1",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
     )
     assert done.returncode == 0, done.stderr
     assert "bench: unet" in done.stderr  # progress goes to stderr, stdout is pure JSON
@@ -74,16 +107,19 @@ def test_flops_are_twice_the_multiply_adds():
     assert count_flops(linear, torch.zeros(2, 3, 10, 10)) == 2 * 2 * 300 * 5
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--models", "unet,nosuch"], "unknown model 'nosuch'"),
-    (["--size", "64"], "expected WIDTHxHEIGHT"),
-    (["--threads", "0"], "threads 0"),
-    (["--runs", "0"], "runs 0"),
-    (["--models", ","], "at least one model"),
-    (["--runtime", "tensorrt"], "runtime 'tensorrt'"),
-    (["--precision", "fp16"], "precision 'fp16'"),
-    (["--precision", "bf16"], "need --runtime openvino"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--models", "unet,nosuch"], "unknown model 'nosuch'"),
+        (["--size", "64"], "expected WIDTHxHEIGHT"),
+        (["--threads", "0"], "threads 0"),
+        (["--runs", "0"], "runs 0"),
+        (["--models", ","], "at least one model"),
+        (["--runtime", "tensorrt"], "runtime 'tensorrt'"),
+        (["--precision", "fp16"], "precision 'fp16'"),
+        (["--precision", "bf16"], "need --runtime openvino"),
+    ],
+)
 def test_bad_input_is_one_error_line(capsys, argv, message):
     assert main(["bench", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -127,9 +163,14 @@ def test_every_runtime_and_precision_with_same_and_best_ratios(monkeypatch):
     import clvit.bench as bench
     from clvit.bench import BenchConfig, run_bench
 
-    fake_fps = {("deeplabv3plus", "torch", "fp32"): 2.0, ("deeplabv3plus", "openvino", "fp32"): 3.0,
-                ("deeplabv3plus", "openvino", "bf16"): 10.0,
-                ("unet", "torch", "fp32"): 1.0, ("unet", "openvino", "fp32"): 5.0, ("unet", "openvino", "bf16"): 4.0}
+    fake_fps = {
+        ("deeplabv3plus", "torch", "fp32"): 2.0,
+        ("deeplabv3plus", "openvino", "fp32"): 3.0,
+        ("deeplabv3plus", "openvino", "bf16"): 10.0,
+        ("unet", "torch", "fp32"): 1.0,
+        ("unet", "openvino", "fp32"): 5.0,
+        ("unet", "openvino", "bf16"): 4.0,
+    }
 
     def fake_bench(name, cfg, threads, progress, runtime, precision):
         return {"model": name, "runtime": runtime, "precision": precision, "fps": fake_fps[name, runtime, precision]}
@@ -154,5 +195,8 @@ def test_precisions_the_cpu_lacks_are_skipped_with_a_note(monkeypatch, capsys):
 
     monkeypatch.setattr("clvit.openvino_ir.cpu_features", lambda: {"bf16": False, "int8": True})
     assert configurations(["onnx", "openvino"], ["fp32", "bf16", "int8"]) == [
-        ("onnx", "fp32"), ("openvino", "fp32"), ("openvino", "int8")]
+        ("onnx", "fp32"),
+        ("openvino", "fp32"),
+        ("openvino", "int8"),
+    ]
     assert "no bf16" in capsys.readouterr().err

@@ -12,14 +12,23 @@ from clvit.errors import ClvitError
 
 
 def camera(pitch_deg: float, height_m: float = 1.0, f: float = 100.0, **kw) -> CameraModel:
-    return CameraModel(width=960, height=540, fx=f, fy=f, cx=480.0, cy=270.0, height_m=height_m,
-                       pitch_rad=math.radians(pitch_deg), **kw)
+    return CameraModel(
+        width=960,
+        height=540,
+        fx=f,
+        fy=f,
+        cx=480.0,
+        cy=270.0,
+        height_m=height_m,
+        pitch_rad=math.radians(pitch_deg),
+        **kw,
+    )
 
 
 def test_straight_down_metres_are_pixels_times_height_over_focal_length():
     cam = camera(90.0, height_m=2.0, f=200.0)
     # 100 px right of the centre and 50 px above it: 100 * 2 / 200 = 1 m right, 0.5 m ahead
-    (x, y), = cam.image_to_floor([[580.0, 220.0]])
+    ((x, y),) = cam.image_to_floor([[580.0, 220.0]])
     assert (x, y) == pytest.approx((0.5, -1.0))
     line = floor_line(cam, 580, 0, 580, 540)  # vertical image line at u = 580
     assert line.heading_error_rad == pytest.approx(0.0, abs=1e-9)
@@ -123,21 +132,24 @@ def test_both_file_layouts(tmp_path):
     assert (cam.width, cam.fx, cam.height_m, cam.pitch_rad, cam.distortion) == (480, 350.0, 1.2, 0.5, ())
 
 
-@pytest.mark.parametrize("text,problem", [
-    (None, "no such camera file"),
-    ("width: [1, 2\n", "not valid YAML"),
-    ("- 1\n- 2\n", "expected a YAML mapping"),
-    (FLAT_YAML.replace("fx: 350\n", ""), "missing 'fx'"),
-    (FLAT_YAML.replace("fx: 350", "fx: abc"), "expected a number"),
-    (FLAT_YAML.replace("mount: {height_m: 1.2, pitch_rad: 0.5}\n", ""), "missing 'mount'"),
-    (FLAT_YAML.replace("pitch_rad: 0.5", "pitch_rad: 0.0"), "horizon"),
-    (FLAT_YAML.replace("pitch_rad: 0.5", "pitch_rad: -0.3"), "horizon"),
-    (ROS_YAML.replace("pitch_deg: 35", "pitch_deg: 95"), "horizon"),
-    (FLAT_YAML.replace("height_m: 1.2", "height_m: 0"), "impossible mount"),
-    (FLAT_YAML.replace("fx: 350", "fx: -350"), "focal"),
-    (ROS_YAML.replace("0.0, 0.0, 1.0]", "0.0]"), "expected 9 numbers"),
-    (ROS_YAML.replace("camera_matrix:\n", "camera_matrix: 3\nold:\n"), "malformed"),
-])
+@pytest.mark.parametrize(
+    "text,problem",
+    [
+        (None, "no such camera file"),
+        ("width: [1, 2\n", "not valid YAML"),
+        ("- 1\n- 2\n", "expected a YAML mapping"),
+        (FLAT_YAML.replace("fx: 350\n", ""), "missing 'fx'"),
+        (FLAT_YAML.replace("fx: 350", "fx: abc"), "expected a number"),
+        (FLAT_YAML.replace("mount: {height_m: 1.2, pitch_rad: 0.5}\n", ""), "missing 'mount'"),
+        (FLAT_YAML.replace("pitch_rad: 0.5", "pitch_rad: 0.0"), "horizon"),
+        (FLAT_YAML.replace("pitch_rad: 0.5", "pitch_rad: -0.3"), "horizon"),
+        (ROS_YAML.replace("pitch_deg: 35", "pitch_deg: 95"), "horizon"),
+        (FLAT_YAML.replace("height_m: 1.2", "height_m: 0"), "impossible mount"),
+        (FLAT_YAML.replace("fx: 350", "fx: -350"), "focal"),
+        (ROS_YAML.replace("0.0, 0.0, 1.0]", "0.0]"), "expected 9 numbers"),
+        (ROS_YAML.replace("camera_matrix:\n", "camera_matrix: 3\nold:\n"), "malformed"),
+    ],
+)
 def test_bad_camera_files_name_the_file_and_the_problem(tmp_path, text, problem):
     path = tmp_path / "cam.yaml"
     if text is not None:

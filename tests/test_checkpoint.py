@@ -1,11 +1,11 @@
 import pytest
 import torch
+from conftest import TINY_CLVIT
 from safetensors.torch import save_file
 
 from clvit.checkpoint import ModelMeta, load_model, read_meta, save_checkpoint
 from clvit.errors import ClvitError
 from clvit.models import create_model
-from conftest import TINY_CLVIT
 
 
 def test_round_trip_keeps_weights_and_metadata(tmp_path):
@@ -34,6 +34,10 @@ def test_bad_checkpoints_give_one_line_errors(tmp_path):
     save_checkpoint(tmp_path / "lie.safetensors", create_model("clvit-light", **odd), ModelMeta(model="clvit-light"))
     with pytest.raises(ClvitError, match="do not fit model"):
         load_model(tmp_path / "lie.safetensors")
-    save_checkpoint(tmp_path / "ok.safetensors", create_model("clvit-light", **odd), ModelMeta(model="clvit-light", model_kwargs=odd))
+    save_checkpoint(
+        tmp_path / "ok.safetensors",
+        create_model("clvit-light", **odd),
+        ModelMeta(model="clvit-light", model_kwargs=odd),
+    )
     with pytest.raises(ClvitError, match="not 'clvit-base'"):
         load_model(tmp_path / "ok.safetensors", expect_model="clvit-base")

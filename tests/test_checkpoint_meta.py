@@ -23,8 +23,17 @@ from clvit.checkpoint import (
 )
 from clvit.errors import ClvitError
 
-GOOD = {"model": "clvit-light", "width": 320, "height": 180, "mean": [0.5, 0.4, 0.3], "std": [0.2, 0.25, 0.3],
-        "threshold": 0.35, "version": "0.0.9", "model_kwargs": {"n_maps": 16}, "extra": {"epoch": 3}}
+GOOD = {
+    "model": "clvit-light",
+    "width": 320,
+    "height": 180,
+    "mean": [0.5, 0.4, 0.3],
+    "std": [0.2, 0.25, 0.3],
+    "threshold": 0.35,
+    "version": "0.0.9",
+    "model_kwargs": {"n_maps": 16},
+    "extra": {"epoch": 3},
+}
 
 
 def write(tmp_path, header_json: str | None, name="w.safetensors"):
@@ -35,9 +44,17 @@ def write(tmp_path, header_json: str | None, name="w.safetensors"):
 
 def test_hand_written_metadata_is_read_field_by_field(tmp_path):
     meta = read_meta(write(tmp_path, json.dumps(GOOD)))
-    assert meta == ModelMeta(model="clvit-light", width=320, height=180, mean=(0.5, 0.4, 0.3),
-                             std=(0.2, 0.25, 0.3), threshold=0.35, version="0.0.9",
-                             model_kwargs={"n_maps": 16}, extra={"epoch": 3})
+    assert meta == ModelMeta(
+        model="clvit-light",
+        width=320,
+        height=180,
+        mean=(0.5, 0.4, 0.3),
+        std=(0.2, 0.25, 0.3),
+        threshold=0.35,
+        version="0.0.9",
+        model_kwargs={"n_maps": 16},
+        extra={"epoch": 3},
+    )
     assert isinstance(meta.mean, tuple) and isinstance(meta.std, tuple)
 
 
@@ -45,24 +62,50 @@ def test_defaults_are_the_papers_input_and_this_version():
     meta = ModelMeta(model="x")
     assert (meta.width, meta.height, meta.threshold, meta.version) == (960, 540, 0.5, __version__)
     assert meta.mean == pytest.approx((0.485, 0.456, 0.406)) and meta.std == pytest.approx((0.229, 0.224, 0.225))
-    assert json.loads(meta.to_json()) == {"model": "x", "width": 960, "height": 540, "mean": list(meta.mean),
-                                          "std": list(meta.std), "threshold": 0.5, "version": __version__,
-                                          "model_kwargs": {}, "extra": {}}
+    assert json.loads(meta.to_json()) == {
+        "model": "x",
+        "width": 960,
+        "height": 540,
+        "mean": list(meta.mean),
+        "std": list(meta.std),
+        "threshold": 0.5,
+        "version": __version__,
+        "model_kwargs": {},
+        "extra": {},
+    }
 
 
 def test_unknown_keys_from_a_newer_version_are_dropped(tmp_path):
     header = dict(GOOD, calibration={"fx": 500}, new_flag=True)
-    assert read_meta(write(tmp_path, json.dumps(header))) == read_meta(write(tmp_path, json.dumps(GOOD), "g.safetensors"))
+    assert read_meta(write(tmp_path, json.dumps(header))) == read_meta(
+        write(tmp_path, json.dumps(GOOD), "g.safetensors")
+    )
 
 
 DAMAGE = [
-    ("model", None), ("model", 3), ("model", ""),
-    ("width", "960"), ("width", 0), ("width", -5), ("width", 9.5), ("width", True),
-    ("height", None), ("height", 0),
-    ("mean", [0.5, 0.5]), ("mean", ["a", 0.1, 0.1]), ("mean", 0.5),
-    ("std", [0.2, 0.2, 0.0]), ("std", {"r": 1}),
-    ("threshold", 1.5), ("threshold", -0.1), ("threshold", "0.5"), ("threshold", None),
-    ("version", 1), ("model_kwargs", [1]), ("model_kwargs", "n_maps=16"), ("extra", 5),
+    ("model", None),
+    ("model", 3),
+    ("model", ""),
+    ("width", "960"),
+    ("width", 0),
+    ("width", -5),
+    ("width", 9.5),
+    ("width", True),
+    ("height", None),
+    ("height", 0),
+    ("mean", [0.5, 0.5]),
+    ("mean", ["a", 0.1, 0.1]),
+    ("mean", 0.5),
+    ("std", [0.2, 0.2, 0.0]),
+    ("std", {"r": 1}),
+    ("threshold", 1.5),
+    ("threshold", -0.1),
+    ("threshold", "0.5"),
+    ("threshold", None),
+    ("version", 1),
+    ("model_kwargs", [1]),
+    ("model_kwargs", "n_maps=16"),
+    ("extra", 5),
 ]
 
 
@@ -143,7 +186,9 @@ def test_save_unwraps_a_wrapped_model_and_round_trips(tmp_path):
 
 
 def test_load_model_names_the_file_whose_weights_do_not_fit(tmp_path):
-    path = save_checkpoint(tmp_path / "other.safetensors", Two(), ModelMeta(model="clvit-light", model_kwargs=TINY_CLVIT))
+    path = save_checkpoint(
+        tmp_path / "other.safetensors", Two(), ModelMeta(model="clvit-light", model_kwargs=TINY_CLVIT)
+    )
     with pytest.raises(ClvitError, match=r"other.safetensors: weights do not fit model"):
         load_model(path)
 
@@ -151,8 +196,11 @@ def test_load_model_names_the_file_whose_weights_do_not_fit(tmp_path):
 def test_weights_that_do_not_fit_say_how(tmp_path):
     path = tmp_path / "w.safetensors"
     good = Two().state_dict()
-    with pytest.raises(ClvitError, match=r"w.safetensors: weights do not fit model \(missing 'b.bias'; "
-                                         r"1 missing, 0 unexpected, 0 mis-shaped tensors\)"):
+    with pytest.raises(
+        ClvitError,
+        match=r"w.safetensors: weights do not fit model \(missing 'b.bias'; "
+        r"1 missing, 0 unexpected, 0 mis-shaped tensors\)",
+    ):
         load_weights(Two(), {k: v for k, v in good.items() if k != "b.bias"}, path)
     with pytest.raises(ClvitError, match=r"\(unexpected 'c'; 0 missing, 1 unexpected, 0 mis-shaped"):
         load_weights(Two(), dict(good, c=torch.zeros(1)), path)

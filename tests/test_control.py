@@ -82,6 +82,7 @@ def test_closed_loop_converges_onto_the_line():
 def test_integral_removes_the_offset_a_current_leaves():
     """A current of 0.1 m/s pushing the vehicle right: without the integral it settles off the
     line (where the cross-track term balances the crab angle), with it on the line."""
+
     def settle(gains):
         y, psi, state, dt = 0.0, 0.0, CRUISING, 0.1
         for _ in range(1500):
@@ -101,13 +102,16 @@ def test_gains_file(tmp_path):
     assert gains.surge_m_s == 0.4 and gains.cross_track_gain == 2.0 and gains.max_yaw_rate_rad_s == 0.5
 
 
-@pytest.mark.parametrize("text,problem", [
-    (None, "no such control gains file"),
-    ("surge: 1\n", "unknown gain 'surge'"),
-    ("surge_m_s: fast\n", "expected a number"),
-    ("max_yaw_rate_rad_s: 0\n", "must be positive"),
-    ("[1, 2]\n", "expected a YAML mapping"),
-])
+@pytest.mark.parametrize(
+    "text,problem",
+    [
+        (None, "no such control gains file"),
+        ("surge: 1\n", "unknown gain 'surge'"),
+        ("surge_m_s: fast\n", "expected a number"),
+        ("max_yaw_rate_rad_s: 0\n", "must be positive"),
+        ("[1, 2]\n", "expected a YAML mapping"),
+    ],
+)
 def test_bad_gains_files(tmp_path, text, problem):
     path = tmp_path / "gains.yaml"
     if text is not None:

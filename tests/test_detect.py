@@ -61,8 +61,9 @@ def write_video(path, frames_rgb, fps=10.0):
     return path
 
 
-def write_bag(path, frames_rgb, ros2, compressed, topics=("/camera/image",), t0_ns=1_700_000_000_000_000_000,
-              mcap=False):
+def write_bag(
+    path, frames_rgb, ros2, compressed, topics=("/camera/image",), t0_ns=1_700_000_000_000_000_000, mcap=False
+):
     """A bag with image topics (+ an unrelated topic), one message per 100 ms on each."""
     from rosbags.typesys import Stores, get_typestore
 
@@ -71,8 +72,9 @@ def write_bag(path, frames_rgb, ros2, compressed, topics=("/camera/image",), t0_
     if ros2:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
-        writer = Writer(path, version=Writer.VERSION_LATEST,
-                        storage_plugin=StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3)
+        writer = Writer(
+            path, version=Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3
+        )
         serialize = store.serialize_cdr
     else:
         from rosbags.rosbag1 import Writer
@@ -86,16 +88,20 @@ def write_bag(path, frames_rgb, ros2, compressed, topics=("/camera/image",), t0_
         for i, frame in enumerate(frames_rgb):
             t = t0_ns + i * 100_000_000
             stamp = types["builtin_interfaces/msg/Time"](sec=t // 10**9, nanosec=t % 10**9)
-            header = (types["std_msgs/msg/Header"](stamp=stamp, frame_id="cam") if ros2 else
-                      types["std_msgs/msg/Header"](seq=i, stamp=stamp, frame_id="cam"))
+            header = (
+                types["std_msgs/msg/Header"](stamp=stamp, frame_id="cam")
+                if ros2
+                else types["std_msgs/msg/Header"](seq=i, stamp=stamp, frame_id="cam")
+            )
             if compressed:
                 ok, png = cv2.imencode(".png", cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
                 msg = types[msgtype](header=header, format="png", data=png.ravel())
             else:
                 h, w = frame.shape[:2]
                 bgr = cv2.cvtColor(frame, cv2.COLOR_RGB2BGR)
-                msg = types[msgtype](header=header, height=h, width=w, encoding="bgr8",
-                                     is_bigendian=0, step=w * 3, data=bgr.ravel())
+                msg = types[msgtype](
+                    header=header, height=h, width=w, encoding="bgr8", is_bigendian=0, step=w * 3, data=bgr.ravel()
+                )
             for image_conn in image_conns:
                 writer.write(image_conn, t, serialize(msg, msgtype))
             writer.write(other_conn, t, serialize(types["std_msgs/msg/Float32"](data=float(i)), "std_msgs/msg/Float32"))
@@ -128,6 +134,7 @@ def assert_one_error_line(status, err, *fragments):
 
 
 # --- images and folders ----------------------------------------------------------------
+
 
 def test_folder_of_images_with_known_lines(tmp_path, bright_predictor):
     folder = tmp_path / "frames"
@@ -166,12 +173,24 @@ def test_single_image_through_the_cli_with_a_real_checkpoint(tmp_path, capsys, t
     assert summary["kind"] == "image" and summary["frames"] == 1 and summary["overlay_video"] is None
     (record,) = read_jsonl(tmp_path / "o" / "lines.jsonl")
     assert record["source"] == str(image)
-    assert set(record) >= {"source", "frame", "timestamp", "width", "height", "dominant", "lines", "latency_ms",
-                           "heading_error_deg", "lateral_offset_px", "line_lost"}
+    assert set(record) >= {
+        "source",
+        "frame",
+        "timestamp",
+        "width",
+        "height",
+        "dominant",
+        "lines",
+        "latency_ms",
+        "heading_error_deg",
+        "lateral_offset_px",
+        "line_lost",
+    }
     assert cv2.imread(str(tmp_path / "o" / "masks" / "one.png"), cv2.IMREAD_GRAYSCALE).shape == (H, W)
 
 
 # --- video and camera ------------------------------------------------------------------
+
 
 def test_video_every_second_frame(tmp_path, bright_predictor):
     frames = [frame_with_line(80 + 4 * i, 120) for i in range(6)]
@@ -211,6 +230,7 @@ def test_camera_index_reads_frames_until_max_frames(tmp_path, bright_predictor, 
 
 # --- ROS bags --------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("ros2,compressed,mcap", [(False, False, False), (True, True, False), (True, False, True)])
 def test_bag_in_bag_out(tmp_path, bright_predictor, ros2, compressed, mcap):
     import yaml
@@ -228,12 +248,22 @@ def test_bag_in_bag_out(tmp_path, bright_predictor, ros2, compressed, mcap):
         info = yaml.safe_load((out_bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
         assert info["version"] == 8
         assert info["storage_identifier"] == ("mcap" if mcap else "sqlite3")
-        assert all(isinstance(t["topic_metadata"]["offered_qos_profiles"], str) for t in info["topics_with_message_count"])
+        assert all(
+            isinstance(t["topic_metadata"]["offered_qos_profiles"], str) for t in info["topics_with_message_count"]
+        )
     topics = read_bag(out_bag)
     ns = "/camera/clvit"  # next to the camera's topic /camera/image
-    assert sorted(topics) == sorted(f"{ns}/{name}" for name in (
-        "mask", "overlay/compressed", "line", "navigation/heading_error", "navigation/lateral_offset",
-        "navigation/line_lost"))
+    assert sorted(topics) == sorted(
+        f"{ns}/{name}"
+        for name in (
+            "mask",
+            "overlay/compressed",
+            "line",
+            "navigation/heading_error",
+            "navigation/lateral_offset",
+            "navigation/line_lost",
+        )
+    )
     assert all(len(messages) == 4 for messages in topics.values())
     t0, mask_msg = topics[f"{ns}/mask"][0]
     assert t0 == 1_700_000_000_000_000_000 and mask_msg.header.frame_id == "cam"
@@ -245,29 +275,62 @@ def test_bag_in_bag_out(tmp_path, bright_predictor, ros2, compressed, mcap):
     marker = topics[f"{ns}/line"][0][1]
     d = records[0]["dominant"]
     assert (marker.type, marker.action, marker.header.frame_id) == (1, 0, "cam")  # LINE_STRIP, ADD
-    assert [(p.x, p.y, p.z) for p in marker.points] == [pytest.approx((d["x1"], d["y1"], 0), abs=0.1),
-                                                        pytest.approx((d["x2"], d["y2"], 0), abs=0.1)]
+    assert [(p.x, p.y, p.z) for p in marker.points] == [
+        pytest.approx((d["x1"], d["y1"], 0), abs=0.1),
+        pytest.approx((d["x2"], d["y2"], 0), abs=0.1),
+    ]
     assert topics[f"{ns}/line"][3][1].action == 1  # REMOVE: no line in the last frame
     heading = topics[f"{ns}/navigation/heading_error"][0][1].data
     assert heading == pytest.approx(math.radians(records[0]["heading_error_deg"]), abs=1e-3)
-    assert topics[f"{ns}/navigation/lateral_offset"][0][1].data == pytest.approx(records[0]["lateral_offset_px"], abs=0.1)
+    assert topics[f"{ns}/navigation/lateral_offset"][0][1].data == pytest.approx(
+        records[0]["lateral_offset_px"], abs=0.1
+    )
     assert [m.data for _, m in topics[f"{ns}/navigation/line_lost"]] == [r["line_lost"] for r in records]
 
 
 def test_bag_topic_choice(tmp_path, capsys, tiny_checkpoint):
-    bag = write_bag(tmp_path / "in.bag", [frame_with_line(90, 110)] * 2, ros2=False, compressed=False,
-                    topics=("/camera/image", "/camera2/image"))
-    status, _, err = run_cli(capsys, "detect", bag, "--topic", "/nope", "--weights", tiny_checkpoint,
-                             "--out", tmp_path / "o")
+    bag = write_bag(
+        tmp_path / "in.bag",
+        [frame_with_line(90, 110)] * 2,
+        ros2=False,
+        compressed=False,
+        topics=("/camera/image", "/camera2/image"),
+    )
+    status, _, err = run_cli(
+        capsys, "detect", bag, "--topic", "/nope", "--weights", tiny_checkpoint, "--out", tmp_path / "o"
+    )
     assert_one_error_line(status, err, "/nope", "available image topics: /camera/image, /camera2/image")
     status, _, err = run_cli(capsys, "detect", bag, "--weights", tiny_checkpoint, "--out", tmp_path / "o")
     assert_one_error_line(status, err, "several image topics", "--topic")
-    status, out, err = run_cli(capsys, "detect", bag, "--topic", "/camera/image", "--weights", tiny_checkpoint,
-                               "--out", tmp_path / "o", "--json")
+    status, out, err = run_cli(
+        capsys,
+        "detect",
+        bag,
+        "--topic",
+        "/camera/image",
+        "--weights",
+        tiny_checkpoint,
+        "--out",
+        tmp_path / "o",
+        "--json",
+    )
     assert status == 0, err
     assert json.loads(out)["frames"] == 2 and (tmp_path / "o" / "in_clvit.bag").is_file()
-    status, out, err = run_cli(capsys, "detect", bag, "--topic", "/camera2/image", "--weights", tiny_checkpoint, "--every", "2",
-                               "--out", tmp_path / "o2", "--json", "--no-frame-images")
+    status, out, err = run_cli(
+        capsys,
+        "detect",
+        bag,
+        "--topic",
+        "/camera2/image",
+        "--weights",
+        tiny_checkpoint,
+        "--every",
+        "2",
+        "--out",
+        tmp_path / "o2",
+        "--json",
+        "--no-frame-images",
+    )
     assert status == 0, err
     assert [r["frame"] for r in read_jsonl(tmp_path / "o2" / "lines.jsonl")] == [0]
     assert not (tmp_path / "o2" / "masks").exists()
@@ -281,12 +344,17 @@ def test_bag_without_image_topics(tmp_path, capsys, tiny_checkpoint):
     store = get_typestore(Stores.ROS1_NOETIC)
     with Writer(tmp_path / "depth.bag") as writer:
         conn = writer.add_connection("/depth", "std_msgs/msg/Float32", typestore=store)
-        writer.write(conn, 1, store.serialize_ros1(store.types["std_msgs/msg/Float32"](data=1.0), "std_msgs/msg/Float32"))
-    status, _, err = run_cli(capsys, "detect", tmp_path / "depth.bag", "--weights", tiny_checkpoint, "--out", tmp_path / "o")
+        writer.write(
+            conn, 1, store.serialize_ros1(store.types["std_msgs/msg/Float32"](data=1.0), "std_msgs/msg/Float32")
+        )
+    status, _, err = run_cli(
+        capsys, "detect", tmp_path / "depth.bag", "--weights", tiny_checkpoint, "--out", tmp_path / "o"
+    )
     assert_one_error_line(status, err, "no image topics", "/depth")
 
 
 # --- bad inputs ------------------------------------------------------------------------
+
 
 def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys, tiny_checkpoint):
     (tmp_path / "broken.mp4").write_bytes(b"not a video at all")
@@ -300,8 +368,9 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys, tiny_checkpoint):
     for target, fragment in cases:
         status, _, err = run_cli(capsys, "detect", target, "--weights", tiny_checkpoint, "--out", tmp_path / "o")
         assert_one_error_line(status, err, fragment)
-    status, _, err = run_cli(capsys, "detect", tmp_path / "broken.mp4", "--weights", tmp_path / "nope.safetensors",
-                             "--out", tmp_path / "o")
+    status, _, err = run_cli(
+        capsys, "detect", tmp_path / "broken.mp4", "--weights", tmp_path / "nope.safetensors", "--out", tmp_path / "o"
+    )
     assert_one_error_line(status, err, "nope.safetensors")
 
 
@@ -311,7 +380,9 @@ def test_corrupt_file_in_a_folder_is_skipped_and_counted(tmp_path, capsys, tiny_
     for name in ("a.png", "b.png"):
         cv2.imwrite(str(folder / name), frame_with_line(90, 110))
     (folder / "c.png").write_bytes(b"\x89PNG truncated")
-    status, out, err = run_cli(capsys, "detect", folder, "--weights", tiny_checkpoint, "--out", tmp_path / "o", "--json")
+    status, out, err = run_cli(
+        capsys, "detect", folder, "--weights", tiny_checkpoint, "--out", tmp_path / "o", "--json"
+    )
     assert status == 0, err
     assert json.loads(out)["skipped_files"] == [str(folder / "c.png")]
     assert "warning: skipped" in err and "c.png" in err
@@ -325,6 +396,7 @@ def test_library_raises_clvit_error_for_bad_every(tmp_path, bright_predictor):
 
 
 # --- clvit lines -----------------------------------------------------------------------
+
 
 def test_lines_cli_json_lines_in_given_order_and_bad_mask(tmp_path, capsys):
     masks = tmp_path / "masks"

@@ -68,7 +68,9 @@ def test_detect_with_onnx_weights_alone(exported, tmp_path, capsys):
 
     image = np.full((60, 100, 3), 30, np.uint8)
     cv2.imwrite(str(tmp_path / "f.png"), image)
-    status = main(["detect", str(tmp_path / "f.png"), "--weights", str(exported), "--out", str(tmp_path / "o"), "--json"])
+    status = main(
+        ["detect", str(tmp_path / "f.png"), "--weights", str(exported), "--out", str(tmp_path / "o"), "--json"]
+    )
     assert status == 0
     assert json.loads(capsys.readouterr().out)["frames"] == 1
     record = json.loads((tmp_path / "o" / "lines.jsonl").read_text())
@@ -84,15 +86,17 @@ class TinyNet(torch.nn.Module):
         self.head = torch.nn.Conv2d(4, 1, 1)
 
     def forward(self, x):
-        return F.interpolate(self.head(torch.relu(self.conv(x))), size=x.shape[-2:], mode="bilinear",
-                             align_corners=False)
+        return F.interpolate(
+            self.head(torch.relu(self.conv(x))), size=x.shape[-2:], mode="bilinear", align_corners=False
+        )
 
 
 def test_dynamic_export_runs_any_size(tmp_path):
     torch.manual_seed(0)
     model = TinyNet().eval()
-    path = export_onnx(model, tmp_path / "dyn.onnx", size=(96, 64), dynamic=True,
-                       meta=ModelMeta(model="tiny", width=96, height=64))
+    path = export_onnx(
+        model, tmp_path / "dyn.onnx", size=(96, 64), dynamic=True, meta=ModelMeta(model="tiny", width=96, height=64)
+    )
     runner = load_onnx(path)
     assert runner.fixed_batch == 1  # a batch runs frame by frame
     for batch, size in ((1, (96, 64)), (3, (150, 100)), (1, (70, 130))):

@@ -27,10 +27,20 @@ from hypothesis import strategies as st
 
 from clvit.errors import ClvitError
 
-settings.register_profile("fast", max_examples=40, deadline=5000, derandomize=True, database=None,
-                          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-settings.register_profile("long", max_examples=2000, deadline=5000,
-                          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+settings.register_profile(
+    "fast",
+    max_examples=40,
+    deadline=5000,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+settings.register_profile(
+    "long",
+    max_examples=2000,
+    deadline=5000,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "fast"))
 pytestmark = pytest.mark.fuzz
 
@@ -46,14 +56,14 @@ def result_or_clvit_error(read, *args):
 
 # --- images and masks -------------------------------------------------------------------------
 
+
 def _chunk(kind: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
 
 
 def forged_png(width: int, height: int, depth: int = 8, colour: int = 0, body: bytes = b"") -> bytes:
     ihdr = struct.pack(">IIBBBBB", width, height, depth, colour, 0, 0, 0)
-    return (b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", zlib.compress(body))
-            + _chunk(b"IEND", b""))
+    return b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", zlib.compress(body)) + _chunk(b"IEND", b"")
 
 
 def _encoded(suffix: str, channels: int) -> bytes:
@@ -80,17 +90,22 @@ def damaged_images(draw):
         elif kind == "insert":
             data[at:at] = draw(st.binary(min_size=1, max_size=16))
         elif data:
-            del data[at:at + draw(st.integers(1, 16))]
+            del data[at : at + draw(st.integers(1, 16))]
     return bytes(data)
 
 
-forged_pngs = st.builds(forged_png, st.integers(0, 2**31 - 1), st.integers(0, 2**31 - 1),
-                        st.sampled_from([1, 2, 4, 8, 16]), st.sampled_from([0, 2, 3, 4, 6]),
-                        st.binary(max_size=64))
+forged_pngs = st.builds(
+    forged_png,
+    st.integers(0, 2**31 - 1),
+    st.integers(0, 2**31 - 1),
+    st.sampled_from([1, 2, 4, 8, 16]),
+    st.sampled_from([0, 2, 3, 4, 6]),
+    st.binary(max_size=64),
+)
 
 
 @given(data=st.one_of(damaged_images(), forged_pngs, st.binary(max_size=256)))
-@example(data=forged_png(100_000, 100_000))        # a decompression bomb of 80 bytes
+@example(data=forged_png(100_000, 100_000))  # a decompression bomb of 80 bytes
 @example(data=forged_png(20_000, 20_000, colour=3))  # the same as a palette PNG
 @example(data=forged_png(0, 0))
 @example(data=b"")
@@ -115,14 +130,32 @@ def test_image_and_mask_readers(tmp_path_factory, data):
 
 # --- safetensors headers and clvit metadata -------------------------------------------------------
 
-json_values = st.recursive(st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats(allow_nan=True)
-                           | st.text(max_size=10),
-                           lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
-                           max_leaves=12)
-GOOD_META = {"model": "clvit-light", "width": 64, "height": 64, "mean": [0.5, 0.5, 0.5], "std": [0.25, 0.25, 0.25],
-             "threshold": 0.5, "version": "0", "model_kwargs": {"decoder_features": 32, "n_maps": 8}, "extra": {}}
-KWARG_NAMES = ["n_maps", "decoder_features", "n_queries", "embed_dim", "patch_px", "token_pool", "half_res_conv",
-               "no_such_argument"]
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats(allow_nan=True) | st.text(max_size=10),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+    max_leaves=12,
+)
+GOOD_META = {
+    "model": "clvit-light",
+    "width": 64,
+    "height": 64,
+    "mean": [0.5, 0.5, 0.5],
+    "std": [0.25, 0.25, 0.25],
+    "threshold": 0.5,
+    "version": "0",
+    "model_kwargs": {"decoder_features": 32, "n_maps": 8},
+    "extra": {},
+}
+KWARG_NAMES = [
+    "n_maps",
+    "decoder_features",
+    "n_queries",
+    "embed_dim",
+    "patch_px",
+    "token_pool",
+    "half_res_conv",
+    "no_such_argument",
+]
 
 
 @st.composite
@@ -131,9 +164,11 @@ def metadata_texts(draw):
     for key in draw(st.lists(st.sampled_from(sorted(GOOD_META)), max_size=3, unique=True)):
         meta[key] = draw(json_values)
     if draw(st.booleans()):
-        meta["model_kwargs"] = draw(st.dictionaries(st.sampled_from(KWARG_NAMES),
-                                                    st.integers(-4, 2**31) | st.booleans() | st.floats(0, 100),
-                                                    max_size=3))
+        meta["model_kwargs"] = draw(
+            st.dictionaries(
+                st.sampled_from(KWARG_NAMES), st.integers(-4, 2**31) | st.booleans() | st.floats(0, 100), max_size=3
+            )
+        )
     text = json.dumps(meta)
     if draw(st.booleans()):
         text = text[: draw(st.integers(0, len(text)))]
@@ -176,12 +211,16 @@ def test_safetensors_headers(tmp_path_factory, header, declared, tail):
 
 # --- ONNX metadata ------------------------------------------------------------------------------
 
+
 def _tiny_onnx(metadata: str | None) -> bytes:
     from onnx import TensorProto, helper
 
-    graph = helper.make_graph([helper.make_node("Identity", ["image"], ["logits"])], "g",
-                              [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, 8, 8])],
-                              [helper.make_tensor_value_info("logits", TensorProto.FLOAT, [1, 3, 8, 8])])
+    graph = helper.make_graph(
+        [helper.make_node("Identity", ["image"], ["logits"])],
+        "g",
+        [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, 8, 8])],
+        [helper.make_tensor_value_info("logits", TensorProto.FLOAT, [1, 3, 8, 8])],
+    )
     proto = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     if metadata is not None:
         helper.set_model_props(proto, {"clvit": metadata})
@@ -202,8 +241,21 @@ def test_onnx_metadata(tmp_path_factory, text, damage):
 
 # --- YAML configs -------------------------------------------------------------------------------
 
-CONFIG_KEYS = ["model", "data", "train_sites", "val_site", "size", "epochs", "lr", "seed", "model_kwargs",
-               "weight_decay", "threshold", "batch", "unknown_key"]
+CONFIG_KEYS = [
+    "model",
+    "data",
+    "train_sites",
+    "val_site",
+    "size",
+    "epochs",
+    "lr",
+    "seed",
+    "model_kwargs",
+    "weight_decay",
+    "threshold",
+    "batch",
+    "unknown_key",
+]
 
 
 @st.composite
@@ -211,12 +263,21 @@ def config_texts(draw):
     import yaml
 
     values = draw(st.dictionaries(st.sampled_from(CONFIG_KEYS), json_values, max_size=5))
-    text = yaml.safe_dump(values) if draw(st.booleans()) else json.dumps(values, allow_nan=False) \
-        if not _has_nan(values) else "{}"
+    text = (
+        yaml.safe_dump(values)
+        if draw(st.booleans())
+        else json.dumps(values, allow_nan=False)
+        if not _has_nan(values)
+        else "{}"
+    )
     if draw(st.booleans()):  # a YAML construct or plain noise spliced in
         at = draw(st.integers(0, len(text)))
-        piece = draw(st.sampled_from(["&a [1, 2]", "*a", "!!python/object:os.system", "{", "- ", ": :", "\t",
-                                      "\ufeff", "&a [*a]", "? x"]) | st.text(max_size=8))
+        piece = draw(
+            st.sampled_from(
+                ["&a [1, 2]", "*a", "!!python/object:os.system", "{", "- ", ": :", "\t", "\ufeff", "&a [*a]", "? x"]
+            )
+            | st.text(max_size=8)
+        )
         text = text[:at] + piece + text[at:]
     return text
 
@@ -253,6 +314,7 @@ def test_yaml_configs(tmp_path_factory, text):
 
 # --- ROS bag messages ---------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def ros2_types():
     from rosbags.typesys import Stores, get_typestore
@@ -260,22 +322,51 @@ def ros2_types():
     return get_typestore(Stores.ROS2_HUMBLE).types
 
 
-ENCODINGS = ["rgb8", "bgr8", "rgba8", "bgra8", "mono8", "8UC1", "8UC3", "mono16", "16UC1", "bayer_rggb8",
-             "bayer_bggr8", "bayer_gbrg8", "bayer_grbg8", "yuv422", "32FC1", ""]
+ENCODINGS = [
+    "rgb8",
+    "bgr8",
+    "rgba8",
+    "bgra8",
+    "mono8",
+    "8UC1",
+    "8UC3",
+    "mono16",
+    "16UC1",
+    "bayer_rggb8",
+    "bayer_bggr8",
+    "bayer_gbrg8",
+    "bayer_grbg8",
+    "yuv422",
+    "32FC1",
+    "",
+]
 
 
-@given(encoding=st.sampled_from(ENCODINGS), width=st.integers(0, 2**32 - 1) | st.integers(0, 40),
-       height=st.integers(0, 2**32 - 1) | st.integers(0, 40), step=st.integers(0, 2**32 - 1) | st.integers(0, 200),
-       data=st.binary(max_size=4096), big_endian=st.integers(0, 1))
+@given(
+    encoding=st.sampled_from(ENCODINGS),
+    width=st.integers(0, 2**32 - 1) | st.integers(0, 40),
+    height=st.integers(0, 2**32 - 1) | st.integers(0, 40),
+    step=st.integers(0, 2**32 - 1) | st.integers(0, 200),
+    data=st.binary(max_size=4096),
+    big_endian=st.integers(0, 1),
+)
 @example(encoding="rgb8", width=0, height=0, step=0, data=b"", big_endian=0)
 @example(encoding="mono16", width=4, height=4, step=8, data=b"\0" * 10, big_endian=0)
 def test_raw_image_messages(ros2_types, encoding, width, height, step, data, big_endian):
     from clvit.bags import image_message_to_rgb
 
-    header = ros2_types["std_msgs/msg/Header"](stamp=ros2_types["builtin_interfaces/msg/Time"](sec=0, nanosec=0),
-                                               frame_id="cam")
-    msg = ros2_types["sensor_msgs/msg/Image"](header=header, height=height, width=width, encoding=encoding,
-                                              is_bigendian=big_endian, step=step, data=np.frombuffer(data, np.uint8))
+    header = ros2_types["std_msgs/msg/Header"](
+        stamp=ros2_types["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id="cam"
+    )
+    msg = ros2_types["sensor_msgs/msg/Image"](
+        header=header,
+        height=height,
+        width=width,
+        encoding=encoding,
+        is_bigendian=big_endian,
+        step=step,
+        data=np.frombuffer(data, np.uint8),
+    )
     image = result_or_clvit_error(image_message_to_rgb, msg)
     if image is not None:
         assert image.shape == (height, width, 3) and image.dtype == np.uint8
@@ -285,8 +376,9 @@ def test_raw_image_messages(ros2_types, encoding, width, height, step, data, big
 def test_compressed_image_messages(ros2_types, data, fmt):
     from clvit.bags import image_message_to_rgb
 
-    header = ros2_types["std_msgs/msg/Header"](stamp=ros2_types["builtin_interfaces/msg/Time"](sec=0, nanosec=0),
-                                               frame_id="cam")
+    header = ros2_types["std_msgs/msg/Header"](
+        stamp=ros2_types["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id="cam"
+    )
     msg = ros2_types["sensor_msgs/msg/CompressedImage"](header=header, format=fmt, data=np.frombuffer(data, np.uint8))
     image = result_or_clvit_error(image_message_to_rgb, msg)
     if image is not None:
@@ -308,9 +400,11 @@ def small_bag(suffix: str) -> bytes:
         return next(write_bag(Path(folder) / "b", frames, ros2=True, compressed=True).glob("*.db3")).read_bytes()
 
 
-@given(suffix=st.sampled_from([".bag", ".db3"]), damage=st.lists(st.tuples(st.integers(0, 2**20), st.integers(1, 255)),
-                                                                  max_size=4),
-       cut=st.integers(0, 2**20))
+@given(
+    suffix=st.sampled_from([".bag", ".db3"]),
+    damage=st.lists(st.tuples(st.integers(0, 2**20), st.integers(1, 255)), max_size=4),
+    cut=st.integers(0, 2**20),
+)
 @example(suffix=".db3", damage=[], cut=24581)  # cut inside a page: SQLite reports a malformed file mid-read
 def test_damaged_bag_files(tmp_path_factory, suffix, damage, cut):
     from clvit.bags import BagSource
@@ -318,7 +412,7 @@ def test_damaged_bag_files(tmp_path_factory, suffix, damage, cut):
     data = bytearray(small_bag(suffix))
     for at, xor in damage:
         data[at % len(data)] ^= xor
-    del data[max(16, cut % (len(data) + 1)):]
+    del data[max(16, cut % (len(data) + 1)) :]
     path = tmp_path_factory.mktemp("bag") / f"x{suffix}"
     path.write_bytes(bytes(data))
 

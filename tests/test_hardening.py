@@ -40,6 +40,7 @@ def assert_one_error_line(status, err, *fragments):
 
 def png_header_only(width: int, height: int, colour_type: int = 0) -> bytes:
     """A PNG whose IHDR claims width x height, with one tiny IDAT: a few dozen bytes."""
+
     def chunk(kind: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
 
@@ -49,15 +50,24 @@ def png_header_only(width: int, height: int, colour_type: int = 0) -> bytes:
 
 # --- checkpoint and ONNX metadata ----------------------------------------------------------
 
-GOOD_META = {"model": "clvit-light", "width": 64, "height": 64, "mean": [0.5, 0.5, 0.5],
-             "std": [0.25, 0.25, 0.25], "threshold": 0.5, "version": "0", "model_kwargs": {}, "extra": {}}
+GOOD_META = {
+    "model": "clvit-light",
+    "width": 64,
+    "height": 64,
+    "mean": [0.5, 0.5, 0.5],
+    "std": [0.25, 0.25, 0.25],
+    "threshold": 0.5,
+    "version": "0",
+    "model_kwargs": {},
+    "extra": {},
+}
 
 BAD_META = [
     ({"model_kwargs": {"no_such_argument": 1}}, "no_such_argument"),
     ({"model_kwargs": {"n_maps": -3}}, "n_maps"),
-    ({"model_kwargs": {"n_maps": 200_000_000}}, "parameters"),     # would be 27 TB of weights
-    ({"model_kwargs": {"n_maps": 2e8}}, "n_maps"),                 # a float where an int goes
-    ({"model_kwargs": {"patch_px": 0}}, "patch_px"),                # builds, but cannot run
+    ({"model_kwargs": {"n_maps": 200_000_000}}, "parameters"),  # would be 27 TB of weights
+    ({"model_kwargs": {"n_maps": 2e8}}, "n_maps"),  # a float where an int goes
+    ({"model_kwargs": {"patch_px": 0}}, "patch_px"),  # builds, but cannot run
     ({"model_kwargs": {"n_maps": {"deep": 1}}}, "model_kwargs"),
     ({"width": 0}, "width"),
     ({"height": -540}, "height"),
@@ -102,17 +112,27 @@ def tiny_onnx(path, metadata: str):
     import onnx
     from onnx import TensorProto, helper
 
-    graph = helper.make_graph([helper.make_node("Identity", ["image"], ["logits"])], "g",
-                              [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, 64, 64])],
-                              [helper.make_tensor_value_info("logits", TensorProto.FLOAT, [1, 3, 64, 64])])
+    graph = helper.make_graph(
+        [helper.make_node("Identity", ["image"], ["logits"])],
+        "g",
+        [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, 64, 64])],
+        [helper.make_tensor_value_info("logits", TensorProto.FLOAT, [1, 3, 64, 64])],
+    )
     proto = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     helper.set_model_props(proto, {META_KEY: metadata})
     onnx.save(proto, str(path))
     return path
 
 
-@pytest.mark.parametrize("change,fragment", [({"std": [0, 0, 0]}, "std"), ({"width": "wide"}, "width"),
-                                             ({"mean": [0.1]}, "mean"), ({"threshold": None}, "threshold")])
+@pytest.mark.parametrize(
+    "change,fragment",
+    [
+        ({"std": [0, 0, 0]}, "std"),
+        ({"width": "wide"}, "width"),
+        ({"mean": [0.1]}, "mean"),
+        ({"threshold": None}, "threshold"),
+    ],
+)
 def test_onnx_metadata_out_of_bounds(tmp_path, capsys, change, fragment):
     from clvit.export import read_onnx_meta
 
@@ -126,6 +146,7 @@ def test_onnx_metadata_out_of_bounds(tmp_path, capsys, change, fragment):
 
 
 # --- decompression bombs and impossible sizes ------------------------------------------------
+
 
 def test_readers_refuse_a_bomb_from_its_header(tmp_path):
     from clvit.io import MAX_IMAGE_PIXELS, image_size, read_grey, read_image, read_mask
@@ -189,8 +210,15 @@ def test_lines_and_detect_refuse_a_bomb_in_one_line(tmp_path, capsys, tiny_check
 def image_message(store, width, height, data=b"", encoding="rgb8"):
     types = store.types
     header = types["std_msgs/msg/Header"](stamp=types["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id="cam")
-    return types["sensor_msgs/msg/Image"](header=header, height=height, width=width, encoding=encoding,
-                                          is_bigendian=0, step=width * 3, data=np.frombuffer(data, np.uint8))
+    return types["sensor_msgs/msg/Image"](
+        header=header,
+        height=height,
+        width=width,
+        encoding=encoding,
+        is_bigendian=0,
+        step=width * 3,
+        data=np.frombuffer(data, np.uint8),
+    )
 
 
 def test_bag_messages_of_impossible_size(tmp_path):
@@ -205,17 +233,21 @@ def test_bag_messages_of_impossible_size(tmp_path):
     with pytest.raises(ClvitError, match="truncated"):
         image_message_to_rgb(image_message(store, 4, 4, b"\0" * 10, encoding="mono16"))
     compressed = store.types["sensor_msgs/msg/CompressedImage"](
-        header=image_message(store, 1, 1).header, format="png",
-        data=np.frombuffer(png_header_only(100_000, 100_000), np.uint8))
+        header=image_message(store, 1, 1).header,
+        format="png",
+        data=np.frombuffer(png_header_only(100_000, 100_000), np.uint8),
+    )
     with pytest.raises(ClvitError, match="MAX_IMAGE_PIXELS"):
         image_message_to_rgb(compressed)
-    empty = store.types["sensor_msgs/msg/CompressedImage"](header=compressed.header, format="jpeg",
-                                                            data=np.zeros(0, np.uint8))
+    empty = store.types["sensor_msgs/msg/CompressedImage"](
+        header=compressed.header, format="jpeg", data=np.zeros(0, np.uint8)
+    )
     with pytest.raises(ClvitError, match="empty"):
         image_message_to_rgb(empty)
 
 
 # --- names in messages --------------------------------------------------------------------
+
 
 def test_a_newline_in_a_file_name_cannot_split_or_forge_an_error_line(tmp_path, capsys):
     assert quote_path("plain/a b.png") == "plain/a b.png"
@@ -227,6 +259,7 @@ def test_a_newline_in_a_file_name_cannot_split_or_forge_an_error_line(tmp_path, 
 
 
 # --- write errors -----------------------------------------------------------------------------
+
 
 @pytest.fixture
 def disk_full(monkeypatch):
@@ -285,10 +318,28 @@ def test_detect_export_synth_train_write_errors_are_one_line(tmp_path, capsys, t
     cases = [
         (["detect", frame, "--weights", tiny_checkpoint, "--out", tmp_path / "a_file"], "a_file"),
         (["export", "--weights", tiny_checkpoint, "--out", tmp_path / "a_folder.onnx"], "is a folder"),
-        (["synth", tmp_path / "a_file" / "data", "--per-site", "1", "--size", "64x36", "--sites", "florida"], "is a file"),
-        (["train", "--data", synthetic_root, "--train-sites", "florida", "--val-site", "", "--out",
-          tmp_path / "a_file", "--epochs", "1", "--model-kwargs", json.dumps({"decoder_features": 32, "n_maps": 8})],
-         "a_file"),
+        (
+            ["synth", tmp_path / "a_file" / "data", "--per-site", "1", "--size", "64x36", "--sites", "florida"],
+            "is a file",
+        ),
+        (
+            [
+                "train",
+                "--data",
+                synthetic_root,
+                "--train-sites",
+                "florida",
+                "--val-site",
+                "",
+                "--out",
+                tmp_path / "a_file",
+                "--epochs",
+                "1",
+                "--model-kwargs",
+                json.dumps({"decoder_features": 32, "n_maps": 8}),
+            ],
+            "a_file",
+        ),
     ]
     for argv, fragment in cases:
         status, _, err = run_cli(capsys, *argv)
@@ -300,13 +351,16 @@ def test_commands_on_a_full_or_read_only_disk(tmp_path, capsys, tiny_checkpoint,
     cv2.imwrite(str(frame), np.zeros((72, 128, 3), np.uint8))
     for fixture, fragment in (("disk_full", "No space left"), ("read_only", "Read-only")):
         request.getfixturevalue(fixture)
-        for argv in (["detect", frame, "--weights", tiny_checkpoint, "--out", tmp_path / fixture],
-                     ["synth", tmp_path / f"data_{fixture}", "--per-site", "1", "--size", "64x36", "--sites", "florida"]):
+        for argv in (
+            ["detect", frame, "--weights", tiny_checkpoint, "--out", tmp_path / fixture],
+            ["synth", tmp_path / f"data_{fixture}", "--per-site", "1", "--size", "64x36", "--sites", "florida"],
+        ):
             status, _, err = run_cli(capsys, *argv)
             assert_one_error_line(status, err, fragment)
 
 
 # --- results never lost -----------------------------------------------------------------------
+
 
 def test_detect_refuses_an_earlier_run_and_overwrite_replaces_it_whole(tmp_path, capsys, tiny_checkpoint):
     first, second = tmp_path / "first", tmp_path / "second"
@@ -327,7 +381,9 @@ def test_detect_refuses_an_earlier_run_and_overwrite_replaces_it_whole(tmp_path,
     assert (out / "lines.jsonl").read_text() == before  # the failed re-run erased nothing
     status, _, err = run_cli(capsys, "detect", second, "--weights", tiny_checkpoint, "--out", out, "--overwrite")
     assert status == 0, err
-    assert [json.loads(line)["source"] for line in (out / "lines.jsonl").read_text().splitlines()] == [str(second / "c.png")]
+    assert [json.loads(line)["source"] for line in (out / "lines.jsonl").read_text().splitlines()] == [
+        str(second / "c.png")
+    ]
     assert sorted(p.name for p in (out / "masks").iterdir()) == ["c.png"]  # no stale masks of the first run
     assert (out / "notes.txt").read_text() == "mine"
 
@@ -342,23 +398,49 @@ def test_every_command_creates_missing_output_folders(tmp_path, capsys, tiny_che
     runs = [
         (["detect", frame, "--weights", tiny_checkpoint, "--out", missing / "det"], missing / "det" / "lines.jsonl"),
         (["lines", frame, "--draw", missing / "drawn"], missing / "drawn" / "frame.png"),
-        (["synth", missing / "data", "--per-site", "1", "--size", "64x36", "--sites", "florida"],
-         missing / "data" / "florida" / "lines.jsonl"),
-        (["train", "--data", synthetic_root, "--train-sites", "florida", "--val-site", "", "--out", missing / "run",
-          "--max-steps", "1", "--batch", "2", "--size", "64x64", "--model-kwargs",
-          json.dumps({"decoder_features": 32, "n_maps": 8})], missing / "run" / "last.safetensors"),
+        (
+            ["synth", missing / "data", "--per-site", "1", "--size", "64x36", "--sites", "florida"],
+            missing / "data" / "florida" / "lines.jsonl",
+        ),
+        (
+            [
+                "train",
+                "--data",
+                synthetic_root,
+                "--train-sites",
+                "florida",
+                "--val-site",
+                "",
+                "--out",
+                missing / "run",
+                "--max-steps",
+                "1",
+                "--batch",
+                "2",
+                "--size",
+                "64x64",
+                "--model-kwargs",
+                json.dumps({"decoder_features": 32, "n_maps": 8}),
+            ],
+            missing / "run" / "last.safetensors",
+        ),
     ]
     pool = tmp_path / "pool"
     write_image(pool / "a.png", np.zeros((36, 64, 3), np.uint8))
     with Project.create(tmp_path / "proj", pool) as project:
-        project.record_prediction(project.frame("a").id, phase=1, model="m", mask=np.ones((36, 64), np.uint8), score=0.5)
-    runs.append((["weak", "export-cvat", tmp_path / "proj", missing / "cvat" / "out.xml"], missing / "cvat" / "out.xml"))
+        project.record_prediction(
+            project.frame("a").id, phase=1, model="m", mask=np.ones((36, 64), np.uint8), score=0.5
+        )
+    runs.append(
+        (["weak", "export-cvat", tmp_path / "proj", missing / "cvat" / "out.xml"], missing / "cvat" / "out.xml")
+    )
     for argv, expected in runs:
         status, _, err = run_cli(capsys, *argv)
         assert status == 0 and expected.is_file(), (argv[0], err)
 
 
 # --- train finds bad files before it writes --------------------------------------------------
+
 
 @pytest.fixture
 def small_site(tmp_path, synthetic_root):
@@ -373,9 +455,26 @@ def test_train_finds_a_truncated_file_before_writing_anything(small_site, tmp_pa
     path = sorted((small_site / "florida" / victim).iterdir())[3]
     path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     out = tmp_path / "run"
-    status, _, err = run_cli(capsys, "train", "--data", small_site, "--train-sites", "florida", "--val-site", "",
-                             "--out", out, "--workers", "1", "--epochs", "1", "--size", "64x64",
-                             "--model-kwargs", json.dumps({"decoder_features": 32, "n_maps": 8}))
+    status, _, err = run_cli(
+        capsys,
+        "train",
+        "--data",
+        small_site,
+        "--train-sites",
+        "florida",
+        "--val-site",
+        "",
+        "--out",
+        out,
+        "--workers",
+        "1",
+        "--epochs",
+        "1",
+        "--size",
+        "64x64",
+        "--model-kwargs",
+        json.dumps({"decoder_features": 32, "n_maps": 8}),
+    )
     assert_one_error_line(status, err, str(path), "truncated")
     assert not out.exists()
 
@@ -393,9 +492,27 @@ def test_a_data_loader_worker_error_arrives_as_its_own_message():
 
 
 def test_train_json_stdout_is_one_json_document(small_site, tmp_path, capsys):
-    status, out, err = run_cli(capsys, "train", "--data", small_site, "--train-sites", "florida", "--val-site", "",
-                               "--out", tmp_path / "run", "--epochs", "2", "--batch", "4", "--size", "64x64",
-                               "--model-kwargs", json.dumps({"decoder_features": 32, "n_maps": 8}), "--json")
+    status, out, err = run_cli(
+        capsys,
+        "train",
+        "--data",
+        small_site,
+        "--train-sites",
+        "florida",
+        "--val-site",
+        "",
+        "--out",
+        tmp_path / "run",
+        "--epochs",
+        "2",
+        "--batch",
+        "4",
+        "--size",
+        "64x64",
+        "--model-kwargs",
+        json.dumps({"decoder_features": 32, "n_maps": 8}),
+        "--json",
+    )
     assert status == 0, err
     result = json.loads(out)  # the whole of stdout
     assert result["epoch"] == 2 and result["best"].endswith("best.safetensors")
@@ -403,6 +520,7 @@ def test_train_json_stdout_is_one_json_document(small_site, tmp_path, capsys):
 
 
 # --- one error line, not a traceback -----------------------------------------------------------
+
 
 @pytest.fixture
 def project_root(tmp_path):
@@ -426,12 +544,20 @@ def test_a_damaged_project_database_is_one_error_line(project_root, tmp_path, ca
         assert_one_error_line(status, err, str(db), "damaged project database")
 
 
-@pytest.mark.parametrize("flags,fragment", [
-    (["--lr", "-1"], "--lr"), (["--lr", "nan"], "--lr"), (["--weight-decay", "-0.1"], "--weight-decay"),
-    (["--seed", "-1"], "--seed"), (["--seed", str(2**40)], "seed"), (["--size", "30000x30000"], "30000x30000"),
-    (["--threshold", "1.5"], "threshold"), (["--model-kwargs", '{"no_such_argument": 1}'], "no_such_argument"),
-    (["--model-kwargs", "[" * 100_000], "--model-kwargs"),
-])
+@pytest.mark.parametrize(
+    "flags,fragment",
+    [
+        (["--lr", "-1"], "--lr"),
+        (["--lr", "nan"], "--lr"),
+        (["--weight-decay", "-0.1"], "--weight-decay"),
+        (["--seed", "-1"], "--seed"),
+        (["--seed", str(2**40)], "seed"),
+        (["--size", "30000x30000"], "30000x30000"),
+        (["--threshold", "1.5"], "threshold"),
+        (["--model-kwargs", '{"no_such_argument": 1}'], "no_such_argument"),
+        (["--model-kwargs", "[" * 100_000], "--model-kwargs"),
+    ],
+)
 def test_train_flags_torch_would_refuse_are_one_error_line(synthetic_root, tmp_path, capsys, flags, fragment):
     out = tmp_path / "run"
     status, _, err = run_cli(capsys, "train", "--data", synthetic_root, "--out", out, *flags)
@@ -482,6 +608,7 @@ def test_review_start_up_problems_are_one_error_line(project_root, capsys):
 
 # --- ROS bags -------------------------------------------------------------------------------
 
+
 def write_ros2_bag(path, image_times_s, other_times_s=(), storage="sqlite3", frame=None):
     """A ROS 2 bag: /camera/image (Image, rgb8) at the given times, /depth (Float32) at others."""
     from rosbags.rosbag2 import StoragePlugin, Writer
@@ -493,18 +620,31 @@ def write_ros2_bag(path, image_times_s, other_times_s=(), storage="sqlite3", fra
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     t0 = 1_700_000_000 * 10**9
     with Writer(path, version=Writer.VERSION_LATEST, storage_plugin=plugin) as writer:
-        image = writer.add_connection("/camera/image", "sensor_msgs/msg/Image", typestore=store) if image_times_s else None
+        image = (
+            writer.add_connection("/camera/image", "sensor_msgs/msg/Image", typestore=store) if image_times_s else None
+        )
         depth = writer.add_connection("/depth", "std_msgs/msg/Float32", typestore=store)
         for t_s in image_times_s:
             t = t0 + round(t_s * 1e9)
-            header = types["std_msgs/msg/Header"](stamp=types["builtin_interfaces/msg/Time"](sec=t // 10**9, nanosec=t % 10**9),
-                                                  frame_id="cam")
-            msg = types["sensor_msgs/msg/Image"](header=header, height=frame.shape[0], width=frame.shape[1],
-                                                 encoding="rgb8", is_bigendian=0, step=frame.shape[1] * 3, data=frame.ravel())
+            header = types["std_msgs/msg/Header"](
+                stamp=types["builtin_interfaces/msg/Time"](sec=t // 10**9, nanosec=t % 10**9), frame_id="cam"
+            )
+            msg = types["sensor_msgs/msg/Image"](
+                header=header,
+                height=frame.shape[0],
+                width=frame.shape[1],
+                encoding="rgb8",
+                is_bigendian=0,
+                step=frame.shape[1] * 3,
+                data=frame.ravel(),
+            )
             writer.write(image, t, store.serialize_cdr(msg, "sensor_msgs/msg/Image"))
         for t_s in other_times_s:
-            writer.write(depth, t0 + round(t_s * 1e9),
-                         store.serialize_cdr(types["std_msgs/msg/Float32"](data=1.0), "std_msgs/msg/Float32"))
+            writer.write(
+                depth,
+                t0 + round(t_s * 1e9),
+                store.serialize_cdr(types["std_msgs/msg/Float32"](data=1.0), "std_msgs/msg/Float32"),
+            )
     return path
 
 
@@ -534,7 +674,9 @@ def test_a_lone_storage_file_and_a_folder_without_metadata_are_read(tmp_path, ca
 
 def test_unfinished_recordings_get_a_clear_message(tmp_path, capsys, tiny_checkpoint):
     (tmp_path / "dive.bag.active").write_bytes(b"#ROSBAG V2.0\n" + b"\0" * 64)
-    status, _, err = run_cli(capsys, "detect", tmp_path / "dive.bag.active", "--weights", tiny_checkpoint, "--out", tmp_path / "o")
+    status, _, err = run_cli(
+        capsys, "detect", tmp_path / "dive.bag.active", "--weights", tiny_checkpoint, "--out", tmp_path / "o"
+    )
     assert_one_error_line(status, err, "did not finish", "rosbag reindex")
     folder = tmp_path / "crashed"
     folder.mkdir()
@@ -574,6 +716,7 @@ def test_output_bag_data_file_has_a_proper_name_and_video_the_camera_rate(tmp_pa
 
 
 def test_eval_with_negative_threads_is_one_error_line(synthetic_root, tiny_checkpoint, capsys):
-    status, _, err = run_cli(capsys, "eval", "--weights", tiny_checkpoint, "--data", synthetic_root,
-                             "--sites", "mexico", "--threads", "-1")
+    status, _, err = run_cli(
+        capsys, "eval", "--weights", tiny_checkpoint, "--data", synthetic_root, "--sites", "mexico", "--threads", "-1"
+    )
     assert_one_error_line(status, err, "--threads")

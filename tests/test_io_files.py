@@ -117,8 +117,19 @@ def test_png_headers_too_short_to_name_a_palette(tmp_path):
         read_mask(tmp_path / "h26.png")
 
 
-MASK_FORMATS = ["grey.png", "grey16.png", "grey.bmp", "grey.tif", "rgb.jpg", "rgb16.png", "rgba16.png",
-                "la.png", "palette.png", "palette4bit.png", "bilevel.png"]
+MASK_FORMATS = [
+    "grey.png",
+    "grey16.png",
+    "grey.bmp",
+    "grey.tif",
+    "rgb.jpg",
+    "rgb16.png",
+    "rgba16.png",
+    "la.png",
+    "palette.png",
+    "palette4bit.png",
+    "bilevel.png",
+]
 
 
 def write_mask(path, rows_on):
@@ -175,8 +186,17 @@ def test_parse_size(text, size):
     assert parse_size(text) == size
 
 
-@pytest.mark.parametrize("text,why", [("15x540", "16 to 8192"), ("960x15", "16 to 8192"), ("960", "WIDTHxHEIGHT"),
-                                      ("axb", "WIDTHxHEIGHT"), ("1x2x3", "WIDTHxHEIGHT"), ("960*540", "WIDTHxHEIGHT")])
+@pytest.mark.parametrize(
+    "text,why",
+    [
+        ("15x540", "16 to 8192"),
+        ("960x15", "16 to 8192"),
+        ("960", "WIDTHxHEIGHT"),
+        ("axb", "WIDTHxHEIGHT"),
+        ("1x2x3", "WIDTHxHEIGHT"),
+        ("960*540", "WIDTHxHEIGHT"),
+    ],
+)
 def test_parse_size_errors_name_the_text(text, why):
     with pytest.raises(ClvitError, match=rf"size {re.escape(repr(text))}.*{why}"):
         parse_size(text)
@@ -214,9 +234,16 @@ def png_header(width: int, height: int) -> bytes:
     import zlib
 
     ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
-    return (b"\x89PNG\r\n\x1a\n" + struct.pack(">I", len(ihdr)) + b"IHDR" + ihdr
-            + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr))
-            + struct.pack(">I", 0) + b"IDAT" + struct.pack(">I", zlib.crc32(b"IDAT")))
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + struct.pack(">I", len(ihdr))
+        + b"IHDR"
+        + ihdr
+        + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr))
+        + struct.pack(">I", 0)
+        + b"IDAT"
+        + struct.pack(">I", zlib.crc32(b"IDAT"))
+    )
 
 
 def test_check_image_size_hand_computed():
@@ -230,8 +257,11 @@ def test_check_image_size_hand_computed():
             check_image_size(w, h, "a.png")
     with pytest.raises(ClvitError, match=r"^m.png: mask is 0x1 pixels"):
         check_image_size(0, 1, "m.png", "mask")
-    with pytest.raises(ClvitError, match=r"^a.png: image claims 10001x10000 pixels, more than the 100,000,000 "
-                                         r"clvit reads \(clvit.io.MAX_IMAGE_PIXELS\)$"):
+    with pytest.raises(
+        ClvitError,
+        match=r"^a.png: image claims 10001x10000 pixels, more than the 100,000,000 "
+        r"clvit reads \(clvit.io.MAX_IMAGE_PIXELS\)$",
+    ):
         check_image_size(10_001, 10_000, "a.png")
 
 
@@ -247,8 +277,11 @@ def test_image_size_reads_the_header_only(tmp_path):
     with pytest.raises(ClvitError, match=r"big.png: mask claims 12000x9000 pixels, more than the 100,000,000"):
         image_size(tmp_path / "big.png", "mask")
     (tmp_path / "bomb.png").write_bytes(png_header(20_000, 20_000))  # Pillow's own bomb limit
-    with pytest.raises(ClvitError, match=r"bomb.png: image claims more than the 100,000,000 pixels clvit reads "
-                                         r"\(clvit.io.MAX_IMAGE_PIXELS\)$"):
+    with pytest.raises(
+        ClvitError,
+        match=r"bomb.png: image claims more than the 100,000,000 pixels clvit reads "
+        r"\(clvit.io.MAX_IMAGE_PIXELS\)$",
+    ):
         image_size(tmp_path / "bomb.png")
 
 

@@ -7,8 +7,15 @@ import cv2
 import numpy as np
 import pytest
 
-from clvit.lines import (LineParams, acute_angle_deg, detect_lines, line_angle_deg,
-                         line_offset_px, merge_segments, segment_distance_px)
+from clvit.lines import (
+    LineParams,
+    acute_angle_deg,
+    detect_lines,
+    line_angle_deg,
+    line_offset_px,
+    merge_segments,
+    segment_distance_px,
+)
 
 W, H = 960, 540
 
@@ -44,6 +51,7 @@ def assert_line(line, angle_deg, offset_px, angle_tol_deg=1.0, offset_tol_px=3.0
 
 
 # --- conventions, hand-computed -------------------------------------------------------
+
 
 def test_angle_and_offset_conventions_hand_computed():
     assert line_angle_deg(0, 200, 960, 200) == 0.0
@@ -92,8 +100,7 @@ def test_merging_joins_collinear_pieces_but_not_a_parallel_copy():
 
 # --- known lines with distractors -----------------------------------------------------
 
-ANGLES_OFFSETS = [(90.0, 0.0), (75.0, -60.0), (110.0, 120.0), (30.0, 40.0), (150.0, -90.0),
-                  (2.0, 100.0)]
+ANGLES_OFFSETS = [(90.0, 0.0), (75.0, -60.0), (110.0, 120.0), (30.0, 40.0), (150.0, -90.0), (2.0, 100.0)]
 
 
 @pytest.mark.parametrize("angle_deg,offset_px", ANGLES_OFFSETS)
@@ -112,8 +119,7 @@ def test_noisy_line_with_gaps_blobs_spurs_and_markers(angle_deg, offset_px):
     t = -700.0
     while t < 700:
         length = rng.uniform(60, 160)
-        draw_line(mask, angle_deg, offset_px, thickness_px=int(rng.integers(3, 7)),
-                  span=(t, t + length))
+        draw_line(mask, angle_deg, offset_px, thickness_px=int(rng.integers(3, 7)), span=(t, t + length))
         t += length + rng.uniform(20, 50)
     a = math.radians(angle_deg)
     d = np.array([math.cos(a), math.sin(a)])
@@ -128,8 +134,16 @@ def test_noisy_line_with_gaps_blobs_spurs_and_markers(angle_deg, offset_px):
         cv2.line(mask, (int(q[0]), int(q[1])), (int(tip[0]), int(tip[1])), 1, 3)
     for _ in range(4):  # blobs elsewhere (reflections, splotches)
         centre = (int(rng.integers(0, W)), int(rng.integers(0, H)))
-        cv2.ellipse(mask, centre, (int(rng.integers(20, 45)), int(rng.integers(15, 35))),
-                    float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        cv2.ellipse(
+            mask,
+            centre,
+            (int(rng.integers(20, 45)), int(rng.integers(15, 35))),
+            float(rng.uniform(0, 180)),
+            0,
+            360,
+            1,
+            -1,
+        )
     mask |= (rng.random((H, W)) < 0.003).astype(np.uint8)  # salt noise
     result = detect_lines(mask)
     assert_line(result.dominant, angle_deg, offset_px)
@@ -172,8 +186,7 @@ def test_thick_line():
 def test_thresholds_scale_with_image_size(size):
     w, h = size
     scale = math.hypot(w, h) / math.hypot(W, H)
-    mask = draw_line(np.zeros((h, w), np.uint8), 70.0, -50.0 * scale,
-                     thickness_px=max(1, round(4 * scale)))
+    mask = draw_line(np.zeros((h, w), np.uint8), 70.0, -50.0 * scale, thickness_px=max(1, round(4 * scale)))
     result = detect_lines(mask)
     assert (result.width, result.height) == size
     assert_line(result.dominant, 70.0, -50.0 * scale, offset_tol_px=max(1.5, 3 * scale))

@@ -54,9 +54,14 @@ def same_line_error(line, angle_deg, offset_px):
 
 # --- properties -----------------------------------------------------------------------
 
+
 @settings(max_examples=40, deadline=None, derandomize=True)
-@given(angle_deg=st.floats(0.0, 179.9), offset_frac=st.floats(-0.35, 0.35), thickness_px=st.integers(2, 4),
-       size=st.sampled_from([(540, 960), (270, 480), (360, 640), (480, 480)]))
+@given(
+    angle_deg=st.floats(0.0, 179.9),
+    offset_frac=st.floats(-0.35, 0.35),
+    thickness_px=st.integers(2, 4),
+    size=st.sampled_from([(540, 960), (270, 480), (360, 640), (480, 480)]),
+)
 def test_a_random_line_is_recovered(angle_deg, offset_frac, thickness_px, size):
     """Lines 2..4 px thick as OpenCV draws them (up to 6 px wide; at 7 px, the working copy's
     blob width, an axis-aligned line is cut out as a blob). Bounds: angle within 1 deg, offset within 2 px + 0.2 % of the diagonal (the working copy
@@ -78,8 +83,13 @@ def test_a_random_line_is_recovered(angle_deg, offset_frac, thickness_px, size):
 
 
 @settings(max_examples=30, deadline=None, derandomize=True)
-@given(y=st.integers(3, 266), thickness_px=st.integers(1, 5), x0=st.integers(0, 60), x1=st.integers(420, 479),
-       tilt_px=st.integers(-2, 2))
+@given(
+    y=st.integers(3, 266),
+    thickness_px=st.integers(1, 5),
+    x0=st.integers(0, 60),
+    x1=st.integers(420, 479),
+    tilt_px=st.integers(-2, 2),
+)
 def test_near_horizontal_lines_run_along_their_angle(y, thickness_px, x0, x1, tilt_px):
     """Near 0/180 deg the refit's angle and the direction of its endpoints are easily at odds;
     the endpoints must still run along (cos angle, sin angle)."""
@@ -93,6 +103,7 @@ def test_near_horizontal_lines_run_along_their_angle(y, thickness_px, x0, x1, ti
 
 
 # --- hand computations ----------------------------------------------------------------
+
 
 @pytest.mark.parametrize("dy", [-1e-300, -1.2e-38, -1e-17, 1e-17, 0.0])
 def test_nearly_horizontal_angles_stay_in_range_whichever_way_the_points_come(dy):
@@ -135,7 +146,7 @@ def test_votes_are_mask_pixels_at_the_input_resolution(size):
     centre: offset -42.5."""
     h, w = size
     mask = np.zeros(size, np.uint8)
-    mask[:, w // 2 - 44: w // 2 - 40] = 1
+    mask[:, w // 2 - 44 : w // 2 - 40] = 1
     line = detect_lines(mask).dominant
     assert line.votes == pytest.approx(mask.sum(), rel=0.1)  # Hough's segment may stop short of the ends
     assert line.offset_px == pytest.approx(-42.5, abs=0.6)
@@ -326,10 +337,12 @@ def test_segment_distance_equals_a_dense_brute_force(values):
 
 def test_segment_distance_hand_computed_cases():
     a = np.array([[0.0, 0.0, 10.0, 0.0]])
-    cases = [([2, -3, 8, 3], 0.0),  # crossing at a slant
-             ([20, 0, 30, 0], 10.0),  # collinear, apart: not a crossing
-             ([3, 2, 7, 2], 2.0),  # parallel above
-             ([13, 4, 16, 8], 5.0)]  # (13, 4) is 5 px from (10, 0)
+    cases = [
+        ([2, -3, 8, 3], 0.0),  # crossing at a slant
+        ([20, 0, 30, 0], 10.0),  # collinear, apart: not a crossing
+        ([3, 2, 7, 2], 2.0),  # parallel above
+        ([13, 4, 16, 8], 5.0),
+    ]  # (13, 4) is 5 px from (10, 0)
     for b, want in cases:
         assert segment_distance_px(a, np.array([b], float))[0, 0] == pytest.approx(want), b
 
@@ -340,7 +353,7 @@ def test_find_segments_shape_and_gap_bridging():
     assert empty.shape == (0, 4) and empty.dtype == np.float64
     dashed = np.zeros((50, 200), np.uint8)
     for x0 in range(10, 190, 12):  # 8 px dashes, 4 px gaps: under max_segment_gap_px = 8
-        dashed[25, x0:x0 + 8] = 255
+        dashed[25, x0 : x0 + 8] = 255
     segments = find_segments(dashed, p)
     assert segments.ndim == 2 and segments.shape[1] == 4 and segments.dtype == np.float64
     longest = np.hypot(segments[:, 2] - segments[:, 0], segments[:, 3] - segments[:, 1]).max()
@@ -352,8 +365,12 @@ def test_vote_lines_keeps_the_strongest_skips_duplicates_and_never_lends_pixels(
     x 0..39, 40 px), and C (x = 80, y 10..20, 11 px) which also crosses A's pixels at x 79..81.
     Band 1 px, NMS 12 deg / 10 px, min 12 votes: A wins, A' is A's near-duplicate and is skipped
     (the search goes on), B is kept, and C has 11 votes of its own: A's 3 are A's."""
-    pts = ([(x, 0) for x in range(100)] + [(x, 3) for x in range(60)] + [(x, 50) for x in range(40)]
-           + [(80, y) for y in range(10, 21)])
+    pts = (
+        [(x, 0) for x in range(100)]
+        + [(x, 3) for x in range(60)]
+        + [(x, 50) for x in range(40)]
+        + [(80, y) for y in range(10, 21)]
+    )
     xs, ys = (np.array(v, float) for v in zip(*pts))
     segments = np.array([[0, 0, 99, 0], [0, 3, 59, 3], [0, 50, 39, 50], [80, -20, 80, 20]], float)
     p = LineParams(vote_band_px=1.0, nms_angle_deg=12.0, nms_distance_px=10.0, min_votes_px=12.0)
@@ -368,15 +385,22 @@ def test_vote_lines_keeps_the_strongest_skips_duplicates_and_never_lends_pixels(
 def test_at_most_max_lines_survive():
     mask = np.zeros((270, 480), np.uint8)
     for x in range(30, 480, 45):  # ten separate vertical lines
-        mask[:, x:x + 3] = 1
+        mask[:, x : x + 3] = 1
     assert len(detect_lines(mask, LineParams(max_lines=3)).lines) == 3
     assert len(detect_lines(mask).lines) == 8  # the default
 
 
 def test_line_to_dict_rounds_coordinates_to_tenths_angle_to_hundredths_votes_to_integers():
     line = lines_module.Line(1.26, 2.34, 3.45001, 4.56, 12.3456, -7.891, 99.6)
-    assert line.to_dict() == {"x1": 1.3, "y1": 2.3, "x2": 3.5, "y2": 4.6, "angle_deg": 12.35, "offset_px": -7.9,
-                              "votes": 100}
+    assert line.to_dict() == {
+        "x1": 1.3,
+        "y1": 2.3,
+        "x2": 3.5,
+        "y2": 4.6,
+        "angle_deg": 12.35,
+        "offset_px": -7.9,
+        "votes": 100,
+    }
 
 
 def test_a_one_pixel_bool_line_survives_the_working_copy():

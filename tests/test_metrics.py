@@ -12,8 +12,8 @@ def masks(shape, *rects):
 
 
 def test_hand_computed_pixel_counts():
-    true = masks((10, 10), (0, 10, 4, 6))          # 20 px vertical band, x = 4..5
-    pred = masks((10, 10), (0, 10, 5, 8))          # 30 px, x = 5..7: TP 10, FP 20, FN 10
+    true = masks((10, 10), (0, 10, 4, 6))  # 20 px vertical band, x = 4..5
+    pred = masks((10, 10), (0, 10, 5, 8))  # 30 px, x = 5..7: TP 10, FP 20, FN 10
     s = SegmentationScores(tolerance_px=2)
     assert s.update(pred, true) == pytest.approx(10 / 40)
     r = s.result()
@@ -29,8 +29,8 @@ def test_hand_computed_pixel_counts():
 
 def test_aggregate_differs_from_mean_per_image():
     s = SegmentationScores()
-    s.update(masks((4, 4), (0, 4, 0, 4)), masks((4, 4), (0, 4, 0, 4)))   # 16/16 -> 1.0
-    s.update(masks((4, 4), (0, 1, 0, 1)), masks((4, 4), (0, 1, 0, 2)))   # 1/2 -> 0.5
+    s.update(masks((4, 4), (0, 4, 0, 4)), masks((4, 4), (0, 4, 0, 4)))  # 16/16 -> 1.0
+    s.update(masks((4, 4), (0, 1, 0, 1)), masks((4, 4), (0, 1, 0, 2)))  # 1/2 -> 0.5
     r = s.result()
     assert r["mean_iou"] == pytest.approx(0.75)
     assert r["iou"] == pytest.approx(17 / 18)

@@ -55,13 +55,22 @@ def brute_scores(pairs, tolerance_px):
         return a / b if b else (1.0 if empty else 0.0)
 
     tol_p, tol_r = ratio(pred_ok, pred_n), ratio(true_found, true_n)
-    return {"iou": ratio(tp, tp + fp + fn), "precision": ratio(tp, tp + fp), "recall": ratio(tp, tp + fn),
-            "f1": ratio(2 * tp, 2 * tp + fp + fn), "mean_iou": float(np.mean(ious)),
-            "tolerance_px": tolerance_px, "tolerance_precision": tol_p, "tolerance_recall": tol_r,
-            "tolerance_f1": ratio(2 * tol_p * tol_r, tol_p + tol_r), "images": len(pairs)}
+    return {
+        "iou": ratio(tp, tp + fp + fn),
+        "precision": ratio(tp, tp + fp),
+        "recall": ratio(tp, tp + fn),
+        "f1": ratio(2 * tp, 2 * tp + fp + fn),
+        "mean_iou": float(np.mean(ious)),
+        "tolerance_px": tolerance_px,
+        "tolerance_precision": tol_p,
+        "tolerance_recall": tol_r,
+        "tolerance_f1": ratio(2 * tol_p * tol_r, tol_p + tol_r),
+        "images": len(pairs),
+    }
 
 
 # --- hand counts ----------------------------------------------------------------------
+
 
 def test_diagonal_shifted_by_two_columns_is_found_only_through_the_euclidean_diagonal():
     """Truth (i, i), prediction (i, i + 2), i = 0..9, tolerance 1.5 px.
@@ -149,8 +158,16 @@ def test_a_set_without_any_caveline_scores_one_everywhere_and_no_images_score_me
     s.update(empty, empty)
     s.update(empty, empty)
     r = s.result()
-    for key in ("iou", "precision", "recall", "f1", "mean_iou", "tolerance_precision", "tolerance_recall",
-                "tolerance_f1"):
+    for key in (
+        "iou",
+        "precision",
+        "recall",
+        "f1",
+        "mean_iou",
+        "tolerance_precision",
+        "tolerance_recall",
+        "tolerance_f1",
+    ):
         assert r[key] == 1.0, key
     fresh = SegmentationScores().result()
     assert fresh["mean_iou"] == 0.0 and fresh["images"] == 0
@@ -173,7 +190,6 @@ def test_size_mismatch_names_both_shapes():
 # --- properties -----------------------------------------------------------------------
 
 
-
 @st.composite
 def mask_pairs(draw):
     shape = draw(st.tuples(st.integers(1, 9), st.integers(1, 9)))
@@ -182,8 +198,7 @@ def mask_pairs(draw):
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)
-@given(st.lists(mask_pairs(), min_size=1, max_size=3),
-       st.sampled_from([0.0, 1.0, 1.5, 2.0, math.sqrt(5), 3.5]))
+@given(st.lists(mask_pairs(), min_size=1, max_size=3), st.sampled_from([0.0, 1.0, 1.5, 2.0, math.sqrt(5), 3.5]))
 def test_scores_equal_the_brute_force_reference(pairs, tolerance_px):
     pairs = [(p, t) for p, t in pairs if p.shape == t.shape]
     s = SegmentationScores(tolerance_px=tolerance_px)
@@ -210,11 +225,21 @@ def test_symmetric_and_bounded(pair, tolerance_px):
         assert ra[key] == pytest.approx(rb[key]), key
     assert ra["precision"] == pytest.approx(rb["recall"])
     assert ra["tolerance_precision"] == pytest.approx(rb["tolerance_recall"])
-    for key in ("iou", "precision", "recall", "f1", "mean_iou", "tolerance_precision", "tolerance_recall",
-                "tolerance_f1"):
+    for key in (
+        "iou",
+        "precision",
+        "recall",
+        "f1",
+        "mean_iou",
+        "tolerance_precision",
+        "tolerance_recall",
+        "tolerance_f1",
+    ):
         assert 0.0 <= ra[key] <= 1.0, key
-    for f1, pr, rc in ((ra["f1"], ra["precision"], ra["recall"]),
-                       (ra["tolerance_f1"], ra["tolerance_precision"], ra["tolerance_recall"])):
+    for f1, pr, rc in (
+        (ra["f1"], ra["precision"], ra["recall"]),
+        (ra["tolerance_f1"], ra["tolerance_precision"], ra["tolerance_recall"]),
+    ):
         assert min(pr, rc) - 1e-12 <= f1 <= max(pr, rc) + 1e-12
     # the tolerance only forgives: it never scores below the exact pixel counts
     assert ra["tolerance_precision"] >= ra["precision"] - 1e-12

@@ -97,8 +97,14 @@ def test_rotation_through_the_horizontal_wrap_keeps_one_consistent_line():
             assert -90.0 <= state.heading_error_deg < 90.0
             want_heading, want_offset = expected_signal(x_mid, lean, width)
             tol_deg = 0.3 * (1 - smoothing) / smoothing + 1e-6
-            assert same_line(state.heading_error_deg, state.lateral_offset_px, want_heading, want_offset,
-                             tol_deg, 3.0 + 200 * math.radians(tol_deg)), (k, state)
+            assert same_line(
+                state.heading_error_deg,
+                state.lateral_offset_px,
+                want_heading,
+                want_offset,
+                tol_deg,
+                3.0 + 200 * math.radians(tol_deg),
+            ), (k, state)
 
 
 def test_endpoint_order_does_not_change_the_signal():

@@ -88,12 +88,15 @@ def test_long_jittered_sequence_stays_in_range_and_has_the_stationary_spread(smo
     assert np.mean(headings) == pytest.approx(5.0, abs=0.5) and np.mean(offsets) == pytest.approx(-40.0, abs=2.5)
 
 
-@pytest.mark.parametrize("width,height,inside_px,outside_px", [
-    (960, 540, 120.0, 121.0),      # scale 1: the gate is 120 px, a jump of exactly 120 passes
-    (1920, 1080, 239.0, 241.0),    # scale 2: 240 px
-    (640, 480, 87.0, 87.5),        # diagonal 800: 120 * 800 / 1101.45 = 87.16 px
-    (480, 270, 59.0, 61.0),        # scale 0.5: 60 px
-])
+@pytest.mark.parametrize(
+    "width,height,inside_px,outside_px",
+    [
+        (960, 540, 120.0, 121.0),  # scale 1: the gate is 120 px, a jump of exactly 120 passes
+        (1920, 1080, 239.0, 241.0),  # scale 2: 240 px
+        (640, 480, 87.0, 87.5),  # diagonal 800: 120 * 800 / 1101.45 = 87.16 px
+        (480, 270, 59.0, 61.0),  # scale 0.5: 60 px
+    ],
+)
 def test_offset_gate_scales_with_the_image_diagonal(width, height, inside_px, outside_px):
     for jump_px, rejected in ((inside_px, False), (-inside_px, False), (outside_px, True), (-outside_px, True)):
         nav = NavigationFilter(NavigationParams(smoothing=0.3))
@@ -188,28 +191,44 @@ def test_missing_frames_hold_then_lose_the_line_then_restart_fresh():
 
 def test_to_dict_adds_the_metric_fields_only_with_a_camera_model():
     s = NavigationState(1.0, 2.0, False, heading_error_rad=0.123456, cross_track_m=-0.98765, metric=True)
-    assert s.to_dict() == {"heading_error_deg": 1.0, "lateral_offset_px": 2.0, "line_lost": False,
-                           "heading_error_rad": 0.1235, "cross_track_m": -0.988}
+    assert s.to_dict() == {
+        "heading_error_deg": 1.0,
+        "lateral_offset_px": 2.0,
+        "line_lost": False,
+        "heading_error_rad": 0.1235,
+        "cross_track_m": -0.988,
+    }
     lost = NavigationState(None, None, True, metric=True)
-    assert lost.to_dict() == {"heading_error_deg": None, "lateral_offset_px": None, "line_lost": True,
-                              "heading_error_rad": None, "cross_track_m": None}
+    assert lost.to_dict() == {
+        "heading_error_deg": None,
+        "lateral_offset_px": None,
+        "line_lost": True,
+        "heading_error_rad": None,
+        "cross_track_m": None,
+    }
     assert "cross_track_m" not in NavigationState(1.0, 2.0, False, heading_error_rad=0.1, cross_track_m=0.2).to_dict()
 
 
 def test_to_dict_rounds_and_keeps_none():
     s = NavigationState(12.3456, -7.891, False)
     assert s.to_dict() == {"heading_error_deg": 12.35, "lateral_offset_px": -7.9, "line_lost": False}
-    assert NavigationState(None, None, True).to_dict() == {"heading_error_deg": None, "lateral_offset_px": None,
-                                                           "line_lost": True}
+    assert NavigationState(None, None, True).to_dict() == {
+        "heading_error_deg": None,
+        "lateral_offset_px": None,
+        "line_lost": True,
+    }
 
 
-@pytest.mark.parametrize("angle_deg,want", [(90.0, 0.0), (0.0, -90.0), (179.5, 89.5), (180.0, -90.0),
-                                            (270.0, 0.0), (-30.0, 60.0), (359.0, 89.0)])
+@pytest.mark.parametrize(
+    "angle_deg,want",
+    [(90.0, 0.0), (0.0, -90.0), (179.5, 89.5), (180.0, -90.0), (270.0, 0.0), (-30.0, 60.0), (359.0, 89.0)],
+)
 def test_heading_error_is_in_range_for_any_angle(angle_deg, want):
     assert heading_error_deg(Line(0, 0, 0, 0, angle_deg, 0.0, 1.0)) == pytest.approx(want)
 
 
 # --- through the wrap at +-90 deg -----------------------------------------------------
+
 
 @pytest.mark.parametrize("smoothing,want", [(0.3, (88.0, 53.0)), (0.6, (-89.0, -56.0))])
 def test_smoothing_across_plus_90_hand_computed(smoothing, want):
@@ -292,6 +311,7 @@ def test_select_takes_the_line_nearest_in_units_of_the_gates():
 
 # --- properties -----------------------------------------------------------------------
 
+
 def same_line(h1, o1, h2, o2, tol=1e-6) -> bool:
     for flip in (0.0, 180.0, -180.0):
         sign = -1.0 if flip else 1.0
@@ -301,8 +321,10 @@ def same_line(h1, o1, h2, o2, tol=1e-6) -> bool:
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)
-@given(st.lists(st.tuples(st.floats(0.0, 179.99), st.floats(-300, 300)), min_size=2, max_size=30),
-       st.sampled_from([(960, 540), (640, 480), (1920, 1080)]))
+@given(
+    st.lists(st.tuples(st.floats(0.0, 179.99), st.floats(-300, 300)), min_size=2, max_size=30),
+    st.sampled_from([(960, 540), (640, 480), (1920, 1080)]),
+)
 def test_unsmoothed_with_open_gates_every_state_is_the_measured_line(measurements, size):
     """smoothing 1 and gates wider than any jump: each state is the measured line itself, in
     range, whichever way the wrap decided to describe it."""
@@ -313,13 +335,22 @@ def test_unsmoothed_with_open_gates_every_state_is_the_measured_line(measurement
             continue  # exactly perpendicular: either description of the jump is as near (docs/mutation.md)
         s = nav.update(Line(0, 0, 0, 0, angle_deg, offset_px, 1.0), *size)
         assert -90.0 <= s.heading_error_deg < 90.0
-        assert same_line(s.heading_error_deg, s.lateral_offset_px, angle_deg - 90.0, offset_px), (angle_deg, offset_px, s)
+        assert same_line(s.heading_error_deg, s.lateral_offset_px, angle_deg - 90.0, offset_px), (
+            angle_deg,
+            offset_px,
+            s,
+        )
         previous = angle_deg
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)
-@given(x1=st.floats(-200, 1200), y1=st.floats(-200, 800), x2=st.floats(-200, 1200), y2=st.floats(-200, 800),
-       smoothing=st.sampled_from([0.3, 1.0]))
+@given(
+    x1=st.floats(-200, 1200),
+    y1=st.floats(-200, 800),
+    x2=st.floats(-200, 1200),
+    y2=st.floats(-200, 800),
+    smoothing=st.sampled_from([0.3, 1.0]),
+)
 def test_the_signal_of_a_line_does_not_depend_on_the_order_of_its_endpoints(x1, y1, x2, y2, smoothing):
     if math.hypot(x2 - x1, y2 - y1) < 1.0:
         return

@@ -77,9 +77,25 @@ def test_bf16_falls_back_with_a_message_where_the_cpu_has_none():
 def test_int8_export_is_checked_against_fp32(tiny_checkpoint, synthetic_root, tmp_path, capsys):
     out = tmp_path / "q.xml"
     # an untrained model: IoU near 0 in both precisions, so the drop is small and it is kept
-    status = main(["export", "--weights", str(tiny_checkpoint), "--out", str(out), "--int8",
-                   "--calibrate", str(synthetic_root / "florida" / "images"), "--calibration-frames", "4",
-                   "--check-data", str(synthetic_root), "--check-sites", "mexico", "--json"])
+    status = main(
+        [
+            "export",
+            "--weights",
+            str(tiny_checkpoint),
+            "--out",
+            str(out),
+            "--int8",
+            "--calibrate",
+            str(synthetic_root / "florida" / "images"),
+            "--calibration-frames",
+            "4",
+            "--check-data",
+            str(synthetic_root),
+            "--check-sites",
+            "mexico",
+            "--json",
+        ]
+    )
     assert status == 0
     result = json.loads(capsys.readouterr().out)
     assert result["precision"] == "int8" and result["calibration_frames"] == 4
@@ -92,15 +108,33 @@ def test_int8_export_is_checked_against_fp32(tiny_checkpoint, synthetic_root, tm
     assert np.abs(int8.probability(frame) - reference.probability(frame)).max() < 0.2
 
 
-def test_int8_that_loses_accuracy_is_refused_and_nothing_written(tiny_checkpoint, synthetic_root, tmp_path, capsys,
-                                                                 monkeypatch):
+def test_int8_that_loses_accuracy_is_refused_and_nothing_written(
+    tiny_checkpoint, synthetic_root, tmp_path, capsys, monkeypatch
+):
     import clvit.openvino_ir
 
     monkeypatch.setattr(clvit.openvino_ir, "quantise_int8", lambda model, frames: model)  # NNCF is slow
     out = tmp_path / "q.xml"
-    status = main(["export", "--weights", str(tiny_checkpoint), "--out", str(out), "--int8",
-                   "--calibrate", str(synthetic_root), "--calibration-frames", "2",
-                   "--check-data", str(synthetic_root), "--check-sites", "mexico", "--max-iou-drop", "-1"])
+    status = main(
+        [
+            "export",
+            "--weights",
+            str(tiny_checkpoint),
+            "--out",
+            str(out),
+            "--int8",
+            "--calibrate",
+            str(synthetic_root),
+            "--calibration-frames",
+            "2",
+            "--check-data",
+            str(synthetic_root),
+            "--check-sites",
+            "mexico",
+            "--max-iou-drop",
+            "-1",
+        ]
+    )
     assert status == 2
     assert "below fp32" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
@@ -117,11 +151,26 @@ def test_bad_inputs(tiny_checkpoint, tmp_path, capsys):
 
 
 def test_eval_runs_in_openvino_from_the_cli(tiny_checkpoint, synthetic_root, capsys):
-    torch_status = main(["eval", "--weights", str(tiny_checkpoint), "--data", str(synthetic_root),
-                         "--sites", "mexico", "--json"])
+    torch_status = main(
+        ["eval", "--weights", str(tiny_checkpoint), "--data", str(synthetic_root), "--sites", "mexico", "--json"]
+    )
     reference = json.loads(capsys.readouterr().out)
-    status = main(["eval", "--weights", str(tiny_checkpoint), "--data", str(synthetic_root), "--sites", "mexico",
-                   "--runtime", "openvino", "--precision", "fp32", "--json"])
+    status = main(
+        [
+            "eval",
+            "--weights",
+            str(tiny_checkpoint),
+            "--data",
+            str(synthetic_root),
+            "--sites",
+            "mexico",
+            "--runtime",
+            "openvino",
+            "--precision",
+            "fp32",
+            "--json",
+        ]
+    )
     result = json.loads(capsys.readouterr().out)
     assert torch_status == status == 0
     assert (result["runtime"], result["precision"]) == ("openvino", "fp32")

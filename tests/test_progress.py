@@ -64,8 +64,19 @@ def test_synth_and_training_write_no_carriage_return_to_a_pipe(synthetic_root, t
     write_dataset(tmp_path / "d", ["spain"], per_site=3, size=(64, 48), seed=0, progress=True)
     err = capsys.readouterr().err
     assert "\r" not in err and err.splitlines()[-1].startswith("synth: 3/3 frame")
-    train(TrainConfig(data=str(synthetic_root), train_sites=["florida"], val_site=None, out=str(tmp_path / "run"),
-                      size=(128, 72), epochs=1, batch=4, model_kwargs=TINY_CLVIT, progress=True))
+    train(
+        TrainConfig(
+            data=str(synthetic_root),
+            train_sites=["florida"],
+            val_site=None,
+            out=str(tmp_path / "run"),
+            size=(128, 72),
+            epochs=1,
+            batch=4,
+            model_kwargs=TINY_CLVIT,
+            progress=True,
+        )
+    )
     out, err = capsys.readouterr()
     assert "\r" not in out + err
     assert out == ""  # stdout is for --json's one document

@@ -64,8 +64,16 @@ def test_floor_line_pose_by_hand():
 def test_ros1_messages_serialise_too():
     m = RosMessages(ros2=False)
     header = m.header(1_500_000_000, "cam")
-    for topic, msg in m.navigation(header, {"heading_error_deg": 10.0, "lateral_offset_px": -3.0, "line_lost": False,
-                                            "heading_error_rad": 0.1, "cross_track_m": 0.2}):
+    for topic, msg in m.navigation(
+        header,
+        {
+            "heading_error_deg": 10.0,
+            "lateral_offset_px": -3.0,
+            "line_lost": False,
+            "heading_error_rad": 0.1,
+            "cross_track_m": 0.2,
+        },
+    ):
         assert m.typestore.deserialize_ros1(m.serialize(topic, msg), topic.msgtype) == msg
     marker = m.line(header, None)
     assert m.typestore.deserialize_ros1(m.serialize(ALL_TOPICS[2], marker), ALL_TOPICS[2].msgtype).action == 1
@@ -74,8 +82,13 @@ def test_ros1_messages_serialise_too():
 def test_detect_ns_and_old_layout_bags_are_still_input(tmp_path, bright_predictor):  # noqa: F811 (the fixture)
     from clvit.detect import run_detection
 
-    old = write_bag(tmp_path / "old_clvit.bag", [frame_with_line(90, 110)] * 2, ros2=False, compressed=True,
-                    topics=("/clvit/overlay",))  # what earlier versions wrote, an image topic still
+    old = write_bag(
+        tmp_path / "old_clvit.bag",
+        [frame_with_line(90, 110)] * 2,
+        ros2=False,
+        compressed=True,
+        topics=("/clvit/overlay",),
+    )  # what earlier versions wrote, an image topic still
     summary = run_detection(old, bright_predictor, tmp_path / "out", namespace="rov1/front", progress=False)
     assert summary.frames == 2 and summary.topic == "/clvit/overlay"
     topics = read_bag(tmp_path / "out" / "old_clvit_clvit.bag")

@@ -37,10 +37,19 @@ ROOT = Path(__file__).resolve().parents[1]
 TARGETS: dict[str, list[str]] = {
     "clvit/metrics.py": ["tests/test_metrics.py", "tests/test_metrics_properties.py"],
     "clvit/lines.py": ["tests/test_lines.py", "tests/test_lines_properties.py"],
-    "clvit/navigation.py": ["tests/test_navigation.py", "tests/test_navigation_properties.py", "tests/test_lines.py",
-                            "tests/test_control.py"],
+    "clvit/navigation.py": [
+        "tests/test_navigation.py",
+        "tests/test_navigation_properties.py",
+        "tests/test_lines.py",
+        "tests/test_control.py",
+    ],
     "clvit/checkpoint.py": ["tests/test_checkpoint.py", "tests/test_checkpoint_meta.py"],
-    "clvit/io.py": ["tests/test_io.py", "tests/test_io_files.py", "tests/weak/test_weak_hardening.py", "tests/weak/test_formats.py"],
+    "clvit/io.py": [
+        "tests/test_io.py",
+        "tests/test_io_files.py",
+        "tests/weak/test_weak_hardening.py",
+        "tests/weak/test_formats.py",
+    ],
     # next: "clvit/control.py", "clvit/camera.py", "clvit/weak/formats/coco.py", ... with their tests
 }
 
@@ -81,8 +90,9 @@ def prepare(module: str, tests: list[str]) -> Path:
 def mutmut(work: Path, *args: str, quiet: bool = False) -> str:
     exe = Path(sys.executable).with_name("mutmut")
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH="")
-    done = subprocess.run([str(exe), *args], check=False, cwd=work, env=env, text=True,
-                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    done = subprocess.run(
+        [str(exe), *args], check=False, cwd=work, env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+    )
     if done.returncode and not quiet:
         sys.exit(f"error: mutmut {' '.join(args)} failed in {work}:\n{done.stdout[-3000:]}")
     return done.stdout
@@ -99,24 +109,39 @@ def mutate(module: str, tests: list[str], equivalents: set[str]) -> dict:
         sys.exit(f"error: {module}: the tests fail without any mutant, see {work}:\n{log[-3000:]}")
     tested = stats["total"] - stats.get("skipped", 0)
     killed = stats.get("killed", 0) + stats.get("timeout", 0)
-    status = dict(line.strip().rsplit(": ", 1) for line in mutmut(work, "results", "--all", "true").splitlines()
-                  if "__mutmut_" in line)
-    not_killed = sorted((n for n, s in status.items() if s not in ("killed", "timeout", "skipped")),
-                        key=lambda n: (n.rsplit("__mutmut_", 1)[0], int(n.rsplit("_", 1)[1])))
+    status = dict(
+        line.strip().rsplit(": ", 1)
+        for line in mutmut(work, "results", "--all", "true").splitlines()
+        if "__mutmut_" in line
+    )
+    not_killed = sorted(
+        (n for n, s in status.items() if s not in ("killed", "timeout", "skipped")),
+        key=lambda n: (n.rsplit("__mutmut_", 1)[0], int(n.rsplit("_", 1)[1])),
+    )
     equivalent = [n for n in not_killed if n in equivalents]
-    print(f"\n== {module}: {killed}/{tested} killed = {100 * killed / max(tested, 1):.1f} %  "
-          f"({len(equivalent)} more documented equivalent: "
-          f"{100 * (killed + len(equivalent)) / max(tested, 1):.1f} %)  "
-          f"tests: {' '.join(tests)}  [{time.monotonic() - start:.0f} s]")
+    print(
+        f"\n== {module}: {killed}/{tested} killed = {100 * killed / max(tested, 1):.1f} %  "
+        f"({len(equivalent)} more documented equivalent: "
+        f"{100 * (killed + len(equivalent)) / max(tested, 1):.1f} %)  "
+        f"tests: {' '.join(tests)}  [{time.monotonic() - start:.0f} s]"
+    )
     for name in not_killed:
         mark = "  (equivalent, docs/mutation.md)" if name in equivalents else ""
         print(f"-- {name}: {status[name]}{mark}")
         if not mark:
             diff = mutmut(work, "show", name, quiet=True)
-            print("\n".join(f"     {line}" for line in diff.splitlines()
-                            if line[:1] in "+-" and line[:3] not in ("---", "+++")))
-    return {"module": module, "killed": killed, "tested": tested, "equivalent": len(equivalent),
-            "not_killed": not_killed}
+            print(
+                "\n".join(
+                    f"     {line}" for line in diff.splitlines() if line[:1] in "+-" and line[:3] not in ("---", "+++")
+                )
+            )
+    return {
+        "module": module,
+        "killed": killed,
+        "tested": tested,
+        "equivalent": len(equivalent),
+        "not_killed": not_killed,
+    }
 
 
 def main(argv: list[str]) -> int:
@@ -129,8 +154,10 @@ def main(argv: list[str]) -> int:
     results = [mutate(m, TARGETS[m], equivalents) for m in modules]
     print("\nmodule                  killed/tested   score   with documented equivalents")
     for r in results:
-        print(f"{r['module']:<24}{r['killed']:>6}/{r['tested']:<8}{100 * r['killed'] / max(r['tested'], 1):6.1f} %"
-              f"   {100 * (r['killed'] + r['equivalent']) / max(r['tested'], 1):6.1f} %")
+        print(
+            f"{r['module']:<24}{r['killed']:>6}/{r['tested']:<8}{100 * r['killed'] / max(r['tested'], 1):6.1f} %"
+            f"   {100 * (r['killed'] + r['equivalent']) / max(r['tested'], 1):6.1f} %"
+        )
     return 0
 
 

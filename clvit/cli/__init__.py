@@ -18,15 +18,40 @@ from ..errors import ClvitError
 from ._common import is_rank0
 
 # In the order `clvit --help` lists them; a new command is one new module and one new name here.
-COMMANDS = ["synth", "train", "eval", "demo", "models", "bench", "lines", "detect", "export", "weak", "review",
-            "experiment", "sim", "follow"]
+COMMANDS = [
+    "synth",
+    "train",
+    "eval",
+    "demo",
+    "models",
+    "bench",
+    "lines",
+    "detect",
+    "export",
+    "weak",
+    "review",
+    "experiment",
+    "sim",
+    "follow",
+]
 
 
 # OSErrors that say something about the machine, not the code: a full or read-only disk, a
 # file where a folder should be, no permission. The writes name their file (clvit.io.atomic_open,
 # make_folder); these are the ones raised elsewhere (a library's own writes), shown in one line too.
-ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EISDIR,
-                      errno.ENOTDIR, errno.EEXIST, errno.ENAMETOOLONG, errno.EMFILE, errno.EIO}
+ENVIRONMENT_ERRNOS = {
+    errno.ENOSPC,
+    errno.EDQUOT,
+    errno.EROFS,
+    errno.EACCES,
+    errno.EPERM,
+    errno.EISDIR,
+    errno.ENOTDIR,
+    errno.EEXIST,
+    errno.ENAMETOOLONG,
+    errno.EMFILE,
+    errno.EIO,
+}
 
 
 def _one_line(e: Exception) -> str:

@@ -25,6 +25,7 @@ from dataclasses import MISSING, fields
 def comma_list(what: str = "name", example: str = "florida,spain"):
     """An argparse type: 'florida, spain' -> ['florida', 'spain']; empty items are dropped, and
     none at all is an error ("give at least one site")."""
+
     def parse(text: str) -> list[str]:
         items = [s.strip() for s in text.split(",") if s.strip()]
         if not items:
@@ -37,6 +38,7 @@ def comma_list(what: str = "name", example: str = "florida,spain"):
 
 def int_at_least(low: int):
     """An argparse type: a whole number >= low."""
+
     def parse(text: str) -> int:
         try:
             value = int(text)
@@ -55,14 +57,16 @@ positive_int = int_at_least(1)
 
 def number_between(low: float | None = None, high: float | None = None):
     """An argparse type: a number within [low, high] (either bound may be open)."""
+
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
         if value != value or (low is not None and value < low) or (high is not None and value > high):
-            bounds = " and ".join(s for s in (f">= {low:g}" if low is not None else "",
-                                              f"<= {high:g}" if high is not None else "") if s)
+            bounds = " and ".join(
+                s for s in (f">= {low:g}" if low is not None else "", f"<= {high:g}" if high is not None else "") if s
+            )
             raise argparse.ArgumentTypeError(f"{text!r} must be a number {bounds}")
         return value
 
@@ -193,31 +197,50 @@ def add_config_arguments(parser, cls, only=None, exclude=(), help: dict | None =
 
 def config_from_args(args, cls, only=None, exclude=()) -> dict:
     """The fields' values of the flags given on the command line (those not None)."""
-    return {f.name: None if isinstance(getattr(args, f.name), NoValue) else getattr(args, f.name)
-            for f in _selected(cls, only, exclude) if getattr(args, f.name, None) is not None}
+    return {
+        f.name: None if isinstance(getattr(args, f.name), NoValue) else getattr(args, f.name)
+        for f in _selected(cls, only, exclude)
+        if getattr(args, f.name, None) is not None
+    }
 
 
 # -------------------------------------------------------------------- post-processing parameters
 def add_runtime_arguments(p, spin: bool = False) -> None:
     """--runtime and --precision, the same on every command that runs a model (Predictor)."""
-    p.add_argument("--runtime", choices=("torch", "onnx", "openvino"), default=None,
-                   help="torch, onnx (ONNX Runtime) or openvino (default: the one the weights file is for: "
-                   ".onnx -> onnx, .xml -> openvino, else torch); onnx/openvino with a .safetensors "
-                   "checkpoint export it in memory first")
-    p.add_argument("--precision", choices=("auto", "fp32", "bf16", "int8"), default="auto",
-                   help="openvino: auto (int8 for a quantised IR, else bf16 where the CPU has it, else fp32), "
-                   "fp32, bf16, or int8 (a quantised IR from 'clvit export --int8')")
+    p.add_argument(
+        "--runtime",
+        choices=("torch", "onnx", "openvino"),
+        default=None,
+        help="torch, onnx (ONNX Runtime) or openvino (default: the one the weights file is for: "
+        ".onnx -> onnx, .xml -> openvino, else torch); onnx/openvino with a .safetensors "
+        "checkpoint export it in memory first",
+    )
+    p.add_argument(
+        "--precision",
+        choices=("auto", "fp32", "bf16", "int8"),
+        default="auto",
+        help="openvino: auto (int8 for a quantised IR, else bf16 where the CPU has it, else fp32), "
+        "fp32, bf16, or int8 (a quantised IR from 'clvit export --int8')",
+    )
     if spin:
-        p.add_argument("--no-spin", action="store_true",
-                       help="onnx runtime: idle worker threads sleep instead of spinning (faster when other "
-                       "processes share the CPU, slower when the model has it to itself)")
+        p.add_argument(
+            "--no-spin",
+            action="store_true",
+            help="onnx runtime: idle worker threads sleep instead of spinning (faster when other "
+            "processes share the CPU, slower when the model has it to itself)",
+        )
 
 
 def add_line_param_flag(p) -> None:
     """--param NAME=VALUE (repeatable) of `clvit lines` and `clvit detect`."""
-    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                   help="override a post-processing threshold (clvit.lines.LineParams; pixels at 960x540, "
-                   "scaled to the mask size), e.g. --param merge_angle_deg=8; repeatable")
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="override a post-processing threshold (clvit.lines.LineParams; pixels at 960x540, "
+        "scaled to the mask size), e.g. --param merge_angle_deg=8; repeatable",
+    )
 
 
 def line_params_from_args(pairs: list[str]):

@@ -29,7 +29,8 @@ def _namespace(text: str) -> str:
 
 def add_command(sub) -> None:
     f = sub.add_parser(
-        "follow", help="follow the caveline live: camera in; MAVLink, a Foxglove view and an MCAP recording out",
+        "follow",
+        help="follow the caveline live: camera in; MAVLink, a Foxglove view and an MCAP recording out",
         description="Run the detector on the newest frame of SOURCE (stale frames are dropped), turn the "
         "navigation signal into velocity commands with the controller 'clvit sim' uses, and send them. "
         "Fail-safe: a stalled camera or detector, or a line lost beyond the controller's hold time, "
@@ -39,43 +40,92 @@ def add_command(sub) -> None:
         epilog="example: clvit follow 0 --weights model.onnx --camera cam.yaml --mavlink udpout:127.0.0.1:14550 "
         "--foxglove --record dive.mcap",
     )
-    f.add_argument("source", metavar="SOURCE",
-                   help="camera index (0) or device (/dev/video0), stream URL (rtsp://..., or a GStreamer "
-                   "pipeline if OpenCV has GStreamer), video file, or ROS 1 .bag / ROS 2 bag folder")
-    f.add_argument("--weights", required=True,
-                   help="checkpoint (.safetensors), exported model (.onnx) or OpenVINO IR (.xml)")
+    f.add_argument(
+        "source",
+        metavar="SOURCE",
+        help="camera index (0) or device (/dev/video0), stream URL (rtsp://..., or a GStreamer "
+        "pipeline if OpenCV has GStreamer), video file, or ROS 1 .bag / ROS 2 bag folder",
+    )
+    f.add_argument(
+        "--weights", required=True, help="checkpoint (.safetensors), exported model (.onnx) or OpenVINO IR (.xml)"
+    )
     add_runtime_arguments(f, spin=True)
     f.add_argument("--threads", type=positive_int, help="CPU threads for the model")
-    f.add_argument("--camera", metavar="CAM.yaml", help="camera file (intrinsics + mount, see docs/follow.md): "
-                   "the signal in metres and radians the controller needs")
+    f.add_argument(
+        "--camera",
+        metavar="CAM.yaml",
+        help="camera file (intrinsics + mount, see docs/follow.md): "
+        "the signal in metres and radians the controller needs",
+    )
     f.add_argument("--control", metavar="GAINS.yaml", help="controller gains (flat YAML of clvit.control.ControlGains)")
     f.add_argument("--topic", help="image topic of a bag (needed when it has several)")
-    f.add_argument("--as-fast-as-possible", action="store_true",
-                   help="a video or bag: every frame in turn, none dropped, instead of at its own rate")
+    f.add_argument(
+        "--as-fast-as-possible",
+        action="store_true",
+        help="a video or bag: every frame in turn, none dropped, instead of at its own rate",
+    )
     f.add_argument("--max-frames", type=positive_int, metavar="N", help="stop after N frames read")
-    f.add_argument("--frame-id", default="camera_optical_frame",
-                   help="frame_id of the camera's messages (a bag's own frame_id wins); default camera_optical_frame")
+    f.add_argument(
+        "--frame-id",
+        default="camera_optical_frame",
+        help="frame_id of the camera's messages (a bag's own frame_id wins); default camera_optical_frame",
+    )
     f.add_argument("--ns", type=_namespace, default="/clvit", help="ROS namespace of the topics (default /clvit)")
-    f.add_argument("--mavlink", metavar="URL", help="send commands over MAVLink: udpout:HOST:PORT, tcp:HOST:PORT, "
-                   "udpin:HOST:PORT or a serial device[,BAUD]")
-    f.add_argument("--mavlink-rate", type=positive_number, default=10.0, metavar="HZ",
-                   help="most setpoints per second (default 10)")
-    f.add_argument("--mavlink-target", type=_target, default=(1, 1), metavar="SYS:COMP",
-                   help="the autopilot's system and component id (default 1:1)")
-    f.add_argument("--foxglove", type=port_number, nargs="?", const=8765, metavar="PORT",
-                   help="live view: Foxglove WebSocket server on 127.0.0.1 (default port 8765)")
+    f.add_argument(
+        "--mavlink",
+        metavar="URL",
+        help="send commands over MAVLink: udpout:HOST:PORT, tcp:HOST:PORT, udpin:HOST:PORT or a serial device[,BAUD]",
+    )
+    f.add_argument(
+        "--mavlink-rate",
+        type=positive_number,
+        default=10.0,
+        metavar="HZ",
+        help="most setpoints per second (default 10)",
+    )
+    f.add_argument(
+        "--mavlink-target",
+        type=_target,
+        default=(1, 1),
+        metavar="SYS:COMP",
+        help="the autopilot's system and component id (default 1:1)",
+    )
+    f.add_argument(
+        "--foxglove",
+        type=port_number,
+        nargs="?",
+        const=8765,
+        metavar="PORT",
+        help="live view: Foxglove WebSocket server on 127.0.0.1 (default port 8765)",
+    )
     f.add_argument("--record", metavar="OUT.mcap", help="record the topics (ROS 2 messages) to an MCAP file")
-    f.add_argument("--camera-timeout", type=positive_number, default=1.0, metavar="S",
-                   help="no frame for S seconds -> neutral (default 1)")
-    f.add_argument("--detector-timeout", type=positive_number, default=2.0, metavar="S",
-                   help="detector busy on one frame for S seconds -> neutral (default 2)")
-    f.add_argument("--first-frame-timeout", type=positive_number, default=10.0, metavar="S",
-                   help="no first frame within S seconds (opening included) is an error (default 10)")
-    f.add_argument("--json", action="store_true",
-                   help="JSON Lines on stdout: one object per processed frame, then {\"summary\": ...}")
+    f.add_argument(
+        "--camera-timeout",
+        type=positive_number,
+        default=1.0,
+        metavar="S",
+        help="no frame for S seconds -> neutral (default 1)",
+    )
+    f.add_argument(
+        "--detector-timeout",
+        type=positive_number,
+        default=2.0,
+        metavar="S",
+        help="detector busy on one frame for S seconds -> neutral (default 2)",
+    )
+    f.add_argument(
+        "--first-frame-timeout",
+        type=positive_number,
+        default=10.0,
+        metavar="S",
+        help="no first frame within S seconds (opening included) is an error (default 10)",
+    )
+    f.add_argument(
+        "--json",
+        action="store_true",
+        help='JSON Lines on stdout: one object per processed frame, then {"summary": ...}',
+    )
     f.set_defaults(handler=run_follow)
-
-
 
 
 def run_follow(args) -> int:
@@ -91,8 +141,9 @@ def run_follow(args) -> int:
 
     camera = load_camera(args.camera) if args.camera else None
     gains = load_gains(args.control) if args.control else None
-    predictor = Predictor.from_weights(args.weights, runtime=args.runtime, threads=args.threads, spin=not args.no_spin,
-                                       precision=args.precision)
+    predictor = Predictor.from_weights(
+        args.weights, runtime=args.runtime, threads=args.threads, spin=not args.no_spin, precision=args.precision
+    )
     if camera is None:
         sys.stderr.write("warning: no --camera: the signal has no metres, so the commands stay neutral (watch only)\n")
     outputs = []
@@ -114,14 +165,25 @@ def run_follow(args) -> int:
         raise
 
     status = _Status(args.json)
-    loop = FollowLoop(lambda: open_live_source(args.source, args.topic),
-                      Detector(predictor, navigation=NavigationFilter(camera=camera)), LineFollower(gains), outputs,
-                      LoopParams(camera_timeout_s=args.camera_timeout, detector_timeout_s=args.detector_timeout,
-                                 first_frame_timeout_s=args.first_frame_timeout,
-                                 as_fast_as_possible=args.as_fast_as_possible, max_frames=args.max_frames),
-                      frame_id=args.frame_id, on_frame=status.frame)
-    previous = {sig: signal.signal(sig, lambda number, _: loop.stop(signal.Signals(number).name))
-                for sig in (signal.SIGINT, signal.SIGTERM)}
+    loop = FollowLoop(
+        lambda: open_live_source(args.source, args.topic),
+        Detector(predictor, navigation=NavigationFilter(camera=camera)),
+        LineFollower(gains),
+        outputs,
+        LoopParams(
+            camera_timeout_s=args.camera_timeout,
+            detector_timeout_s=args.detector_timeout,
+            first_frame_timeout_s=args.first_frame_timeout,
+            as_fast_as_possible=args.as_fast_as_possible,
+            max_frames=args.max_frames,
+        ),
+        frame_id=args.frame_id,
+        on_frame=status.frame,
+    )
+    previous = {
+        sig: signal.signal(sig, lambda number, _: loop.stop(signal.Signals(number).name))
+        for sig in (signal.SIGINT, signal.SIGTERM)
+    }
     try:
         try:
             summary = loop.run()
@@ -151,18 +213,26 @@ class _Status:
             return
         self.last_s = now
         nav, c, lat = result.detection.navigation, result.command, result.latency_ms
-        signal = ("line lost" if nav.line_lost else
-                  f"heading {nav.heading_error_deg:+.1f} deg offset {nav.lateral_offset_px:+.0f} px")
+        signal = (
+            "line lost"
+            if nav.line_lost
+            else f"heading {nav.heading_error_deg:+.1f} deg offset {nav.lateral_offset_px:+.0f} px"
+        )
         state = f"NEUTRAL ({result.failsafe})" if result.failsafe else c.mode
-        sys.stderr.write(f"frame {result.detection.frame.index}: {signal} | surge {c.surge_m_s:.2f} m/s sway "
-                         f"{c.sway_m_s:+.2f} m/s yaw {c.yaw_rate_rad_s:+.2f} rad/s {state} | latency ms "
-                         + " ".join(f"{k} {v:.0f}" for k, v in lat.items()) + f" | dropped {result.dropped}\n")
+        sys.stderr.write(
+            f"frame {result.detection.frame.index}: {signal} | surge {c.surge_m_s:.2f} m/s sway "
+            f"{c.sway_m_s:+.2f} m/s yaw {c.yaw_rate_rad_s:+.2f} rad/s {state} | latency ms "
+            + " ".join(f"{k} {v:.0f}" for k, v in lat.items())
+            + f" | dropped {result.dropped}\n"
+        )
 
     def done(self, summary) -> None:
         if self.json_lines:
             sys.stdout.write(json.dumps({"summary": summary.to_dict()}) + "\n")
         else:
             s = summary.to_dict()
-            sys.stderr.write(f"follow: {s['frames']} frames ({s['fps']} fps), {s['dropped']} dropped, latency "
-                             f"median {s['latency_total_ms_median']} ms p95 {s['latency_total_ms_p95']} ms; "
-                             f"stopped by {s['stopped_by']}\n")
+            sys.stderr.write(
+                f"follow: {s['frames']} frames ({s['fps']} fps), {s['dropped']} dropped, latency "
+                f"median {s['latency_total_ms_median']} ms p95 {s['latency_total_ms_p95']} ms; "
+                f"stopped by {s['stopped_by']}\n"
+            )

@@ -7,7 +7,8 @@ from ._common import add_line_param_flag, line_params_from_args, report
 
 def add_command(sub) -> None:
     p = sub.add_parser(
-        "lines", help="turn caveline masks into lines (Hough, merging, voting)",
+        "lines",
+        help="turn caveline masks into lines (Hough, merging, voting)",
         description="Post-process caveline masks (paper Sec. III-C.5): candidate segments by the "
         "probabilistic Hough transform, iterative merging of nearly parallel close segments, and "
         "voting with non-maxima suppression that yields the dominant caveline plus the other lines "
@@ -17,9 +18,14 @@ def add_command(sub) -> None:
         epilog="example: clvit lines out/masks --json > lines.jsonl",
     )
     p.add_argument("paths", nargs="+", metavar="PATH", help="mask image(s) or folder(s) of masks (non-zero = caveline)")
-    p.add_argument("--json", action="store_true", help="print one JSON object per mask (JSON Lines), in the order given")
-    p.add_argument("--probability", action="store_true",
-                   help="read grey values as probabilities (value/255) instead of binarising at > 0")
+    p.add_argument(
+        "--json", action="store_true", help="print one JSON object per mask (JSON Lines), in the order given"
+    )
+    p.add_argument(
+        "--probability",
+        action="store_true",
+        help="read grey values as probabilities (value/255) instead of binarising at > 0",
+    )
     p.add_argument("--draw", metavar="DIR", help="also write each mask with its lines drawn to DIR/<stem>.png")
     add_line_param_flag(p)
     p.set_defaults(handler=run_lines)
@@ -64,8 +70,7 @@ def run_lines(args) -> int:
             mask = read_mask(path)
         result = detect_lines(mask, params)
         d = result.dominant
-        cells = (f"{d.angle_deg:>10.2f}{d.offset_px:>11.1f}{round(d.votes):>8d}" if d
-                 else f"{'-':>10}{'-':>11}{'-':>8}")
+        cells = f"{d.angle_deg:>10.2f}{d.offset_px:>11.1f}{round(d.votes):>8d}" if d else f"{'-':>10}{'-':>11}{'-':>8}"
         report(args, result.to_dict(source=str(path)), f"{str(path):<40}{cells}{len(result.lines):>7d}", json_line=True)
         if args.draw:
             binary = (mask > params.probability_threshold if args.probability else mask > 0).astype(np.uint8)

@@ -34,14 +34,26 @@ def add_command(sub) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("out", metavar="OUT", help="output folder (created; frames of an earlier run are replaced)")
-    p.add_argument("--sites", default="florida,mexico,spain",
-                   help="comma-separated site styles: florida, mexico, spain, or broad for the whole space "
-                        "(default: the three site styles)")
+    p.add_argument(
+        "--sites",
+        default="florida,mexico,spain",
+        help="comma-separated site styles: florida, mexico, spain, or broad for the whole space "
+        "(default: the three site styles)",
+    )
     p.add_argument("--per-site", type=positive_int, default=50, metavar="N", help="frames per site (default: 50)")
-    p.add_argument("--challenge", type=int_at_least(0), default=0, metavar="N",
-                   help="also render N CL-Challenge frames into OUT/challenge (default: 0)")
-    p.add_argument("--size", type=size_arg, default=(960, 540), metavar="WxH", help="frame size in px (default: 960x540)")
-    p.add_argument("--seed", type=int_at_least(0), default=0, help="random seed; the same seed gives identical files (default: 0)")
+    p.add_argument(
+        "--challenge",
+        type=int_at_least(0),
+        default=0,
+        metavar="N",
+        help="also render N CL-Challenge frames into OUT/challenge (default: 0)",
+    )
+    p.add_argument(
+        "--size", type=size_arg, default=(960, 540), metavar="WxH", help="frame size in px (default: 960x540)"
+    )
+    p.add_argument(
+        "--seed", type=int_at_least(0), default=0, help="random seed; the same seed gives identical files (default: 0)"
+    )
     p.add_argument("--preview", action="store_true", help="also save OUT/preview.png, a contact sheet per site")
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of a sentence")
     p.set_defaults(handler=run_synth)
@@ -50,12 +62,21 @@ def add_command(sub) -> None:
 def run_synth(args) -> int:
     from ..data.synth import parse_sites, write_dataset
 
-    summary = write_dataset(args.out, sites=parse_sites(args.sites), per_site=args.per_site,
-                            challenge=args.challenge, size=args.size, seed=args.seed,
-                            preview=args.preview, progress=True)
+    summary = write_dataset(
+        args.out,
+        sites=parse_sites(args.sites),
+        per_site=args.per_site,
+        challenge=args.challenge,
+        size=args.size,
+        seed=args.seed,
+        preview=args.preview,
+        progress=True,
+    )
     counts = ", ".join(f"{n} {site}" for site, n in summary["counts"].items())
-    line = (f"wrote {summary['frames']} frames ({counts}) at {summary['size'][0]}x{summary['size'][1]} "
-            f"to {summary['out']} in {summary['seconds']:.1f} s ({summary['frames_per_second']} frames/s)")
+    line = (
+        f"wrote {summary['frames']} frames ({counts}) at {summary['size'][0]}x{summary['size'][1]} "
+        f"to {summary['out']} in {summary['seconds']:.1f} s ({summary['frames_per_second']} frames/s)"
+    )
     if summary["preview"]:
         line += f"; contact sheet: {summary['preview']}"
     report(args, summary, line)

@@ -17,7 +17,8 @@ NOT_FLAGS = ("progress",)
 
 def add_command(sub) -> None:
     p = sub.add_parser(
-        "train", help="train a model (CL-ViT or a baseline) on dataset sites",
+        "train",
+        help="train a model (CL-ViT or a baseline) on dataset sites",
         description="Train any registered model with the one training loop. The run folder gets\n"
         "best/last .safetensors checkpoints, config.yaml + config.json (the configuration used,\n"
         "clvit version, git commit), TensorBoard logs (tb/) and metrics.jsonl. A killed run\n"
@@ -32,15 +33,30 @@ def add_command(sub) -> None:
         "  clvit train --resume runs/light --epochs 30",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--config", metavar="FILE", help="YAML file of settings (TrainConfig field names; "
-                   "a run's config.yaml works); flags given explicitly override it")
-    p.add_argument("--print-config", action="store_true",
-                   help="print the merged configuration as YAML and exit (to start a --config file)")
-    p.add_argument("--resume", metavar="RUN", help="continue the killed or finished run in RUN (its config is "
-                   f"reused; only {', '.join(flag_of(TrainConfig, f) for f in RESUME_MAY_CHANGE)} may change)")
+    p.add_argument(
+        "--config",
+        metavar="FILE",
+        help="YAML file of settings (TrainConfig field names; "
+        "a run's config.yaml works); flags given explicitly override it",
+    )
+    p.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the merged configuration as YAML and exit (to start a --config file)",
+    )
+    p.add_argument(
+        "--resume",
+        metavar="RUN",
+        help="continue the killed or finished run in RUN (its config is "
+        f"reused; only {', '.join(flag_of(TrainConfig, f) for f in RESUME_MAY_CHANGE)} may change)",
+    )
     add_config_arguments(p, TrainConfig, exclude=NOT_FLAGS)
-    p.add_argument("--json", action="store_true", help="print the final metrics as one JSON document on stdout "
-                   "(per-epoch records go to stderr with the progress bars, and to RUN/metrics.jsonl)")
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print the final metrics as one JSON document on stdout "
+        "(per-epoch records go to stderr with the progress bars, and to RUN/metrics.jsonl)",
+    )
     p.set_defaults(handler=run_train)
 
 
@@ -56,8 +72,9 @@ def run_train(args) -> int:
     final = result.history[-1] if result.history else {}
     from .. import distributed
 
-    report(args, {"best": str(result.best), "last": str(result.last), "world_size": distributed.env_ranks()[0],
-                  **final})
+    report(
+        args, {"best": str(result.best), "last": str(result.last), "world_size": distributed.env_ranks()[0], **final}
+    )
     if not args.json and is_rank0():
         print(f"best checkpoint: {result.best}", file=sys.stderr)
     return 0
@@ -69,14 +86,18 @@ def train_config_of_args(args) -> tuple[TrainConfig, bool]:
     given = config_from_args(args, TrainConfig, exclude=NOT_FLAGS)
     if args.resume:
         if args.config:
-            raise ClvitError("--config and --resume: a resumed run keeps its own configuration "
-                             f"({args.resume}/config.json); give only the settings to change as flags")
+            raise ClvitError(
+                "--config and --resume: a resumed run keeps its own configuration "
+                f"({args.resume}/config.json); give only the settings to change as flags"
+            )
         cfg = config_of_run(args.resume)
         fixed = sorted(k for k, v in given.items() if k not in RESUME_MAY_CHANGE and v != getattr(cfg, k))
         if fixed:
             flags = ", ".join(flag_of(TrainConfig, k) for k in fixed)
-            raise ClvitError(f"--resume {args.resume}: {flags} cannot change in a resumed run "
-                             "(start a new run with another --out instead)")
+            raise ClvitError(
+                f"--resume {args.resume}: {flags} cannot change in a resumed run "
+                "(start a new run with another --out instead)"
+            )
         return replace(cfg, **given), True
     values = {**(load_config(args.config) if args.config else {}), **given}
     if not values.get("data"):

@@ -38,13 +38,31 @@ def geometric_transforms(size: tuple[int, int]) -> list:
     return [
         A.HorizontalFlip(p=0.5),
         A.VerticalFlip(p=0.2),
-        A.Affine(scale=(0.7, 1.4), rotate=(-35, 35), translate_percent=(-0.1, 0.1), shear=(-8, 8),
-                 interpolation=cv2.INTER_LINEAR, mask_interpolation=cv2.INTER_NEAREST,
-                 border_mode=cv2.BORDER_REFLECT_101, p=0.6),
-        A.RandomResizedCrop(size=(h, w), scale=(0.35, 1.0), ratio=(0.8 * w / h, 1.25 * w / h),
-                            mask_interpolation=cv2.INTER_NEAREST, p=0.3),
-        A.CoarseDropout(num_holes_range=(1, 3), hole_height_range=(0.05, 0.25), hole_width_range=(0.05, 0.25),
-                        fill="random_uniform", fill_mask=0, p=0.15),
+        A.Affine(
+            scale=(0.7, 1.4),
+            rotate=(-35, 35),
+            translate_percent=(-0.1, 0.1),
+            shear=(-8, 8),
+            interpolation=cv2.INTER_LINEAR,
+            mask_interpolation=cv2.INTER_NEAREST,
+            border_mode=cv2.BORDER_REFLECT_101,
+            p=0.6,
+        ),
+        A.RandomResizedCrop(
+            size=(h, w),
+            scale=(0.35, 1.0),
+            ratio=(0.8 * w / h, 1.25 * w / h),
+            mask_interpolation=cv2.INTER_NEAREST,
+            p=0.3,
+        ),
+        A.CoarseDropout(
+            num_holes_range=(1, 3),
+            hole_height_range=(0.05, 0.25),
+            hole_width_range=(0.05, 0.25),
+            fill="random_uniform",
+            fill_mask=0,
+            p=0.15,
+        ),
     ]
 
 

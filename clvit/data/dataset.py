@@ -57,8 +57,10 @@ def find_samples(root: str | Path, sites: list[str] | str, require_masks: bool =
             if mask is not None:
                 mask_wh = image_size(mask, "mask image")
                 if mask_wh != image_wh:
-                    raise ClvitError(f"{quote_path(mask)}: mask is {mask_wh[0]}x{mask_wh[1]} but its image is "
-                                     f"{image_wh[0]}x{image_wh[1]}")
+                    raise ClvitError(
+                        f"{quote_path(mask)}: mask is {mask_wh[0]}x{mask_wh[1]} but its image is "
+                        f"{image_wh[0]}x{image_wh[1]}"
+                    )
             samples.append(Sample(image, mask, site, image.stem))
     return samples
 
@@ -78,8 +80,10 @@ def check_samples(samples: list[Sample]) -> None:
                 with Image.open(path) as image:
                     image.load()
             except Exception as e:  # Pillow raises OSError, SyntaxError, ValueError... for bad data
-                raise ClvitError(f"{quote_path(path)}: not a readable {what} (corrupt or truncated: "
-                                 f"{str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+                raise ClvitError(
+                    f"{quote_path(path)}: not a readable {what} (corrupt or truncated: "
+                    f"{str(e).splitlines()[0] if str(e) else type(e).__name__})"
+                ) from None
 
 
 def resize_image(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -126,7 +130,10 @@ class CavelineDataset(Dataset):
         image = read_image(s.image)
         mask = read_mask(s.mask) if s.mask is not None else np.zeros(image.shape[:2], np.uint8)
         if mask.shape != image.shape[:2]:
-            raise ClvitError(f"{quote_path(s.mask)}: mask is {mask.shape[1]}x{mask.shape[0]} but its image is {image.shape[1]}x{image.shape[0]}")
+            raise ClvitError(
+                f"{quote_path(s.mask)}: mask is {mask.shape[1]}x{mask.shape[0]} "
+                f"but its image is {image.shape[1]}x{image.shape[0]}"
+            )
         return resize_image(image, self.size), resize_mask(mask, self.size)
 
     def __getitem__(self, i: int) -> dict:

@@ -48,14 +48,24 @@ def contact_sheet(tiles: list[np.ndarray], columns: int, labels: list[str] | Non
     sheet = np.full((rows * (h + 4), columns * (w + 4), 3), 20, np.uint8)
     for i, tile in enumerate(tiles):
         y, x = (i // columns) * (h + 4), (i % columns) * (w + 4)
-        sheet[y:y + h, x:x + w] = tile
+        sheet[y : y + h, x : x + w] = tile
         if labels:
-            cv2.putText(sheet, labels[i], (x + 4, y + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+            cv2.putText(
+                sheet, labels[i], (x + 4, y + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA
+            )
     return sheet
 
 
-def run_demo(out: str | Path = "demo-out", minutes: float = 8.0, per_site: int = 80, size=(320, 180),
-             held_out: str = "mexico", model: str = "clvit-light", seed: int = 0, progress: bool = True) -> dict:
+def run_demo(
+    out: str | Path = "demo-out",
+    minutes: float = 8.0,
+    per_site: int = 80,
+    size=(320, 180),
+    held_out: str = "mexico",
+    model: str = "clvit-light",
+    seed: int = 0,
+    progress: bool = True,
+) -> dict:
     from ..checkpoint import ModelMeta
     from ..data.dataset import find_samples
     from ..data.synth import write_dataset
@@ -77,9 +87,19 @@ def run_demo(out: str | Path = "demo-out", minutes: float = 8.0, per_site: int =
     render_s = time.perf_counter() - t0
 
     say(f"[2/4] training {model} on {' + '.join(train_sites)} for up to {minutes:g} minutes")
-    cfg = TrainConfig(model=model, data=str(out / "data"), train_sites=train_sites, val_site=held_out,
-                      out=str(out / "run"), size=tuple(size), epochs=1000, batch=8, seed=seed,
-                      max_minutes=minutes, progress=progress)
+    cfg = TrainConfig(
+        model=model,
+        data=str(out / "data"),
+        train_sites=train_sites,
+        val_site=held_out,
+        out=str(out / "run"),
+        size=tuple(size),
+        epochs=1000,
+        batch=8,
+        seed=seed,
+        max_minutes=minutes,
+        progress=progress,
+    )
     result = train(cfg)
 
     say(f"[3/4] evaluating on the held-out site {held_out}")
@@ -103,22 +123,34 @@ def run_demo(out: str | Path = "demo-out", minutes: float = 8.0, per_site: int =
     say("[4/4] writing the report")
     write_image(out / "overlays.png", contact_sheet(tiles, 3, labels))
     summary = {
-        "held_out": held_out, "train_sites": train_sites, "model": model, "size": list(size),
-        "frames_per_site": per_site, "train_minutes": round(result.history[-1]["seconds"] / 60, 2),
-        "epochs": result.history[-1]["epoch"], "render_seconds": round(render_s, 1),
-        "total_seconds": round(time.perf_counter() - t0, 1), "best": str(result.best), "metrics": metrics,
+        "held_out": held_out,
+        "train_sites": train_sites,
+        "model": model,
+        "size": list(size),
+        "frames_per_site": per_site,
+        "train_minutes": round(result.history[-1]["seconds"] / 60, 2),
+        "epochs": result.history[-1]["epoch"],
+        "render_seconds": round(render_s, 1),
+        "total_seconds": round(time.perf_counter() - t0, 1),
+        "best": str(result.best),
+        "metrics": metrics,
     }
     write_json(out / "report.json", summary)
     write_text(out / "report.md", _report_markdown(summary, result.history))
-    say(f"report: {out / 'report.md'}  (held-out IoU {metrics['clvit']['iou']:.3f}; "
-        f"untrained {metrics['untrained']['iou']:.3f}; classic {metrics['classic']['iou']:.3f})")
+    say(
+        f"report: {out / 'report.md'}  (held-out IoU {metrics['clvit']['iou']:.3f}; "
+        f"untrained {metrics['untrained']['iou']:.3f}; classic {metrics['classic']['iou']:.3f})"
+    )
     return summary
 
 
 def _report_markdown(summary: dict, history: list[dict]) -> str:
     m = summary["metrics"]
-    rows = [("CL-ViT light, trained", m["clvit"]), ("same model, untrained", m["untrained"]),
-            ("classic top-hat + Otsu threshold", m["classic"])]
+    rows = [
+        ("CL-ViT light, trained", m["clvit"]),
+        ("same model, untrained", m["untrained"]),
+        ("classic top-hat + Otsu threshold", m["classic"]),
+    ]
     lines = [
         "# clvit demo report",
         "",
@@ -131,8 +163,10 @@ def _report_markdown(summary: dict, history: list[dict]) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for name, r in rows:
-        lines.append(f"| {name} | {r['iou']:.3f} | {r['precision']:.3f} | {r['recall']:.3f} | {r['f1']:.3f} "
-                     f"| {r['mean_iou']:.3f} | {r['tolerance_f1']:.3f} |")
+        lines.append(
+            f"| {name} | {r['iou']:.3f} | {r['precision']:.3f} | {r['recall']:.3f} | {r['f1']:.3f} "
+            f"| {r['mean_iou']:.3f} | {r['tolerance_f1']:.3f} |"
+        )
     lines += [
         "",
         "How the numbers are computed: see docs/cli.md, 'How the metrics are computed' (caveline-class "
@@ -152,6 +186,8 @@ def _report_markdown(summary: dict, history: list[dict]) -> str:
         "|---|---|---|---|---|",
     ]
     for h in history:
-        lines.append(f"| {h['epoch']} | {h['seconds'] / 60:.1f} | {h['train_loss']:.3f} | {h.get('val_loss', float('nan')):.3f} "
-                     f"| {h.get('val_iou', float('nan')):.3f} |")
+        lines.append(
+            f"| {h['epoch']} | {h['seconds'] / 60:.1f} | {h['train_loss']:.3f} | {h.get('val_loss', float('nan')):.3f} "
+            f"| {h.get('val_iou', float('nan')):.3f} |"
+        )
     return "\n".join(lines) + "\n"

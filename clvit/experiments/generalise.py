@@ -74,15 +74,31 @@ class LineErrors:
         def median(values):
             return round(float(np.median(values)), 2) if values else None
 
-        return {"angle_error_deg_median": median(self.angles_deg), "offset_error_px_median": median(self.offsets_px),
-                "line_found": round(1 - self.missed / self.frames, 4) if self.frames else None,
-                "frames_with_line": self.frames}
+        return {
+            "angle_error_deg_median": median(self.angles_deg),
+            "offset_error_px_median": median(self.offsets_px),
+            "line_found": round(1 - self.missed / self.frames, 4) if self.frames else None,
+            "frames_with_line": self.frames,
+        }
 
 
-def generalise(out: str | Path, families=DEFAULT_FAMILIES, model: str = "clvit-light", size=(320, 180),
-               train_frames: int = 300, val_frames: int = 30, test_frames: int = 30, epochs: int = 8,
-               minutes: float | None = None, batch: int = 8, seed: int = 0, weights: str | Path | None = None,
-               model_kwargs: dict | None = None, train_options: dict | None = None, progress: bool = True) -> dict:
+def generalise(
+    out: str | Path,
+    families=DEFAULT_FAMILIES,
+    model: str = "clvit-light",
+    size=(320, 180),
+    train_frames: int = 300,
+    val_frames: int = 30,
+    test_frames: int = 30,
+    epochs: int = 8,
+    minutes: float | None = None,
+    batch: int = 8,
+    seed: int = 0,
+    weights: str | Path | None = None,
+    model_kwargs: dict | None = None,
+    train_options: dict | None = None,
+    progress: bool = True,
+) -> dict:
     """Run the protocol; returns (and writes to OUT/generalise.json) the scores per family.
 
     With `weights` an existing checkpoint is scored instead of training one (the report then
@@ -95,8 +111,12 @@ def generalise(out: str | Path, families=DEFAULT_FAMILIES, model: str = "clvit-l
     unknown = [f for f in families if f not in FAMILIES]
     if unknown or not families:
         raise ClvitError(f"families {', '.join(unknown) or '(none)'}: choose from {', '.join(FAMILIES)}")
-    for value, what in ((train_frames, "train frames"), (val_frames, "validation frames"),
-                        (test_frames, "test frames"), (epochs, "epochs")):
+    for value, what in (
+        (train_frames, "train frames"),
+        (val_frames, "validation frames"),
+        (test_frames, "test frames"),
+        (epochs, "epochs"),
+    ):
         if value < 1:
             raise ClvitError(f"{what} {value}: must be at least 1")
     if weights is None and (out / "run" / "state.safetensors").exists():
@@ -107,31 +127,39 @@ def generalise(out: str | Path, families=DEFAULT_FAMILIES, model: str = "clvit-l
     held_out = [FAMILIES[f] for f in families]
     seen = space.without(*held_out)
     data = out / "data"
-    say(f"[1/3] rendering {train_frames} training and {val_frames} validation frames without "
-        f"{', '.join(families)}, and {test_frames} frames of each held-out family at {size[0]}x{size[1]}")
+    say(
+        f"[1/3] rendering {train_frames} training and {val_frames} validation frames without "
+        f"{', '.join(families)}, and {test_frames} frames of each held-out family at {size[0]}x{size[1]}"
+    )
     write_dataset(data, [], per_site=train_frames, size=size, seed=seed, progress=progress, spaces={TRAIN_SITE: seen})
     write_dataset(data, [], per_site=val_frames, size=size, seed=seed, progress=progress, spaces={VAL_SITE: seen})
-    tests = {name: space.without(*(FAMILIES[o] for o in families if o != name)).only(FAMILIES[name])
-             for name in families}
+    tests = {
+        name: space.without(*(FAMILIES[o] for o in families if o != name)).only(FAMILIES[name]) for name in families
+    }
     write_dataset(data, [], per_site=test_frames, size=size, seed=seed, progress=progress, spaces=tests)
     render_s = time.perf_counter() - t0
 
     train_record = None
     if weights is None:
-        weights, train_record = _train(out, data, model, size, epochs, minutes, batch, seed, model_kwargs or {},
-                                       train_options or {}, progress, say)
+        weights, train_record = _train(
+            out, data, model, size, epochs, minutes, batch, seed, model_kwargs or {}, train_options or {}, progress, say
+        )
     say(f"[3/3] scoring {weights} and the classic detector on each family")
     sites = {name: _score(data, name, weights) for name in families}
     sites[VAL_SITE] = _score(data, VAL_SITE, weights)
     result = {
         "rendered": True,
         "trained_on": None if train_record is None else f"broad space without {', '.join(families)}",
-        "weights": str(weights), "model": model, "size": list(size), "seed": seed,
+        "weights": str(weights),
+        "model": model,
+        "size": list(size),
+        "seed": seed,
         "frames": {"train": train_frames, "val": val_frames, "test_per_family": test_frames},
         "training": train_record,
         "families": {name: {"definition": _definition(FAMILIES[name]), **sites[name]} for name in families},
         "in_distribution": sites[VAL_SITE],
-        "render_seconds": round(render_s, 1), "seconds": round(time.perf_counter() - t0, 1),
+        "render_seconds": round(render_s, 1),
+        "seconds": round(time.perf_counter() - t0, 1),
     }
     write_json(out / "generalise.json", result)
     write_text(out / "generalise.md", generalise_markdown(result))
@@ -142,23 +170,40 @@ def _train(out, data, model, size, epochs, minutes, batch, seed, model_kwargs, o
     from ..train import TrainConfig, train
 
     say(f"[2/3] training {model} for {epochs} epochs" + (f" (at most {minutes:g} min)" if minutes else ""))
-    cfg = TrainConfig(model=model, data=str(data), train_sites=[TRAIN_SITE], val_site=VAL_SITE, out=str(out / "run"),
-                      size=tuple(size), epochs=epochs, batch=batch, seed=seed, max_minutes=minutes,
-                      model_kwargs=model_kwargs, progress=progress, **options)
+    cfg = TrainConfig(
+        model=model,
+        data=str(data),
+        train_sites=[TRAIN_SITE],
+        val_site=VAL_SITE,
+        out=str(out / "run"),
+        size=tuple(size),
+        epochs=epochs,
+        batch=batch,
+        seed=seed,
+        max_minutes=minutes,
+        model_kwargs=model_kwargs,
+        progress=progress,
+        **options,
+    )
     result = train(cfg)
     last = result.history[-1] if result.history else {}
     used = cfg.resolved()
-    return result.best, {"epochs": last.get("epoch"), "steps": last.get("step"),
-                         "minutes": round(last.get("seconds", 0.0) / 60, 2), "recipe": used.recipe,
-                         "augment": used.augment, "lambda_thin": used.lambda_thin}
+    return result.best, {
+        "epochs": last.get("epoch"),
+        "steps": last.get("step"),
+        "minutes": round(last.get("seconds", 0.0) / 60, 2),
+        "recipe": used.recipe,
+        "augment": used.augment,
+        "lambda_thin": used.lambda_thin,
+    }
 
 
 def _score(data: Path, site: str, weights) -> dict:
     """Model and classic detector on the same frames of one site."""
     from ..data.dataset import find_samples
-    from .demo import classic_caveline_mask
     from ..inference import Predictor
     from ..lines import detect_lines
+    from .demo import classic_caveline_mask
 
     predictor = Predictor.from_weights(weights)
     scores = {"model": SegmentationScores(), "classic": SegmentationScores()}
@@ -170,8 +215,10 @@ def _score(data: Path, site: str, weights) -> dict:
         for name, pred in (("model", predictor.mask(image)), ("classic", classic_caveline_mask(image))):
             scores[name].update(pred, true)
             errors[name].update(pred, true_line)
-    return {"frames": len(samples),
-            **{name: {**_pick(scores[name].result()), **errors[name].result()} for name in scores}}
+    return {
+        "frames": len(samples),
+        **{name: {**_pick(scores[name].result()), **errors[name].result()} for name in scores},
+    }
 
 
 def _pick(metrics: dict) -> dict:
@@ -195,20 +242,27 @@ def generalise_markdown(result: dict) -> str:
     lines = [
         "# Generalisation to held-out looks (rendered data)",
         "",
-        (f"Model `{result['model']}` trained on {trained}; tested on each held-out family at "
-         f"{result['size'][0]}x{result['size'][1]}, next to the classic detector (top-hat + Otsu) on the same frames. "
-         "All frames are rendered (clvit synth, broad space); no real footage."),
+        (
+            f"Model `{result['model']}` trained on {trained}; tested on each held-out family at "
+            f"{result['size'][0]}x{result['size'][1]}, next to the classic detector (top-hat + Otsu) "
+            "on the same frames. "
+            "All frames are rendered (clvit synth, broad space); no real footage."
+        ),
         "",
-        ("| family | frames | IoU model | IoU classic | tol-F1 model | tol-F1 classic | angle err model (deg) | "
-         "angle err classic | offset err model (px) | offset err classic | line found model | line found classic |"),
+        (
+            "| family | frames | IoU model | IoU classic | tol-F1 model | tol-F1 classic | angle err model (deg) | "
+            "angle err classic | offset err model (px) | offset err classic | line found model | line found classic |"
+        ),
         "|" + "---|" * 12,
     ]
     for label, entry in rows:
         m, c = entry["model"], entry["classic"]
-        lines.append(f"| {label} | {entry['frames']} | {_fmt(m['iou'])} | {_fmt(c['iou'])} | {_fmt(m['tolerance_f1'])} | "
-                     f"{_fmt(c['tolerance_f1'])} | {_fmt(m['angle_error_deg_median'], 1)} | "
-                     f"{_fmt(c['angle_error_deg_median'], 1)} | {_fmt(m['offset_error_px_median'], 1)} | "
-                     f"{_fmt(c['offset_error_px_median'], 1)} | {_fmt(m['line_found'], 2)} | {_fmt(c['line_found'], 2)} |")
+        lines.append(
+            f"| {label} | {entry['frames']} | {_fmt(m['iou'])} | {_fmt(c['iou'])} | {_fmt(m['tolerance_f1'])} | "
+            f"{_fmt(c['tolerance_f1'])} | {_fmt(m['angle_error_deg_median'], 1)} | "
+            f"{_fmt(c['angle_error_deg_median'], 1)} | {_fmt(m['offset_error_px_median'], 1)} | "
+            f"{_fmt(c['offset_error_px_median'], 1)} | {_fmt(m['line_found'], 2)} | {_fmt(c['line_found'], 2)} |"
+        )
     lines += ["", "Families: " + "; ".join(f"{n} = {e['definition']}" for n, e in result["families"].items()), ""]
     return "\n".join(lines)
 

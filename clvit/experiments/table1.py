@@ -30,10 +30,22 @@ FULL = dict(size=(960, 540), epochs=20, frames_per_site=None, seed_frames_per_si
 REDUCED = dict(size=(128, 72), epochs=8, frames_per_site=100, seed_frames_per_site=100)
 
 
-def table1(data: str | Path, models: list[str], phases: int = 3, out: str | Path = "runs/table1",
-           size: tuple[int, int] | None = None, epochs: int | None = None, budget_per_phase: int | None = None,
-           reduced: bool = False, cases: list[str] | None = None, accept_iou: float = 0.5,
-           auto_error: float | None = None, batch: int = 8, seed: int = 0, progress: bool = True) -> dict:
+def table1(
+    data: str | Path,
+    models: list[str],
+    phases: int = 3,
+    out: str | Path = "runs/table1",
+    size: tuple[int, int] | None = None,
+    epochs: int | None = None,
+    budget_per_phase: int | None = None,
+    reduced: bool = False,
+    cases: list[str] | None = None,
+    accept_iou: float = 0.5,
+    auto_error: float | None = None,
+    batch: int = 8,
+    seed: int = 0,
+    progress: bool = True,
+) -> dict:
     """Run the Table I experiment; writes OUT/table1.json and OUT/table1.md and returns the JSON."""
     from .. import distributed
     from ..models import list_models
@@ -59,10 +71,19 @@ def table1(data: str | Path, models: list[str], phases: int = 3, out: str | Path
         if not (data / site / "images").is_dir() or not (data / site / "masks").is_dir():
             raise ClvitError(f"{data / site}: needs images/ and masks/ (render data with 'clvit synth')")
 
-    result = {"data": str(data), "phases": phases, "accept_iou": accept_iou, "auto_error": auto_error,
-              "reduced": reduced, "size": list(setting["size"]), "epochs": setting["epochs"],
-              "frames_per_site": setting["frames_per_site"], "budget_per_phase": budget_per_phase,
-              "models": models, "cases": []}
+    result = {
+        "data": str(data),
+        "phases": phases,
+        "accept_iou": accept_iou,
+        "auto_error": auto_error,
+        "reduced": reduced,
+        "size": list(setting["size"]),
+        "epochs": setting["epochs"],
+        "frames_per_site": setting["frames_per_site"],
+        "budget_per_phase": budget_per_phase,
+        "models": models,
+        "cases": [],
+    }
     for train_sites, test_site in chosen:
         case = {"train_sites": list(train_sites), "test_site": test_site, "models": {}}
         result["cases"].append(case)
@@ -73,8 +94,16 @@ def table1(data: str | Path, models: list[str], phases: int = 3, out: str | Path
                 distributed.on_rank0(_create_project, project_dir, data, train_sites, test_site, model, setting)
             project = Project.open(project_dir)
             policy = ExpertPolicy(accept_iou=accept_iou, auto_error=auto_error, budget_per_phase=budget_per_phase)
-            run = run_loop(project, data / test_site, phases=phases, policy=policy, progress=progress,
-                           epochs=setting["epochs"], batch=batch, seed=seed)
+            run = run_loop(
+                project,
+                data / test_site,
+                phases=phases,
+                policy=policy,
+                progress=progress,
+                epochs=setting["epochs"],
+                batch=batch,
+                seed=seed,
+            )
             status = run["status"]
             seconds = project.config.get("experiment_seconds", 0.0) + time.perf_counter() - start
             distributed.on_rank0(project.set_config, experiment_seconds=seconds)
@@ -85,12 +114,29 @@ def table1(data: str | Path, models: list[str], phases: int = 3, out: str | Path
                 "hand_share": status["hand_share"],
                 "decisions": status["decisions"],
                 "seconds": round(seconds, 1),
-                "confidence_tradeoff": [{k: v for k, v in t.items() if k != "phases"}
-                                        for t in status["confidence_tradeoff"]],
-                "phases": [{k: p[k] for k in ("phase", "iou", "f1", "good_share", "accepted", "rejected",
-                                              "hand_labelled", "labelled", "remaining", "decided_automatically",
-                                              "score_iou_spearman", "score_auc")}
-                           for p in status["phases"]],
+                "confidence_tradeoff": [
+                    {k: v for k, v in t.items() if k != "phases"} for t in status["confidence_tradeoff"]
+                ],
+                "phases": [
+                    {
+                        k: p[k]
+                        for k in (
+                            "phase",
+                            "iou",
+                            "f1",
+                            "good_share",
+                            "accepted",
+                            "rejected",
+                            "hand_labelled",
+                            "labelled",
+                            "remaining",
+                            "decided_automatically",
+                            "score_iou_spearman",
+                            "score_auc",
+                        )
+                    }
+                    for p in status["phases"]
+                ],
             }
             project.close()
             distributed.on_rank0(_write, out, result)  # after every model, so a long run shows its progress
@@ -101,8 +147,16 @@ def _create_project(project_dir: Path, data: Path, train_sites, test_site: str, 
     from ..weak.project import Project
 
     pool = data / test_site / "images"
-    project = Project.create(project_dir, pool, every=_every(pool, setting["frames_per_site"]), seed_data=data,
-                             seed_sites=list(train_sites), model=model, size=setting["size"], site=test_site)
+    project = Project.create(
+        project_dir,
+        pool,
+        every=_every(pool, setting["frames_per_site"]),
+        seed_data=data,
+        seed_sites=list(train_sites),
+        model=model,
+        size=setting["size"],
+        site=test_site,
+    )
     seed_limit = setting["seed_frames_per_site"]
     if seed_limit:
         project.set_config(seed_every=max(_every(data / s / "images", seed_limit) for s in train_sites))
@@ -129,12 +183,17 @@ def table1_markdown(result: dict) -> str:
     """Table I as Markdown (IoU / F1 in %, per model, test site and phase), then per case the
     share of good predictions per phase and the hand labels."""
     models = result["models"]
-    lines = ["# Table I: weakly supervised multi-phase training", "",
-             f"Data: `{result['data']}`; {result['phases']} phases; size {result['size'][0]}x{result['size'][1]}; "
-             f"{result['epochs']} epochs per phase; accept IoU >= {result['accept_iou']}"
-             + ("; reduced setting" if result["reduced"] else "") + ".", "",
-             "| Training data | Test set | Phase | Metric | " + " | ".join(models) + " |",
-             "|---|---|---|---|" + "---|" * len(models)]
+    lines = [
+        "# Table I: weakly supervised multi-phase training",
+        "",
+        f"Data: `{result['data']}`; {result['phases']} phases; size {result['size'][0]}x{result['size'][1]}; "
+        f"{result['epochs']} epochs per phase; accept IoU >= {result['accept_iou']}"
+        + ("; reduced setting" if result["reduced"] else "")
+        + ".",
+        "",
+        "| Training data | Test set | Phase | Metric | " + " | ".join(models) + " |",
+        "|---|---|---|---|" + "---|" * len(models),
+    ]
     for case in result["cases"]:
         train = " + ".join(s.capitalize() for s in case["train_sites"])
         for k in range(1, result["phases"] + 1):
@@ -145,32 +204,51 @@ def table1_markdown(result: dict) -> str:
                     entry = next((p for p in phases if p["phase"] == k), None)
                     cells.append(_pct(entry[metric]) if entry else "-")
                 first = k == 1 and metric == "iou"
-                lines.append(f"| {train if first else ''} | {case['test_site'].capitalize() if first else ''} | "
-                             f"{k if metric == 'iou' else ''} | {'IoU' if metric == 'iou' else 'F1'} | "
-                             + " | ".join(cells) + " |")
-    lines += ["", "## Labels per case", "",
-              "Good predictions: accepted by the simulated expert in that phase, as a share of all frames; "
-              "hand labels: drawn in that phase.", "",
-              "| Test set | Model | Frames | Phase | Good predictions % | Hand labels | Remaining |",
-              "|---|---|---|---|---|---|---|"]
+                lines.append(
+                    f"| {train if first else ''} | {case['test_site'].capitalize() if first else ''} | "
+                    f"{k if metric == 'iou' else ''} | {'IoU' if metric == 'iou' else 'F1'} | "
+                    + " | ".join(cells)
+                    + " |"
+                )
+    lines += [
+        "",
+        "## Labels per case",
+        "",
+        "Good predictions: accepted by the simulated expert in that phase, as a share of all frames; "
+        "hand labels: drawn in that phase.",
+        "",
+        "| Test set | Model | Frames | Phase | Good predictions % | Hand labels | Remaining |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for case in result["cases"]:
         for m, entry in case["models"].items():
             for p in entry["phases"]:
-                lines.append(f"| {case['test_site'].capitalize()} | {m} | {entry['frames']} | {p['phase']} | "
-                             f"{100 * p['good_share']:.1f} | {p['hand_labelled']} | {p['remaining']} |")
-            lines.append(f"| {case['test_site'].capitalize()} | {m} | {entry['frames']} | all | "
-                         f"{100 * entry['weak_labels'] / max(entry['frames'], 1):.1f} | {entry['hand_labels']} | 0 |")
-    lines += ["", "## Confidence instead of a look (beyond the paper)", "",
-              "The expert spot-checks a random quarter of each phase's predictions; thresholds fitted to those "
-              "verdicts (95 % bound on the wrong share <= target) decide the clear cases among the rest. Measured "
-              "on the expert's actual verdicts, mean of 20 random spot checks (per phase in table1.json: the "
-              "score's Spearman correlation with IoU and its AUC for accepted vs rejected).", "",
-              "| Test set | Model | Target error | Verdicts | Spared | Spared % | Wrong % |",
-              "|---|---|---|---|---|---|---|"]
+                lines.append(
+                    f"| {case['test_site'].capitalize()} | {m} | {entry['frames']} | {p['phase']} | "
+                    f"{100 * p['good_share']:.1f} | {p['hand_labelled']} | {p['remaining']} |"
+                )
+            lines.append(
+                f"| {case['test_site'].capitalize()} | {m} | {entry['frames']} | all | "
+                f"{100 * entry['weak_labels'] / max(entry['frames'], 1):.1f} | {entry['hand_labels']} | 0 |"
+            )
+    lines += [
+        "",
+        "## Confidence instead of a look (beyond the paper)",
+        "",
+        "The expert spot-checks a random quarter of each phase's predictions; thresholds fitted to those "
+        "verdicts (95 % bound on the wrong share <= target) decide the clear cases among the rest. Measured "
+        "on the expert's actual verdicts, mean of 20 random spot checks (per phase in table1.json: the "
+        "score's Spearman correlation with IoU and its AUC for accepted vs rejected).",
+        "",
+        "| Test set | Model | Target error | Verdicts | Spared | Spared % | Wrong % |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for case in result["cases"]:
         for m, entry in case["models"].items():
             for t in entry.get("confidence_tradeoff", []):
-                lines.append(f"| {case['test_site'].capitalize()} | {m} | {100 * t['max_error']:.0f} % | "
-                             f"{t['judged']} | {t['spared']:.1f} | {100 * t['spared_share']:.1f} | "
-                             f"{100 * t['error']:.1f} |")
+                lines.append(
+                    f"| {case['test_site'].capitalize()} | {m} | {100 * t['max_error']:.0f} % | "
+                    f"{t['judged']} | {t['spared']:.1f} | {100 * t['spared_share']:.1f} | "
+                    f"{100 * t['error']:.1f} |"
+                )
     return "\n".join(lines) + "\n"

@@ -142,10 +142,15 @@ class FollowSummary:
 
     def to_dict(self) -> dict:
         lat = np.array(self.total_latency_ms) if self.total_latency_ms else None
-        return {"frames": self.frames, "dropped": self.dropped, "fps": None if self.fps is None else round(self.fps, 2),
-                "latency_total_ms_median": None if lat is None else round(float(np.median(lat)), 2),
-                "latency_total_ms_p95": None if lat is None else round(float(np.percentile(lat, 95)), 2),
-                "failsafe_events": self.failsafe_events, "stopped_by": self.stopped_by}
+        return {
+            "frames": self.frames,
+            "dropped": self.dropped,
+            "fps": None if self.fps is None else round(self.fps, 2),
+            "latency_total_ms_median": None if lat is None else round(float(np.median(lat)), 2),
+            "latency_total_ms_p95": None if lat is None else round(float(np.percentile(lat, 95)), 2),
+            "failsafe_events": self.failsafe_events,
+            "stopped_by": self.stopped_by,
+        }
 
 
 class LatestFrame:
@@ -207,15 +212,23 @@ class Detector:
         followed = self.navigation.select(lines.lines, w, h)  # at a junction: not the branch
         navigation = self.navigation.update(followed, w, h)
         done = time.perf_counter()
-        return Detection(frame, mask, lines, followed, navigation, taken_s, (inferred - start) * 1000,
-                         (done - inferred) * 1000)
+        return Detection(
+            frame, mask, lines, followed, navigation, taken_s, (inferred - start) * 1000, (done - inferred) * 1000
+        )
 
 
 class FollowLoop:
-    def __init__(self, open_source: Callable[[], Any], detector: Callable[[CapturedFrame, float], Detection],
-                 controller: Controller, outputs: list, params: LoopParams | None = None,
-                 frame_id: str = "camera_optical_frame", on_frame: Callable[[FrameResult], None] | None = None,
-                 on_event: Callable[[str], None] | None = None):
+    def __init__(
+        self,
+        open_source: Callable[[], Any],
+        detector: Callable[[CapturedFrame, float], Detection],
+        controller: Controller,
+        outputs: list,
+        params: LoopParams | None = None,
+        frame_id: str = "camera_optical_frame",
+        on_frame: Callable[[FrameResult], None] | None = None,
+        on_event: Callable[[str], None] | None = None,
+    ):
         self.open_source, self.detector, self.controller = open_source, detector, controller
         self.outputs, self.params, self.frame_id = outputs, params or LoopParams(), frame_id
         self.on_frame, self.on_event = on_frame, on_event or (lambda text: sys.stderr.write(text + "\n"))
@@ -258,8 +271,9 @@ class FollowLoop:
                 stamp_ns = bag.stamp_ns if bag is not None else time.time_ns()
                 frame_id = bag.frame_id if bag is not None and bag.frame_id else self.frame_id
                 now = time.monotonic()
-                captured = CapturedFrame(index, frame.image, stamp_ns, frame_id, now,
-                                         media_s if media_s is not None else now)
+                captured = CapturedFrame(
+                    index, frame.image, stamp_ns, frame_id, now, media_s if media_s is not None else now
+                )
                 self.last_frame_s = captured.captured_s
                 self.slot.put(captured, wait=self.params.as_fast_as_possible)
                 if self.params.max_frames is not None and index + 1 >= self.params.max_frames:
@@ -326,8 +340,10 @@ class FollowLoop:
                 if self.capture_done.is_set():
                     raise ClvitError("the source gave no frame")
                 if time.monotonic() - start_s > p.first_frame_timeout_s:
-                    raise ClvitError(f"no frame within {p.first_frame_timeout_s:g} s (the camera or stream "
-                                     "opened but sends nothing, or could not be reached)")
+                    raise ClvitError(
+                        f"no frame within {p.first_frame_timeout_s:g} s (the camera or stream "
+                        "opened but sends nothing, or could not be reached)"
+                    )
                 if self._stop.wait(0.02):
                     summary.stopped_by = self._stop_reason
                     return summary
@@ -373,10 +389,13 @@ class FollowLoop:
                 self._last_command = sent
                 self._send(sent, failsafe, time.monotonic())
                 sent_s = time.monotonic()
-                latency = {"capture": (detection.taken_s - captured) * 1000, "inference": detection.inference_ms,
-                           "lines": detection.lines_ms,
-                           "control": (sent_s - detection.taken_s) * 1000 - detection.inference_ms - detection.lines_ms,
-                           "total": (sent_s - captured) * 1000}
+                latency = {
+                    "capture": (detection.taken_s - captured) * 1000,
+                    "inference": detection.inference_ms,
+                    "lines": detection.lines_ms,
+                    "control": (sent_s - detection.taken_s) * 1000 - detection.inference_ms - detection.lines_ms,
+                    "total": (sent_s - captured) * 1000,
+                }
                 result = FrameResult(detection, sent, failsafe, latency, self.slot.dropped)
                 self._publish(result)
                 summary.frames += 1

@@ -31,17 +31,29 @@ def type_mask() -> int:
     """SET_POSITION_TARGET type_mask: ignore position, acceleration and yaw; use velocity, yaw rate."""
     from pymavlink.dialects.v20 import common as m
 
-    return (m.POSITION_TARGET_TYPEMASK_X_IGNORE | m.POSITION_TARGET_TYPEMASK_Y_IGNORE
-            | m.POSITION_TARGET_TYPEMASK_Z_IGNORE | m.POSITION_TARGET_TYPEMASK_AX_IGNORE
-            | m.POSITION_TARGET_TYPEMASK_AY_IGNORE | m.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-            | m.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
+    return (
+        m.POSITION_TARGET_TYPEMASK_X_IGNORE
+        | m.POSITION_TARGET_TYPEMASK_Y_IGNORE
+        | m.POSITION_TARGET_TYPEMASK_Z_IGNORE
+        | m.POSITION_TARGET_TYPEMASK_AX_IGNORE
+        | m.POSITION_TARGET_TYPEMASK_AY_IGNORE
+        | m.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+        | m.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+    )
 
 
 class MavlinkOutput:
     name = "mavlink"
 
-    def __init__(self, url: str, rate_hz: float = 10.0, target_system: int = 1, target_component: int = 1,
-                 source_system: int = 1, source_component: int = 191):
+    def __init__(
+        self,
+        url: str,
+        rate_hz: float = 10.0,
+        target_system: int = 1,
+        target_component: int = 1,
+        source_system: int = 1,
+        source_component: int = 191,
+    ):
         import os
 
         os.environ.setdefault("MAVLINK20", "1")
@@ -50,11 +62,14 @@ class MavlinkOutput:
         if rate_hz <= 0:
             raise ClvitError(f"--mavlink-rate {rate_hz:g}: must be positive")
         try:
-            self.link = mavutil.mavlink_connection(url, source_system=source_system,
-                                                   source_component=source_component, retries=0)
+            self.link = mavutil.mavlink_connection(
+                url, source_system=source_system, source_component=source_component, retries=0
+            )
         except Exception as e:  # socket, serial and parse errors of the URL alike
-            raise ClvitError(f"--mavlink {url}: cannot open ({type(e).__name__}: {e}); use udpout:HOST:PORT, "
-                             "udpin:HOST:PORT, tcp:HOST:PORT or a serial device[,BAUD]") from None
+            raise ClvitError(
+                f"--mavlink {url}: cannot open ({type(e).__name__}: {e}); use udpout:HOST:PORT, "
+                "udpin:HOST:PORT, tcp:HOST:PORT or a serial device[,BAUD]"
+            ) from None
         self.url, self.period_s = url, 1.0 / rate_hz
         self.target = (target_system, target_component)
         self.mavlink = mavutil.mavlink
@@ -66,19 +81,38 @@ class MavlinkOutput:
 
     def command(self, command, failsafe: str | None, now_s: float, force: bool = False) -> None:
         if now_s - self.last_heartbeat_s >= 1.0:
-            self._try(lambda: self.link.mav.heartbeat_send(
-                self.mavlink.MAV_TYPE_ONBOARD_CONTROLLER, self.mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                self.mavlink.MAV_STATE_ACTIVE))
+            self._try(
+                lambda: self.link.mav.heartbeat_send(
+                    self.mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                    self.mavlink.MAV_AUTOPILOT_INVALID,
+                    0,
+                    0,
+                    self.mavlink.MAV_STATE_ACTIVE,
+                )
+            )
             self.last_heartbeat_s = now_s
         if not force and now_s - self.last_setpoint_s < self.period_s - 1e-6:  # 1e-6: float sums of ticks
             return
         time_boot_ms = int((now_s - self.boot_s) * 1000) & 0xFFFFFFFF
-        self._try(lambda: self.link.mav.set_position_target_local_ned_send(
-            time_boot_ms, *self.target, self.mavlink.MAV_FRAME_BODY_NED, self.mask,
-            0.0, 0.0, 0.0,
-            float(command.surge_m_s), -float(command.sway_m_s), 0.0,
-            0.0, 0.0, 0.0,
-            0.0, -float(command.yaw_rate_rad_s)))
+        self._try(
+            lambda: self.link.mav.set_position_target_local_ned_send(
+                time_boot_ms,
+                *self.target,
+                self.mavlink.MAV_FRAME_BODY_NED,
+                self.mask,
+                0.0,
+                0.0,
+                0.0,
+                float(command.surge_m_s),
+                -float(command.sway_m_s),
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                -float(command.yaw_rate_rad_s),
+            )
+        )
         self.last_setpoint_s = now_s
         self.sent += 1
 

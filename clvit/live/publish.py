@@ -30,8 +30,9 @@ MAX_OUTLINE_POINTS = 2000  # per frame: keeps the annotation small however ragge
 class FramePublisher:
     name = "record/foxglove"
 
-    def __init__(self, namespace: str, record: str | Path | None = None, foxglove_port: int | None = None,
-                 jpeg_quality: int = 80):
+    def __init__(
+        self, namespace: str, record: str | Path | None = None, foxglove_port: int | None = None, jpeg_quality: int = 80
+    ):
         import foxglove
 
         self.messages = RosMessages(ros2=True)
@@ -41,26 +42,38 @@ class FramePublisher:
         self.record_path = self.tmp_path = None
         if foxglove_port is not None:
             try:
-                self.server = foxglove.start_server(name="clvit follow", host="127.0.0.1", port=foxglove_port,
-                                                    context=self.context)
+                self.server = foxglove.start_server(
+                    name="clvit follow", host="127.0.0.1", port=foxglove_port, context=self.context
+                )
             except RuntimeError as e:
-                raise ClvitError(f"--foxglove {foxglove_port}: cannot serve on 127.0.0.1 "
-                                 f"({str(e).removeprefix('FoxgloveError: ')})") from None
+                raise ClvitError(
+                    f"--foxglove {foxglove_port}: cannot serve on 127.0.0.1 ({str(e).removeprefix('FoxgloveError: ')})"
+                ) from None
         if record is not None:
             self.record_path = Path(record)
             self.tmp_path = self.record_path.with_name(f".{self.record_path.name}.partial")
             try:
                 self.record_path.parent.mkdir(parents=True, exist_ok=True)
-                self.mcap = foxglove.open_mcap(self.tmp_path, allow_overwrite=True, context=self.context,
-                                               channel_filter=lambda channel: channel.message_encoding == "cdr")
+                self.mcap = foxglove.open_mcap(
+                    self.tmp_path,
+                    allow_overwrite=True,
+                    context=self.context,
+                    channel_filter=lambda channel: channel.message_encoding == "cdr",
+                )
             except (OSError, RuntimeError) as e:
                 self.close_server()
                 raise ClvitError(f"--record {self.record_path}: cannot write ({e})") from None
-        self.channels = {topic: foxglove.Channel(
-            resolve_topic(namespace, topic), message_encoding="cdr", context=self.context,
-            schema=foxglove.Schema(name=topic.msgtype, encoding="ros2msg",
-                                   data=self.messages.definition(topic).encode()))
-            for topic in FOLLOW_TOPICS}
+        self.channels = {
+            topic: foxglove.Channel(
+                resolve_topic(namespace, topic),
+                message_encoding="cdr",
+                context=self.context,
+                schema=foxglove.Schema(
+                    name=topic.msgtype, encoding="ros2msg", data=self.messages.definition(topic).encode()
+                ),
+            )
+            for topic in FOLLOW_TOPICS
+        }
         from foxglove.channels import ImageAnnotationsChannel
 
         self.annotations = ImageAnnotationsChannel(resolve_topic(namespace, ANNOTATIONS), context=self.context)
@@ -77,12 +90,14 @@ class FramePublisher:
         m = self.messages
         header = m.header(d.frame.stamp_ns, d.frame.frame_id)
         navigation = d.navigation.to_dict()
-        messages: list[tuple[Topic, object]] = [(CAMERA, m.jpeg(header, d.frame.image, self.jpeg_quality)),
-                                                (MASK, m.mask(header, d.mask)),
-                                                (LINE, m.line(header, d.followed)),
-                                                *m.navigation(header, navigation),
-                                                *m.command(header, result.command, result.failsafe),
-                                                *m.latency(result.latency_ms)]
+        messages: list[tuple[Topic, object]] = [
+            (CAMERA, m.jpeg(header, d.frame.image, self.jpeg_quality)),
+            (MASK, m.mask(header, d.mask)),
+            (LINE, m.line(header, d.followed)),
+            *m.navigation(header, navigation),
+            *m.command(header, result.command, result.failsafe),
+            *m.latency(result.latency_ms),
+        ]
         log_time = d.frame.stamp_ns
         for topic, msg in messages:
             self.channels[topic].log(m.serialize(topic, msg), log_time=log_time)
@@ -110,22 +125,42 @@ class FramePublisher:
                 break
             outline = contour[:budget, 0, :].astype(np.float64)
             budget -= len(outline)
-            points.append(PointsAnnotation(timestamp=stamp, type=PointsAnnotationType.LineLoop, thickness=2.0,
-                                           outline_color=green,
-                                           points=[Point2(x=float(x), y=float(y)) for x, y in outline]))
+            points.append(
+                PointsAnnotation(
+                    timestamp=stamp,
+                    type=PointsAnnotationType.LineLoop,
+                    thickness=2.0,
+                    outline_color=green,
+                    points=[Point2(x=float(x), y=float(y)) for x, y in outline],
+                )
+            )
         line = d.followed
         if line is not None:
-            points.append(PointsAnnotation(timestamp=stamp, type=PointsAnnotationType.LineStrip, thickness=4.0,
-                                           outline_color=red, points=[Point2(x=line.x1, y=line.y1),
-                                                                      Point2(x=line.x2, y=line.y2)]))
+            points.append(
+                PointsAnnotation(
+                    timestamp=stamp,
+                    type=PointsAnnotationType.LineStrip,
+                    thickness=4.0,
+                    outline_color=red,
+                    points=[Point2(x=line.x1, y=line.y1), Point2(x=line.x2, y=line.y2)],
+                )
+            )
         nav = d.navigation
-        text = ("line lost" if nav.line_lost else
-                f"heading {nav.heading_error_deg:+.1f} deg  offset {nav.lateral_offset_px:+.0f} px")
+        text = (
+            "line lost"
+            if nav.line_lost
+            else f"heading {nav.heading_error_deg:+.1f} deg  offset {nav.lateral_offset_px:+.0f} px"
+        )
         if result.failsafe:
             text += f"  NEUTRAL: {result.failsafe}"
-        label = TextAnnotation(timestamp=stamp, position=Point2(x=10.0, y=30.0), text=text, font_size=24.0,
-                               text_color=Color(r=1.0, g=1.0, b=1.0, a=1.0),
-                               background_color=Color(r=0.0, g=0.0, b=0.0, a=0.6))
+        label = TextAnnotation(
+            timestamp=stamp,
+            position=Point2(x=10.0, y=30.0),
+            text=text,
+            font_size=24.0,
+            text_color=Color(r=1.0, g=1.0, b=1.0, a=1.0),
+            background_color=Color(r=0.0, g=0.0, b=0.0, a=0.6),
+        )
         return ImageAnnotations(points=points, texts=[label])
 
     def close_server(self) -> None:

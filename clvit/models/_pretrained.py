@@ -44,7 +44,7 @@ def load_pretrained(module: nn.Module, path: str | Path, min_match: float = 0.9)
     matched = {}
     for key, tensor in state.items():
         for prefix in ("",) + _PREFIXES:
-            name = key[len(prefix):] if key.startswith(prefix) else None
+            name = key[len(prefix) :] if key.startswith(prefix) else None
             if name in own and own[name].shape == tensor.shape:
                 matched[name] = tensor
                 break

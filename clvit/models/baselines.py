@@ -52,8 +52,9 @@ class OneValueBatchNorm2d(nn.BatchNorm2d):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.training and x.shape[0] * x.shape[2] * x.shape[3] == 1:
-            return F.batch_norm(x, self.running_mean, self.running_var, self.weight, self.bias,
-                                training=False, eps=self.eps)
+            return F.batch_norm(
+                x, self.running_mean, self.running_var, self.weight, self.bias, training=False, eps=self.eps
+            )
         return super().forward(x)
 
 
@@ -111,8 +112,9 @@ def unet(pretrained: Pretrained = None, **kwargs: Any) -> PadToStride:
     """Original U-Net, 31.0 M parameters (paper: 124.2 MB fp32). No ImageNet weights exist for
     it: `pretrained=PATH` loads a whole U-Net state dict (e.g. from an earlier run)."""
     if pretrained is True:
-        raise ClvitError("unet: there are no hub weights for the original U-Net; "
-                         "pass a local .safetensors file or none")
+        raise ClvitError(
+            "unet: there are no hub weights for the original U-Net; pass a local .safetensors file or none"
+        )
     net = UNet(**kwargs)
     load_weights_file(net, pretrained)
     return PadToStride(net, 16)

@@ -39,8 +39,10 @@ class UpSampleBN(nn.Module):
 
     def __init__(self, in_channels: int, out_channels: int):
         super().__init__()
-        self.net = nn.Sequential(ConvNormAct(in_channels, out_channels, 3, act=nn.LeakyReLU),
-                                 ConvNormAct(out_channels, out_channels, 3, act=nn.LeakyReLU))
+        self.net = nn.Sequential(
+            ConvNormAct(in_channels, out_channels, 3, act=nn.LeakyReLU),
+            ConvNormAct(out_channels, out_channels, 3, act=nn.LeakyReLU),
+        )
 
     def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=True)
@@ -55,12 +57,14 @@ class MirroredDecoder(nn.Module):
         super().__init__()
         c0, c1, c2, c3, c4 = encoder_channels  # strides 2, 4, 8, 16, 32
         self.bottleneck = nn.Conv2d(c4, features, 1)
-        self.up = nn.ModuleList([
-            UpSampleBN(features + c3, features // 2),
-            UpSampleBN(features // 2 + c2, features // 4),
-            UpSampleBN(features // 4 + c1, features // 8),
-            UpSampleBN(features // 8 + c0, features // 16),
-        ])
+        self.up = nn.ModuleList(
+            [
+                UpSampleBN(features + c3, features // 2),
+                UpSampleBN(features // 2 + c2, features // 4),
+                UpSampleBN(features // 4 + c1, features // 8),
+                UpSampleBN(features // 8 + c0, features // 16),
+            ]
+        )
         self.head = nn.Conv2d(features // 16, out_channels, 3, padding=1)
 
     def forward(self, feats: list[torch.Tensor]) -> torch.Tensor:
@@ -103,12 +107,14 @@ class LightDecoder(nn.Module):
         super().__init__()
         c0, c1, c2, c3, c4 = encoder_channels  # strides 2, 4, 8, 16, 32
         widths = [features, features // 2, features // 4]
-        self.up = nn.ModuleList([
-            LightUpBlock(c4, c3, widths[0]),
-            LightUpBlock(widths[0], c2, widths[1]),
-            LightUpBlock(widths[1], c1, widths[2]),
-            LightUpBlock(widths[2], c0, out_channels, conv=half_res_conv),
-        ])
+        self.up = nn.ModuleList(
+            [
+                LightUpBlock(c4, c3, widths[0]),
+                LightUpBlock(widths[0], c2, widths[1]),
+                LightUpBlock(widths[1], c1, widths[2]),
+                LightUpBlock(widths[2], c0, out_channels, conv=half_res_conv),
+            ]
+        )
 
     def forward(self, feats: list[torch.Tensor]) -> torch.Tensor:
         x = feats[4]
@@ -137,8 +143,17 @@ class ViTRefiner(nn.Module):
     resized to the actual patch grid, so any input size works.
     """
 
-    def __init__(self, in_channels: int, n_queries: int, embed_dim: int = 128, patch_px: int = 16,
-                 layers: int = 4, heads: int = 4, ff_dim: int = 1024, pos_grid: tuple[int, int] = (17, 30)):
+    def __init__(
+        self,
+        in_channels: int,
+        n_queries: int,
+        embed_dim: int = 128,
+        patch_px: int = 16,
+        layers: int = 4,
+        heads: int = 4,
+        ff_dim: int = 1024,
+        pos_grid: tuple[int, int] = (17, 30),
+    ):
         super().__init__()
         self.patch_embed = nn.Conv2d(in_channels, embed_dim, patch_px, stride=patch_px)
         self.pos_embed = nn.Parameter(torch.randn(1, embed_dim, *pos_grid) * 0.02)
@@ -162,7 +177,7 @@ class ViTRefiner(nn.Module):
         sequence = self.sequence(x)
         for block in self.blocks:
             sequence = block(sequence)
-        return sequence[:, -self.queries.shape[1]:]
+        return sequence[:, -self.queries.shape[1] :]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """N attention maps (B,N,H,W): the 3x3 conv's features dotted with each embedding."""
@@ -196,7 +211,7 @@ class FastViTRefiner(ViTRefiner):
         *blocks, last = self.blocks
         for block in blocks:
             sequence = block(sequence)
-        return last(sequence[:, -self.queries.shape[1]:], context=sequence)
+        return last(sequence[:, -self.queries.shape[1] :], context=sequence)
 
     def logits(self, x: torch.Tensor, head: nn.Conv2d) -> torch.Tensor:
         """head(self(x)) for a 1x1 conv `head` with one output, computed as one 3x3 conv.
@@ -215,7 +230,7 @@ class FastViTRefiner(ViTRefiner):
         bias = mix @ self.conv3x3.bias + head.bias  # B
         taps = torch.matmul(kernel, x.reshape(batch, channels, height * width)).reshape(batch, 9, height, width)
         taps = F.pad(taps, (1, 1, 1, 1))  # the 3x3 conv's zero padding
-        out = sum(taps[:, 3 * dy + dx, dy:dy + height, dx:dx + width] for dy in range(3) for dx in range(3))
+        out = sum(taps[:, 3 * dy + dx, dy : dy + height, dx : dx + width] for dy in range(3) for dx in range(3))
         return (out + bias.view(batch, 1, 1)).unsqueeze(1)
 
 
@@ -223,8 +238,9 @@ class CLViT(nn.Module):
     """Encoder (timm, features_only) -> mirrored decoder (N maps at 1/2 res) -> ViT refiner -> 1x1 conv
     -> bilinear upsampling to the input size. Works for any input size >= 64 px per side."""
 
-    def __init__(self, encoder: str, n_maps: int, decoder_features: int,
-                 pretrained: Pretrained = None, embed_dim: int = 128):
+    def __init__(
+        self, encoder: str, n_maps: int, decoder_features: int, pretrained: Pretrained = None, embed_dim: int = 128
+    ):
         super().__init__()
         self.encoder = timm_backbone(encoder, pretrained, features_only=True)
         channels = feature_channels(self.encoder)
@@ -247,9 +263,19 @@ class FastCLViT(AnySizeModel):
     output_stride = 32
     pad_mode = "zeros"
 
-    def __init__(self, encoder: str, n_maps: int, decoder_features: int, n_queries: int = 48,
-                 pretrained: Pretrained = None, embed_dim: int = 128, patch_px: int = 16,
-                 token_pool: int = 1, half_res_conv: bool = True, channels_last: bool = True):
+    def __init__(
+        self,
+        encoder: str,
+        n_maps: int,
+        decoder_features: int,
+        n_queries: int = 48,
+        pretrained: Pretrained = None,
+        embed_dim: int = 128,
+        patch_px: int = 16,
+        token_pool: int = 1,
+        half_res_conv: bool = True,
+        channels_last: bool = True,
+    ):
         super().__init__()
         self.encoder = timm_backbone(encoder, pretrained, features_only=True)
         channels = feature_channels(self.encoder)

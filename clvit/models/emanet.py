@@ -70,8 +70,14 @@ class EMANet(nn.Module):
     """Dilated backbone (stride 8) -> 3x3 conv to 512 -> EMAU -> 3x3 conv 256 -> 1x1 logits ->
     bilinear upsampling to the input size. Feed it sizes divisible by 8 (baselines pads)."""
 
-    def __init__(self, backbone: str = "resnet101", pretrained: Pretrained = None,
-                 head_channels: int = 512, bases: int = 64, iterations: int = 3):
+    def __init__(
+        self,
+        backbone: str = "resnet101",
+        pretrained: Pretrained = None,
+        head_channels: int = 512,
+        bases: int = 64,
+        iterations: int = 3,
+    ):
         super().__init__()
         self.encoder = timm_backbone(backbone, pretrained, features_only=True, out_indices=(4,), output_stride=8)
         encoder_channels = feature_channels(self.encoder)[-1]

@@ -26,10 +26,17 @@ class ConvNormAct(Conv2dNormActivation):
     the defaults used here. `act=None` leaves the activation out, for a conv-norm whose output is
     summed with another before it is activated."""
 
-    def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 1, *, groups: int = 1,
-                 dilation: int = 1, act: type[nn.Module] | None = nn.ReLU):
-        super().__init__(in_channels, out_channels, kernel_size, groups=groups, dilation=dilation,
-                         activation_layer=act)
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        kernel_size: int = 1,
+        *,
+        groups: int = 1,
+        dilation: int = 1,
+        act: type[nn.Module] | None = nn.ReLU,
+    ):
+        super().__init__(in_channels, out_channels, kernel_size, groups=groups, dilation=dilation, activation_layer=act)
 
 
 class SeparableConvNormAct(nn.Sequential):

@@ -90,7 +90,7 @@ class Course:
         a, b, lo, hi = a[near], b[near], lo[near], hi[near]
         d = b - a
         length = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
-        t = np.clip(((xy[0] - a[:, 0]) * d[:, 0] + (xy[1] - a[:, 1]) * d[:, 1]) / length ** 2, 0.0, 1.0)
+        t = np.clip(((xy[0] - a[:, 0]) * d[:, 0] + (xy[1] - a[:, 1]) * d[:, 1]) / length**2, 0.0, 1.0)
         foot = a + t[:, None] * d
         dist = np.hypot(xy[0] - foot[:, 0], xy[1] - foot[:, 1])
         i = int(np.argmin(dist))
@@ -113,26 +113,33 @@ def _pieces(rng, n: int, step_m: float, piece_m: tuple[float, float], draw) -> n
     i = 0
     while i < n:
         count = max(1, int(rng.uniform(*piece_m) / step_m))
-        out[i:i + count] = draw()
+        out[i : i + count] = draw()
         i += count
     return out
 
 
 def _centreline(rng, total_m: float):
     n = int(total_m / STEP_M) + 1
-    curvature = _pieces(rng, n, STEP_M, (5.0, 15.0),
-                        lambda: 0.0 if rng.random() < 0.4 else rng.uniform(-1.0, 1.0) / 8.0)
+    curvature = _pieces(
+        rng, n, STEP_M, (5.0, 15.0), lambda: 0.0 if rng.random() < 0.4 else rng.uniform(-1.0, 1.0) / 8.0
+    )
     curvature[: int(4.0 / STEP_M)] = 0.0  # a straight start
     curvature = _smooth(curvature, int(4.0 / STEP_M))
     heading = np.concatenate([[0.0], np.cumsum(curvature[:-1] * STEP_M)])
-    xy = np.concatenate([[[0.0, 0.0]], np.cumsum(STEP_M * np.stack([np.cos(heading[:-1]),
-                                                                     np.sin(heading[:-1])], 1), axis=0)])
-    slope = _smooth(_pieces(rng, n, STEP_M, (6.0, 20.0),
-                            lambda: 0.0 if rng.random() < 0.5 else rng.uniform(-0.15, 0.15)), int(6.0 / STEP_M))
+    xy = np.concatenate(
+        [[[0.0, 0.0]], np.cumsum(STEP_M * np.stack([np.cos(heading[:-1]), np.sin(heading[:-1])], 1), axis=0)]
+    )
+    slope = _smooth(
+        _pieces(rng, n, STEP_M, (6.0, 20.0), lambda: 0.0 if rng.random() < 0.5 else rng.uniform(-0.15, 0.15)),
+        int(6.0 / STEP_M),
+    )
     floor_z = np.concatenate([[0.0], np.cumsum(slope[:-1] * STEP_M)])
-    width = _smooth(_pieces(rng, n, STEP_M, (4.0, 12.0),
-                            lambda: rng.uniform(1.6, 2.4) if rng.random() < 0.25 else rng.uniform(2.8, 4.5)),
-                    int(3.0 / STEP_M))
+    width = _smooth(
+        _pieces(
+            rng, n, STEP_M, (4.0, 12.0), lambda: rng.uniform(1.6, 2.4) if rng.random() < 0.25 else rng.uniform(2.8, 4.5)
+        ),
+        int(3.0 / STEP_M),
+    )
     ceiling = _smooth(_pieces(rng, n, STEP_M, (4.0, 12.0), lambda: rng.uniform(1.6, 3.0)), int(3.0 / STEP_M))
     return np.column_stack([xy, floor_z]), width, ceiling, curvature
 
@@ -169,8 +176,11 @@ def make_course(seed: int, length_m: float) -> Course:
         i = min(round(s / STEP_M), n - 1)
         half = width[i] / 2
         if ties and rng.random() < 0.1 and span > 5.0:  # up a wall, after a long stretch
-            lateral = float(np.clip((1.0 if rng.random() < 0.5 else -1.0) * (half - 0.5), lateral - 0.1 * span,
-                                    lateral + 0.1 * span))
+            lateral = float(
+                np.clip(
+                    (1.0 if rng.random() < 0.5 else -1.0) * (half - 0.5), lateral - 0.1 * span, lateral + 0.1 * span
+                )
+            )
             height = rng.uniform(0.2, 0.5)
         else:  # on the floor; the line swings across the passage by 1 m in 10 at most
             lateral = float(np.clip(lateral + rng.normal(0, 0.05) * span, -0.3 * half, 0.3 * half)) if ties else 0.0
@@ -182,7 +192,7 @@ def make_course(seed: int, length_m: float) -> Course:
             break
         # in a bend the straight line between tie-offs cuts the corner by span^2 / (8 radius):
         # keep that under MAX_CUT_M so the line stays inside the passage
-        bend = float(np.abs(curvature[i:i + int(9.0 / STEP_M)]).max(initial=0.0))
+        bend = float(np.abs(curvature[i : i + int(9.0 / STEP_M)]).max(initial=0.0))
         longest = math.sqrt(8 * MAX_CUT_M / bend) if bend > 0 else math.inf
         span = min(rng.uniform(4.0, 9.0), max(2.0, longest))
         if s + span > (n - 1) * STEP_M - 2.0:
@@ -194,8 +204,13 @@ def make_course(seed: int, length_m: float) -> Course:
     pieces = []
     for k in range(len(ties) - 1):
         span = tie_s[k + 1] - tie_s[k]
-        piece = _sagging(ties[k], ties[k + 1], centreline[tie_index[k], 2], centreline[tie_index[k + 1], 2],
-                         rng.uniform(0.01, 0.04) * span)
+        piece = _sagging(
+            ties[k],
+            ties[k + 1],
+            centreline[tie_index[k], 2],
+            centreline[tie_index[k + 1], 2],
+            rng.uniform(0.01, 0.04) * span,
+        )
         pieces.append(piece if k == 0 else piece[1:])
     line = np.concatenate(pieces)
     line_s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line[:, :2], axis=0), axis=1))])
@@ -227,9 +242,15 @@ def make_course(seed: int, length_m: float) -> Course:
             j = int(np.argmin(np.abs(line_s - s_m)))
             kind = "arrow" if rng.random() < 0.6 else "cookie"
             heading = direction + (math.pi if rng.random() < 0.5 else 0.0)
-            course.markers.append(Marker(kind, np.append(xy, line[j, 2] + 0.003),
-                                         np.array([math.cos(heading), math.sin(heading)]),
-                                         rng.uniform(0.08, 0.14), MARKER_RGB[int(rng.integers(len(MARKER_RGB)))]))
+            course.markers.append(
+                Marker(
+                    kind,
+                    np.append(xy, line[j, 2] + 0.003),
+                    np.array([math.cos(heading), math.sin(heading)]),
+                    rng.uniform(0.08, 0.14),
+                    MARKER_RGB[int(rng.integers(len(MARKER_RGB)))],
+                )
+            )
 
     # a current across the passage's mean direction, different for every seed
     travel = centreline[-1, :2] - centreline[0, :2]

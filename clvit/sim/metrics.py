@@ -24,9 +24,17 @@ UNSEEN_LIMIT_S = 5.0
 CROSS_TRACK_LIMIT_M = 1.5
 JUNCTION_WINDOW_M = (-1.0, 4.0)
 
-FIELDS = ("metres_before_first_intervention", "interventions_per_100m", "cross_track_mean_m",
-          "cross_track_p95_m", "heading_error_mean_deg", "heading_error_p95_deg", "lost_time_share",
-          "recoveries", "junctions_right_line")
+FIELDS = (
+    "metres_before_first_intervention",
+    "interventions_per_100m",
+    "cross_track_mean_m",
+    "cross_track_p95_m",
+    "heading_error_mean_deg",
+    "heading_error_p95_deg",
+    "lost_time_share",
+    "recoveries",
+    "junctions_right_line",
+)
 
 
 @dataclass
@@ -61,12 +69,16 @@ class CourseLog:
     def result(self) -> dict:
         cross, heading = np.array(self.cross_track_m or [np.nan]), np.array(self.heading_error_deg or [np.nan])
         reached = [s for s in self.junction_s_m if s + JUNCTION_WINDOW_M[1] <= self.distance_m]
-        right = [s for s in reached if not any(s + JUNCTION_WINDOW_M[0] <= i <= s + JUNCTION_WINDOW_M[1]
-                                               for i in self.intervention_s_m)]
+        right = [
+            s
+            for s in reached
+            if not any(s + JUNCTION_WINDOW_M[0] <= i <= s + JUNCTION_WINDOW_M[1] for i in self.intervention_s_m)
+        ]
         distance = max(self.distance_m, 1e-9)
         return {
-            "metres_before_first_intervention": round(self.intervention_s_m[0] if self.intervention_s_m
-                                                      else self.distance_m, 2),
+            "metres_before_first_intervention": round(
+                self.intervention_s_m[0] if self.intervention_s_m else self.distance_m, 2
+            ),
             "interventions": len(self.intervention_s_m),
             "interventions_per_100m": round(100.0 * len(self.intervention_s_m) / distance, 3),
             "cross_track_mean_m": round(float(np.mean(cross)), 4),
@@ -99,8 +111,9 @@ def summarise(results: list[dict]) -> dict:
     return {
         "courses": len(results),
         "distance_m": round(distance, 2),
-        "metres_before_first_intervention": round(float(np.mean([r["metres_before_first_intervention"]
-                                                                  for r in results])), 2),
+        "metres_before_first_intervention": round(
+            float(np.mean([r["metres_before_first_intervention"] for r in results])), 2
+        ),
         "interventions": interventions,
         "interventions_per_100m": round(100.0 * interventions / max(distance, 1e-9), 3),
         "cross_track_mean_m": round(float(np.mean(cross)), 4),
@@ -120,15 +133,17 @@ def public(result: dict) -> dict:
     return {k: v for k, v in result.items() if not k.startswith("_")}
 
 
-_TABLE_COLUMNS = (("metres_before_first_intervention", "m to 1st", "{:.1f}"),
-                  ("interventions_per_100m", "interv/100m", "{:.2f}"),
-                  ("cross_track_mean_m", "xtrack m", "{:.3f}"),
-                  ("cross_track_p95_m", "xtrack p95", "{:.3f}"),
-                  ("heading_error_mean_deg", "head deg", "{:.1f}"),
-                  ("heading_error_p95_deg", "head p95", "{:.1f}"),
-                  ("lost_time_share", "lost", "{:.1%}"),
-                  ("recoveries", "recov", "{}"),
-                  ("junctions_right_line", "junct ok", "{}"))
+_TABLE_COLUMNS = (
+    ("metres_before_first_intervention", "m to 1st", "{:.1f}"),
+    ("interventions_per_100m", "interv/100m", "{:.2f}"),
+    ("cross_track_mean_m", "xtrack m", "{:.3f}"),
+    ("cross_track_p95_m", "xtrack p95", "{:.3f}"),
+    ("heading_error_mean_deg", "head deg", "{:.1f}"),
+    ("heading_error_p95_deg", "head p95", "{:.1f}"),
+    ("lost_time_share", "lost", "{:.1%}"),
+    ("recoveries", "recov", "{}"),
+    ("junctions_right_line", "junct ok", "{}"),
+)
 
 
 def format_table(summaries: dict[str, dict]) -> str:
@@ -143,8 +158,10 @@ def format_table(summaries: dict[str, dict]) -> str:
         cells[-1] = f"{s['junctions_right_line']}/{s['junctions']}"
         rows.append([name, f"{s['distance_m'] / 1000:.2f}"] + cells)
     widths = [max(len(str(r[i])) for r in [header] + rows) for i in range(len(header))]
+
     def row(cells):  # the name left-aligned, numbers right-aligned
-        return "  ".join(str(c).ljust(w) if i == 0 else str(c).rjust(w)
-                         for i, (c, w) in enumerate(zip(cells, widths, strict=True)))
+        return "  ".join(
+            str(c).ljust(w) if i == 0 else str(c).rjust(w) for i, (c, w) in enumerate(zip(cells, widths, strict=True))
+        )
 
     return "\n".join(row(cells) for cells in [header] + rows)

@@ -36,8 +36,16 @@ class RunVideo:
             text += f" y {signal.cross_track_m:+.2f} m"
         origin = (round(10 * scale), h - round(12 * scale))
         for colour, extra in (((0, 0, 0), 2), ((255, 255, 255), 0)):
-            cv2.putText(frame, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.8 * scale, colour,
-                        max(1, round(2 * scale)) + extra, cv2.LINE_AA)
+            cv2.putText(
+                frame,
+                text,
+                origin,
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.8 * scale,
+                colour,
+                max(1, round(2 * scale)) + extra,
+                cv2.LINE_AA,
+            )
         self.video.write(frame)
 
     def close(self):
@@ -76,8 +84,14 @@ def write_top_down(path: Path, course: Course, track) -> None:
     points = px(track.xy) if track.xy else np.zeros((0, 2), np.int32)
     for a, b, mode in zip(points[:-1], points[1:], track.modes[1:], strict=True):
         if np.abs(a - b).max() < 0.5 * scale:  # not across an intervention's jump
-            cv2.line(canvas, tuple(int(v) for v in a), tuple(int(v) for v in b), MODE_BGR.get(mode, (200, 200, 200)),
-                     2, cv2.LINE_AA)
+            cv2.line(
+                canvas,
+                tuple(int(v) for v in a),
+                tuple(int(v) for v in b),
+                MODE_BGR.get(mode, (200, 200, 200)),
+                2,
+                cv2.LINE_AA,
+            )
     for x, y in px(track.interventions_xy) if track.interventions_xy else []:
         cv2.drawMarker(canvas, (int(x), int(y)), (40, 40, 230), cv2.MARKER_TILTED_CROSS, 14, 2)
     write_image(path, cv2.cvtColor(canvas, cv2.COLOR_BGR2RGB))

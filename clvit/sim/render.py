@@ -71,10 +71,24 @@ class Look:
 # dark basalt with a white line in clear blue water; a thin line in murky, brown water.
 # (rock dark, rock light, attenuation per m, haze, line colour, rope diameter m, backscatter), sRGB
 HELD_OUT_LOOKS = {
-    "basalt": ((0.16, 0.16, 0.18), (0.34, 0.33, 0.35), (0.30, 0.10, 0.07), (0.10, 0.24, 0.34),
-               (0.90, 0.90, 0.88), 0.008, 0.05),
-    "murky": ((0.42, 0.35, 0.25), (0.62, 0.53, 0.40), (0.40, 0.30, 0.34), (0.46, 0.42, 0.28),
-              (0.78, 0.74, 0.60), 0.006, 0.20),
+    "basalt": (
+        (0.16, 0.16, 0.18),
+        (0.34, 0.33, 0.35),
+        (0.30, 0.10, 0.07),
+        (0.10, 0.24, 0.34),
+        (0.90, 0.90, 0.88),
+        0.008,
+        0.05,
+    ),
+    "murky": (
+        (0.42, 0.35, 0.25),
+        (0.62, 0.53, 0.40),
+        (0.40, 0.30, 0.34),
+        (0.46, 0.42, 0.28),
+        (0.78, 0.74, 0.60),
+        0.006,
+        0.20,
+    ),
 }
 LOOK_NAMES = tuple(SITE_STYLES) + tuple(HELD_OUT_LOOKS)
 
@@ -84,17 +98,28 @@ def look_from_style(name: str, rng: np.random.Generator) -> Look:
     one of HELD_OUT_LOOKS."""
     if name in HELD_OUT_LOOKS:
         dark, light, attenuation, haze, line, diameter_m, backscatter = HELD_OUT_LOOKS[name]
-        return Look(name, np.square(np.asarray(dark, np.float32)), np.square(np.asarray(light, np.float32)),
-                    np.asarray(attenuation, np.float32), np.asarray(haze, np.float32),
-                    np.square(np.asarray(line, np.float32)) * float(rng.uniform(0.7, 1.0)), diameter_m, backscatter)
+        return Look(
+            name,
+            np.square(np.asarray(dark, np.float32)),
+            np.square(np.asarray(light, np.float32)),
+            np.asarray(attenuation, np.float32),
+            np.asarray(haze, np.float32),
+            np.square(np.asarray(line, np.float32)) * float(rng.uniform(0.7, 1.0)),
+            diameter_m,
+            backscatter,
+        )
     style = SITE_STYLES[name]
     colour = np.square(np.asarray(style.line_colours[int(rng.integers(len(style.line_colours)))], np.float32))
     width_px = float(np.mean(style.line_width_px_at_960))
-    return Look(name, np.square(np.asarray(style.rock_dark, np.float32)),
-                np.square(np.asarray(style.rock_light, np.float32)),
-                np.asarray(style.water_attenuation_per_m, np.float32), np.asarray(style.haze, np.float32),
-                colour * float(rng.uniform(*style.line_brightness)),
-                width_px * SYNTH_VIEW_DISTANCE_M / SYNTH_FOCAL_PX)
+    return Look(
+        name,
+        np.square(np.asarray(style.rock_dark, np.float32)),
+        np.square(np.asarray(style.rock_light, np.float32)),
+        np.asarray(style.water_attenuation_per_m, np.float32),
+        np.asarray(style.haze, np.float32),
+        colour * float(rng.uniform(*style.line_brightness)),
+        width_px * SYNTH_VIEW_DISTANCE_M / SYNTH_FOCAL_PX,
+    )
 
 
 def tileable_noise(rng: np.random.Generator, size_px: int, falloff: float = 1.6) -> np.ndarray:
@@ -103,7 +128,7 @@ def tileable_noise(rng: np.random.Generator, size_px: int, falloff: float = 1.6)
     freq = np.fft.fftfreq(size_px)
     radius = np.hypot(*np.meshgrid(freq, freq))
     radius[0, 0] = 1.0
-    spectrum = np.fft.fft2(rng.standard_normal((size_px, size_px))) / radius ** falloff
+    spectrum = np.fft.fft2(rng.standard_normal((size_px, size_px))) / radius**falloff
     spectrum[0, 0] = 0.0
     noise = np.real(np.fft.ifft2(spectrum))
     noise = (noise - noise.min()) / max(float(np.ptp(noise)), 1e-9)
@@ -164,8 +189,9 @@ class CourseRenderer:
         lit_water = 1.0 - np.exp(-beta * np.minimum(d, 6.0))
         veil = cv2.resize(self.look.backscatter * spot[..., None] * self.look.haze * lit_water, size)
         u_m, v_m = cv2.resize(u_m, size), cv2.resize(v_m, size)
-        value = (0.55 * _sample(self.fine, u_m, v_m, FINE_TEXEL_M)
-                 + 0.45 * _sample(self.coarse, u_m, v_m, COARSE_TEXEL_M))
+        value = 0.55 * _sample(self.fine, u_m, v_m, FINE_TEXEL_M) + 0.45 * _sample(
+            self.coarse, u_m, v_m, COARSE_TEXEL_M
+        )
         albedo = self.look.rock_dark + value[..., None] * (self.look.rock_light - self.look.rock_dark)
         image = albedo * irradiance
 
@@ -206,12 +232,14 @@ class CourseRenderer:
         floor_at_p = origin[2] + slope * along_p
         with np.errstate(divide="ignore", invalid="ignore"):
             vertical = d_z - np.float32(slope) * d_along
-            candidates = np.stack([
-                np.float32(floor_at_p - position[2]) / vertical,
-                np.float32(floor_at_p + ceiling - position[2]) / vertical,
-                np.float32(half_width - lateral_p) / d_left,
-                np.float32(-half_width - lateral_p) / d_left,
-            ])
+            candidates = np.stack(
+                [
+                    np.float32(floor_at_p - position[2]) / vertical,
+                    np.float32(floor_at_p + ceiling - position[2]) / vertical,
+                    np.float32(half_width - lateral_p) / d_left,
+                    np.float32(-half_width - lateral_p) / d_left,
+                ]
+            )
         candidates[~(candidates > 1e-3)] = np.inf  # behind the camera, parallel, or NaN
         surface = np.argmin(candidates, axis=0)
         depth = np.minimum(np.take_along_axis(candidates, surface[None], 0)[0], np.float32(40.0))
@@ -220,8 +248,11 @@ class CourseRenderer:
         on_wall = surface >= 2
         along_world = np.float32(i * 0.25 + along_p) + depth * d_along
         u_m = np.where(on_wall, along_world + 50.0, np.float32(position[0]) + depth * rays[..., 0])
-        v_m = np.where(on_wall, np.float32(position[2]) + depth * d_z + 20.0 * (surface == 3),
-                       np.float32(position[1]) + depth * rays[..., 1])
+        v_m = np.where(
+            on_wall,
+            np.float32(position[2]) + depth * d_z + 20.0 * (surface == 3),
+            np.float32(position[1]) + depth * rays[..., 1],
+        )
         cos_incidence = np.maximum(np.where(on_wall, np.abs(d_left), np.abs(d_z)), np.float32(0.05))
         return depth, u_m.astype(np.float32), v_m.astype(np.float32), cos_incidence
 
@@ -276,8 +307,15 @@ class CourseRenderer:
                 begin = 0
                 for k in range(1, len(key) + 1):  # one polyline call per run of equal width
                     if k == len(key) or key[k] != key[begin]:
-                        cv2.polylines(coverage, [fixed[begin:k + 1].reshape(-1, 1, 2)], False,
-                                      int(min(255, value[begin])), int(thickness[begin]), cv2.LINE_AA, _SHIFT)
+                        cv2.polylines(
+                            coverage,
+                            [fixed[begin : k + 1].reshape(-1, 1, 2)],
+                            False,
+                            int(min(255, value[begin])),
+                            int(thickness[begin]),
+                            cv2.LINE_AA,
+                            _SHIFT,
+                        )
                         begin = k
         return coverage, (coverage >= MASK_MIN_COVERAGE).astype(np.uint8)
 
@@ -292,14 +330,16 @@ class CourseRenderer:
             if marker.kind == "arrow":
                 outline = [d * r, -d * r + n * r * 0.8, -d * r * 0.4, -d * r - n * r * 0.8]
             else:
-                outline = [r * (math.cos(a) * d + math.sin(a) * n)
-                           for a in np.linspace(0, 2 * math.pi, 16, endpoint=False)]
+                outline = [
+                    r * (math.cos(a) * d + math.sin(a) * n) for a in np.linspace(0, 2 * math.pi, 16, endpoint=False)
+                ]
             px, z, _ = self._project(marker.position + np.array(outline), position, rotation)
             if (z <= 0.15).any():
                 continue
             cover = np.zeros((h, w), np.uint8)
-            cv2.fillPoly(cover, [np.round(px * (1 << _SHIFT)).astype(np.int32).reshape(-1, 1, 2)], 255,
-                         cv2.LINE_AA, _SHIFT)
+            cv2.fillPoly(
+                cover, [np.round(px * (1 << _SHIFT)).astype(np.int32).reshape(-1, 1, 2)], 255, cv2.LINE_AA, _SHIFT
+            )
             ys, xs = np.nonzero(cover)
             if not len(ys):
                 continue
@@ -322,5 +362,5 @@ class CourseRenderer:
         image = cv2.GaussianBlur(image * np.float32(gain), (0, 0), 0.6)
         image = np.sqrt(np.clip(image, 0.0, 1.0))
         row = int(rng.integers(0, 65))  # a slice of noise made once: drawing it per frame costs more
-        image += np.float32(0.015) * self.noise[row:row + image.shape[0]]
+        image += np.float32(0.015) * self.noise[row : row + image.shape[0]]
         return (np.clip(image, 0.0, 1.0) * 255 + 0.5).astype(np.uint8)

@@ -58,8 +58,9 @@ def default_camera(width: int = 480, height: int = 270) -> CameraModel:
     """The simulator's bow camera: 70 deg horizontal field of view, 0.8 m above the floor,
     pitched 35 deg down."""
     f = (width / 2) / math.tan(math.radians(35.0))
-    return CameraModel(width, height, f, f, width / 2 - 0.5, height / 2 - 0.5, height_m=0.8,
-                       pitch_rad=math.radians(35.0))
+    return CameraModel(
+        width, height, f, f, width / 2 - 0.5, height / 2 - 0.5, height_m=0.8, pitch_rad=math.radians(35.0)
+    )
 
 
 @dataclass
@@ -82,8 +83,9 @@ def make_detector(spec: str) -> Detector:
         return Detector(spec, lambda image, truth: np.zeros_like(truth))
     path = Path(spec)
     if path.suffix not in (".safetensors", ".onnx"):
-        raise ClvitError(f"detector {spec!r}: expected {', '.join(BUILTIN_DETECTORS)}, or a .safetensors "
-                         "or .onnx model file")
+        raise ClvitError(
+            f"detector {spec!r}: expected {', '.join(BUILTIN_DETECTORS)}, or a .safetensors or .onnx model file"
+        )
     from ..inference import Predictor
 
     predictor = Predictor.from_weights(path)
@@ -99,9 +101,18 @@ class Track:
     interventions_xy: list = field(default_factory=list)
 
 
-def run_course(course: Course, detector: Detector, look: str = "mexico", *, camera: CameraModel | None = None,
-               gains: ControlGains | None = None, vehicle: VehicleParams | None = None,
-               params: SimParams | None = None, seed: int = 0, on_frame=None) -> tuple[dict, Track]:
+def run_course(
+    course: Course,
+    detector: Detector,
+    look: str = "mexico",
+    *,
+    camera: CameraModel | None = None,
+    gains: ControlGains | None = None,
+    vehicle: VehicleParams | None = None,
+    params: SimParams | None = None,
+    seed: int = 0,
+    on_frame=None,
+) -> tuple[dict, Track]:
     """Drive one course with one detector; returns (metrics dict, track). `on_frame(image,
     perception output, lines result, navigation state, command)` is called for every frame
     (the video writer)."""
@@ -116,8 +127,12 @@ def run_course(course: Course, detector: Detector, look: str = "mexico", *, came
 
     def put_on_line(s_m: float):
         xy, direction = course.line_point(s_m)
-        state = VehicleState(xy[0] - vehicle.bow_m * math.cos(direction), xy[1] - vehicle.bow_m * math.sin(direction),
-                             direction, surge_m_s=gains.surge_m_s)
+        state = VehicleState(
+            xy[0] - vehicle.bow_m * math.cos(direction),
+            xy[1] - vehicle.bow_m * math.sin(direction),
+            direction,
+            surge_m_s=gains.surge_m_s,
+        )
         return state, ControllerState(Command(gains.surge_m_s, 0.0, 0.0, "follow"))
 
     state, controller = put_on_line(0.0)
@@ -175,18 +190,28 @@ def course_plan(courses: int, length_m: float, seed: int, looks=LOOKS) -> list[t
     return [(seed + i, looks[(seed + i) % len(looks)]) for i in range(courses)]
 
 
-def run_suite(detectors: list[str], courses: int = 10, length_m: float = 100.0, seed: int = 0, *,
-              looks=LOOKS, out: str | Path | None = None, camera: CameraModel | None = None,
-              gains: ControlGains | None = None, params: SimParams | None = None,
-              progress: bool = False) -> dict:
+def run_suite(
+    detectors: list[str],
+    courses: int = 10,
+    length_m: float = 100.0,
+    seed: int = 0,
+    *,
+    looks=LOOKS,
+    out: str | Path | None = None,
+    camera: CameraModel | None = None,
+    gains: ControlGains | None = None,
+    params: SimParams | None = None,
+    progress: bool = False,
+) -> dict:
     """Every detector on the same courses. With `out`, each run keeps a top-down plot and an MP4
     of the camera view. Ctrl-C stops after the run in progress is dropped; what finished is
     returned (`interrupted`: true)."""
     from .pictures import RunVideo, write_top_down
 
     if courses < 1 or not length_m > 0:
-        raise ClvitError(f"--courses {courses} and --length-m {length_m:g}: "
-                         "need at least one course of positive length")
+        raise ClvitError(
+            f"--courses {courses} and --length-m {length_m:g}: need at least one course of positive length"
+        )
     for look in looks:
         if look not in LOOK_NAMES:
             raise ClvitError(f"look {look!r}: choose from {', '.join(LOOK_NAMES)}")
@@ -207,28 +232,53 @@ def run_suite(detectors: list[str], courses: int = 10, length_m: float = 100.0, 
                     video = RunVideo(out / f"{detector.name}_course{course_seed}.mp4", params.fps)
                 started = time.perf_counter()
                 try:
-                    result, track = run_course(course, detector, look, camera=camera, gains=gains, params=params,
-                                               seed=course_seed, on_frame=video)
+                    result, track = run_course(
+                        course,
+                        detector,
+                        look,
+                        camera=camera,
+                        gains=gains,
+                        params=params,
+                        seed=course_seed,
+                        on_frame=video,
+                    )
                 finally:
                     if video is not None:
                         video.close()
-                result.update(course_seed=course_seed, look=look, length_m=length_m,
-                              wall_seconds=round(time.perf_counter() - started, 1))
+                result.update(
+                    course_seed=course_seed,
+                    look=look,
+                    length_m=length_m,
+                    wall_seconds=round(time.perf_counter() - started, 1),
+                )
                 if out is not None:
                     write_top_down(out / f"{detector.name}_course{course_seed}.png", course, track)
                 per_course[detector.name].append(result)
-                report.set_postfix(last=f"{detector.name} course {course_seed} ({look}) "
-                                        f"{result['interventions']} interventions in {result['distance_m']:.0f} m")
+                report.set_postfix(
+                    last=f"{detector.name} course {course_seed} ({look}) "
+                    f"{result['interventions']} interventions in {result['distance_m']:.0f} m"
+                )
                 report.update(1)
     except KeyboardInterrupt:
         interrupted = True
     finally:
         report.close()
     return {
-        "courses": courses, "length_m": length_m, "seed": seed, "looks": list(looks),
-        "camera": {"width": camera.width, "height": camera.height, "height_m": camera.height_m,
-                   "pitch_deg": round(math.degrees(camera.pitch_rad), 2)},
-        "latency_ms": params.latency_ms, "fps": params.fps, "interrupted": interrupted,
-        "detectors": {name: {"summary": summarise(results), "courses": [public(r) for r in results]}
-                      for name, results in per_course.items()},
+        "courses": courses,
+        "length_m": length_m,
+        "seed": seed,
+        "looks": list(looks),
+        "camera": {
+            "width": camera.width,
+            "height": camera.height,
+            "height_m": camera.height_m,
+            "pitch_deg": round(math.degrees(camera.pitch_rad), 2),
+        },
+        "latency_ms": params.latency_ms,
+        "fps": params.fps,
+        "interrupted": interrupted,
+        "detectors": {
+            name: {"summary": summarise(results), "courses": [public(r) for r in results]}
+            for name, results in per_course.items()
+        },
     }

@@ -40,8 +40,9 @@ class VehicleState:
     yaw_rate_rad_s: float = 0.0
 
     def camera_xy(self, params: VehicleParams) -> np.ndarray:
-        return np.array([self.x_m + params.bow_m * math.cos(self.yaw_rad),
-                         self.y_m + params.bow_m * math.sin(self.yaw_rad)])
+        return np.array(
+            [self.x_m + params.bow_m * math.cos(self.yaw_rad), self.y_m + params.bow_m * math.sin(self.yaw_rad)]
+        )
 
 
 def _lag(value: float, target: float, limit: float, dt_s: float, time_constant_s: float) -> float:
@@ -49,8 +50,9 @@ def _lag(value: float, target: float, limit: float, dt_s: float, time_constant_s
     return value + (target - value) * min(1.0, dt_s / time_constant_s)
 
 
-def step_vehicle(state: VehicleState, command, current_m_s: np.ndarray, dt_s: float,
-                 params: VehicleParams = VehicleParams()) -> VehicleState:
+def step_vehicle(
+    state: VehicleState, command, current_m_s: np.ndarray, dt_s: float, params: VehicleParams = VehicleParams()
+) -> VehicleState:
     """The state dt_s later under `command` (a clvit.control.Command) and a world current."""
     p = params
     surge = _lag(state.surge_m_s, command.surge_m_s, p.max_surge_m_s, dt_s, p.surge_time_constant_s)
@@ -60,5 +62,12 @@ def step_vehicle(state: VehicleState, command, current_m_s: np.ndarray, dt_s: fl
     vx = c * surge - s * sway + float(current_m_s[0])
     vy = s * surge + c * sway + float(current_m_s[1])
     yaw = (state.yaw_rad + yaw_rate * dt_s + math.pi) % (2 * math.pi) - math.pi
-    return replace(state, x_m=state.x_m + vx * dt_s, y_m=state.y_m + vy * dt_s, yaw_rad=yaw,
-                   surge_m_s=surge, sway_m_s=sway, yaw_rate_rad_s=yaw_rate)
+    return replace(
+        state,
+        x_m=state.x_m + vx * dt_s,
+        y_m=state.y_m + vy * dt_s,
+        yaw_rad=yaw,
+        surge_m_s=surge,
+        sway_m_s=sway,
+        yaw_rate_rad_s=yaw_rate,
+    )

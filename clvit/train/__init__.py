@@ -18,8 +18,15 @@ import importlib
 
 from .config import RECIPES, TrainConfig
 
-_LAZY = {"train": "trainer", "Trainer": "trainer", "TrainResult": "trainer", "amp_dtype": "trainer",
-         "caveline_loss": "loss", "EpochSampler": "sampler", "LoopPosition": "state"}
+_LAZY = {
+    "train": "trainer",
+    "Trainer": "trainer",
+    "TrainResult": "trainer",
+    "amp_dtype": "trainer",
+    "caveline_loss": "loss",
+    "EpochSampler": "sampler",
+    "LoopPosition": "state",
+}
 
 __all__ = ["RECIPES", "TrainConfig", *_LAZY]
 

@@ -45,11 +45,25 @@ Precision = Literal["auto", "bf16", "fp16", "off"]
 RECIPES: dict[str, dict] = {
     # The paper's: RMSprop, lr 1e-5, momentum 0.9, weight decay 1e-8, 960x540. Made for
     # pretrained backbones; from scratch it learns very slowly.
-    "paper": dict(optimizer="rmsprop", lr=1e-5, weight_decay=1e-8, size=(960, 540), schedule="constant",
-                  augment="basic", lambda_thin=0.0),
+    "paper": dict(
+        optimizer="rmsprop",
+        lr=1e-5,
+        weight_decay=1e-8,
+        size=(960, 540),
+        schedule="constant",
+        augment="basic",
+        lambda_thin=0.0,
+    ),
     # From scratch on a CPU: AdamW with warm-up and cosine decay at a small size.
-    "cpu": dict(optimizer="adamw", lr=2e-3, weight_decay=1e-4, size=(320, 180), schedule="cosine",
-                augment="strong", lambda_thin=0.0),  # the skeleton-recall term measured no gain (BENCHMARKS)
+    "cpu": dict(
+        optimizer="adamw",
+        lr=2e-3,
+        weight_decay=1e-4,
+        size=(320, 180),
+        schedule="cosine",
+        augment="strong",
+        lambda_thin=0.0,
+    ),  # the skeleton-recall term measured no gain (BENCHMARKS)
 }
 AMP_MODES = typing.get_args(Precision)
 
@@ -57,18 +71,44 @@ AMP_MODES = typing.get_args(Precision)
 # before sample lists became arguments of train() also hold train_samples/val_samples counts.)
 RECORD_KEYS = ("version", "git_commit", "git_dirty", "runtime", "train_samples", "val_samples")
 # What a resumed run may change: how long and where it runs, not what it learns.
-RESUME_MAY_CHANGE = ("epochs", "batch", "max_minutes", "max_steps", "workers", "device", "amp", "compile",
-                     "sync_bn", "save_every_s")
+RESUME_MAY_CHANGE = (
+    "epochs",
+    "batch",
+    "max_minutes",
+    "max_steps",
+    "workers",
+    "device",
+    "amp",
+    "compile",
+    "sync_bn",
+    "save_every_s",
+)
 
 
-def setting(default: Any = MISSING, *, help: str, factory=None, flag: str | None = None, metavar: str | None = None,
-            min: float | None = None, max: float | None = None, default_text: str | None = None,
-            item: str | None = None):
+def setting(
+    default: Any = MISSING,
+    *,
+    help: str,
+    factory=None,
+    flag: str | None = None,
+    metavar: str | None = None,
+    min: float | None = None,
+    max: float | None = None,
+    default_text: str | None = None,
+    item: str | None = None,
+):
     """A TrainConfig field with what the CLI and the file reader need: `help`; `flag` when the
     command-line name is not the field's; `min`/`max` (inclusive) for numbers; `default_text`
     for --help when the default is not simply the value; `item` names one entry of a list."""
-    metadata = {"help": help, "flag": flag, "metavar": metavar, "min": min, "max": max,
-                "default_text": default_text, "item": item}
+    metadata = {
+        "help": help,
+        "flag": flag,
+        "metavar": metavar,
+        "min": min,
+        "max": max,
+        "default_text": default_text,
+        "item": item,
+    }
     if factory is not None:
         return field(default_factory=factory, metadata=metadata)
     return field(default=default, metadata=metadata)
@@ -78,45 +118,72 @@ def setting(default: Any = MISSING, *, help: str, factory=None, flag: str | None
 class TrainConfig:
     model: str = setting("clvit-light", metavar="NAME", help="registry name (see 'clvit models')")
     data: str | None = setting(None, metavar="ROOT", help="dataset root: ROOT/<site>/images and ROOT/<site>/masks")
-    train_sites: list[str] = setting(factory=lambda: ["florida", "spain"], metavar="A,B", item="site",
-                                     help="training sites, comma-separated")
-    val_site: str | None = setting("mexico", metavar="SITE",
-                                   help="held-out site for validation and the best checkpoint ('' for none)")
+    train_sites: list[str] = setting(
+        factory=lambda: ["florida", "spain"], metavar="A,B", item="site", help="training sites, comma-separated"
+    )
+    val_site: str | None = setting(
+        "mexico", metavar="SITE", help="held-out site for validation and the best checkpoint ('' for none)"
+    )
     out: str = setting("runs/clvit", metavar="RUN", default_text="runs/<model>", help="run folder")
-    recipe: Recipe = setting("cpu", help="cpu: AdamW + cosine at 320x180, trains from scratch on a CPU; "
-                             "paper: RMSprop lr 1e-5 momentum 0.9 wd 1e-8 at 960x540, for pretrained backbones")
-    size: tuple[int, int] | None = setting(None, metavar="WxH", default_text="the recipe's",
-                                           help="training size in px, width x height")
+    recipe: Recipe = setting(
+        "cpu",
+        help="cpu: AdamW + cosine at 320x180, trains from scratch on a CPU; "
+        "paper: RMSprop lr 1e-5 momentum 0.9 wd 1e-8 at 960x540, for pretrained backbones",
+    )
+    size: tuple[int, int] | None = setting(
+        None, metavar="WxH", default_text="the recipe's", help="training size in px, width x height"
+    )
     epochs: int = setting(20, min=1, help="training epochs")
     batch: int = setting(8, min=1, help="images per step and process (N processes step on N x batch)")
     lr: float | None = setting(None, min=0, default_text="the recipe's", help="learning rate")
     weight_decay: float | None = setting(None, min=0, default_text="the recipe's", help="weight decay")
     lambda_ce: float = setting(1.0, min=0, help="weight of the cross-entropy loss (paper Eq. 3)")
     lambda_dice: float = setting(1.0, min=0, help="weight of the Dice loss (paper Eq. 3)")
-    lambda_thin: float | None = setting(None, min=0, default_text="the recipe's",
-                                        help="weight of the skeleton-recall loss (clvit.train.loss)")
-    augment: str | None = setting(None, metavar="STRENGTH", default_text="the recipe's",
-                                  help="training augmentation: strong | basic (clvit.data.augment)")
-    threshold: float = setting(0.5, min=0, max=1, help="caveline probability threshold for the metrics and "
-                               "the checkpoint")
+    lambda_thin: float | None = setting(
+        None, min=0, default_text="the recipe's", help="weight of the skeleton-recall loss (clvit.train.loss)"
+    )
+    augment: str | None = setting(
+        None,
+        metavar="STRENGTH",
+        default_text="the recipe's",
+        help="training augmentation: strong | basic (clvit.data.augment)",
+    )
+    threshold: float = setting(
+        0.5, min=0, max=1, help="caveline probability threshold for the metrics and the checkpoint"
+    )
     seed: int = setting(0, min=0, max=2**32 - 1, help="sample order, augmentation and initial weights")
     pretrained: str | None = setting(None, metavar="FILE", help="backbone weights (.safetensors) from a local file")
-    init_weights: str | None = setting(None, metavar="FILE", help="start from a whole clvit checkpoint "
-                                       "(.safetensors), e.g. the previous weak phase")
-    model_kwargs: dict = setting(factory=dict, metavar="JSON",
-                                 help='model constructor arguments, e.g. \'{"decoder_features": 128}\'')
-    workers: int | None = setting(None, min=0, default_text="0 on the CPU, up to 8 on a GPU",
-                                  help="data-loading worker processes per training process")
-    device: str = setting("auto", help="auto (CUDA, then MPS, then CPU) | cpu | cuda | mps; under torchrun "
-                          "cuda means GPU LOCAL_RANK")
-    amp: Precision = setting("auto", help="mixed precision: auto (bf16 on GPUs that have it, else fp16 with loss "
-                             "scaling; off on CPU/MPS) | bf16 | fp16 (CUDA only) | off")
+    init_weights: str | None = setting(
+        None, metavar="FILE", help="start from a whole clvit checkpoint (.safetensors), e.g. the previous weak phase"
+    )
+    model_kwargs: dict = setting(
+        factory=dict, metavar="JSON", help="model constructor arguments, e.g. '{\"decoder_features\": 128}'"
+    )
+    workers: int | None = setting(
+        None,
+        min=0,
+        default_text="0 on the CPU, up to 8 on a GPU",
+        help="data-loading worker processes per training process",
+    )
+    device: str = setting(
+        "auto", help="auto (CUDA, then MPS, then CPU) | cpu | cuda | mps; under torchrun cuda means GPU LOCAL_RANK"
+    )
+    amp: Precision = setting(
+        "auto",
+        help="mixed precision: auto (bf16 on GPUs that have it, else fp16 with loss "
+        "scaling; off on CPU/MPS) | bf16 | fp16 (CUDA only) | off",
+    )
     compile: bool = setting(False, help="torch.compile the model (slow first steps, then faster)")
     sync_bn: bool = setting(True, help="synchronise batch norm across GPUs in multi-process runs")
     max_minutes: float | None = setting(None, min=0, help="stop (and save) after this many minutes of training")
     max_steps: int | None = setting(None, min=1, help="stop (and save) after this many optimiser steps in total")
-    save_every_s: float = setting(60.0, min=0, flag="save-every", metavar="SECONDS",
-                                  help="save the training state this often (and always at the end of an epoch)")
+    save_every_s: float = setting(
+        60.0,
+        min=0,
+        flag="save-every",
+        metavar="SECONDS",
+        help="save the training state this often (and always at the end of an epoch)",
+    )
     progress: bool = setting(True, help="show progress: a bar on a terminal, a line per epoch in a log")
 
     def resolved(self) -> "TrainConfig":
@@ -230,11 +297,14 @@ def _convert(key: str, hint, value, where: str):
                 return parse_size(value)
             except ClvitError:
                 raise wrong("WIDTHxHEIGHT, e.g. 320x180") from None
-        if (isinstance(value, list) and len(value) == 2 and all(isinstance(v, int) and not isinstance(v, bool)
-                                                                  for v in value)):
+        if (
+            isinstance(value, list)
+            and len(value) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+        ):
             from ..io import check_size
 
-            check_size(*value, f"{where}: {key}")
+            check_size(value[0], value[1], f"{where}: {key}")
             return tuple(value)
         raise wrong("WIDTHxHEIGHT, e.g. 320x180, or [width, height]")
     if base is dict:
@@ -339,8 +409,10 @@ def save_run_config(out: str | Path, cfg: TrainConfig, runtime: dict | None = No
     out = Path(out)
     record = {**config_record(cfg), "version": __version__, **git_revision(), "runtime": runtime or {}}
     record = json.loads(json.dumps(record, default=str))  # plain YAML types (torch's version is a str subclass)
-    header = ("# The configuration this run used (clvit train --config FILE reruns it; "
-              "version, git_* and runtime are for the record).\n")
+    header = (
+        "# The configuration this run used (clvit train --config FILE reruns it; "
+        "version, git_* and runtime are for the record).\n"
+    )
     write_text(out / "config.yaml", header + to_yaml(record))
     write_json(out / "config.json", record)
     return record

@@ -22,9 +22,15 @@ import torch
 import torch.nn.functional as F
 
 
-def caveline_loss(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None = None,
-                  lambda_ce: float = 1.0, lambda_dice: float = 1.0, smooth: float = 1.0,
-                  lambda_thin: float = 0.0) -> torch.Tensor:
+def caveline_loss(
+    logits: torch.Tensor,
+    target: torch.Tensor,
+    weight: torch.Tensor | None = None,
+    lambda_ce: float = 1.0,
+    lambda_dice: float = 1.0,
+    smooth: float = 1.0,
+    lambda_thin: float = 0.0,
+) -> torch.Tensor:
     """λ_CE·BCE + λ_D·Dice per image, then averaged with per-sample weights.
 
     Dice = 1 - (2Σyŷ + s) / (Σy² + Σŷ² + s); the smoothing s makes an empty mask predicted empty
@@ -34,13 +40,14 @@ def caveline_loss(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tens
     bce = F.binary_cross_entropy_with_logits(logits, target, reduction="none").mean(dim=(1, 2, 3))
     p = torch.sigmoid(logits)
     inter = (p * target).sum(dim=(1, 2, 3))
-    dice = 1 - (2 * inter + smooth) / ((target ** 2).sum(dim=(1, 2, 3)) + (p ** 2).sum(dim=(1, 2, 3)) + smooth)
+    dice = 1 - (2 * inter + smooth) / ((target**2).sum(dim=(1, 2, 3)) + (p**2).sum(dim=(1, 2, 3)) + smooth)
     per_image = lambda_ce * bce + lambda_dice * dice
     if lambda_thin:  # pays for every part of a thin line found, not for most pixels of a thick one
         per_image = per_image + lambda_thin * skeleton_recall_loss(logits, target)
     if weight is None:
         return per_image.mean()
     return (per_image * weight).sum() / weight.sum().clamp_min(1e-8)
+
 
 def _erode(x: torch.Tensor) -> torch.Tensor:
     # a plus-shaped minimum: erosion that does not eat diagonal lines faster than straight ones
@@ -62,8 +69,9 @@ def soft_skeleton(x: torch.Tensor, iterations: int = 5) -> torch.Tensor:
     return skeleton
 
 
-def skeleton_recall_loss(logits: torch.Tensor, target: torch.Tensor, iterations: int = 5,
-                         smooth: float = 1.0) -> torch.Tensor:
+def skeleton_recall_loss(
+    logits: torch.Tensor, target: torch.Tensor, iterations: int = 5, smooth: float = 1.0
+) -> torch.Tensor:
     """1 - (Σ p·skel(t) + s) / (Σ skel(t) + s), per image; an image without caveline costs 0."""
     with torch.no_grad():
         skeleton = soft_skeleton(target.float(), iterations)

@@ -31,12 +31,12 @@ class EpochSampler(Sampler):
 
     def order(self) -> list[int]:
         g = torch.Generator().manual_seed(self.seed * 100003 + self.epoch)
-        left = torch.randperm(self.n, generator=g).tolist()[self.skip:]
+        left = torch.randperm(self.n, generator=g).tolist()[self.skip :]
         if not left:
             return []
         padded = math.ceil(len(left) / self.world) * self.world
         left = (left * self.world)[:padded]  # equal share per process
-        return left[self.rank::self.world]
+        return left[self.rank :: self.world]
 
     def __iter__(self):
         return iter([self.epoch * self.n + i for i in self.order()])

@@ -26,11 +26,11 @@ class LoopPosition:
     """Where a run stands. Counted in samples, not batches, so a run may resume with another
     number of processes (see EpochSampler)."""
 
-    epoch: int = 0                  # epochs completed
-    samples_in_epoch: int = 0       # of the current epoch, all processes together
-    samples: int = 0                # in total
-    step: int = 0                   # optimiser steps in total
-    seconds: float = 0.0            # training time so far
+    epoch: int = 0  # epochs completed
+    samples_in_epoch: int = 0  # of the current epoch, all processes together
+    samples: int = 0  # in total
+    step: int = 0  # optimiser steps in total
+    seconds: float = 0.0  # training time so far
     best_score: float | None = None  # val IoU (or -train loss) of best.safetensors
     history: list[dict] = field(default_factory=list)  # one record per epoch end (metrics.jsonl)
 
@@ -42,11 +42,25 @@ class LoopPosition:
         return this_epoch + (epochs - self.epoch - 1) * steps_per_epoch(n, batch, world)
 
 
-def write_state(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer, rng_states: list[torch.Tensor],
-               position: LoopPosition, *, model_name: str, scaler_state: dict, world_size: int) -> None:
+def write_state(
+    path: Path,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    rng_states: list[torch.Tensor],
+    position: LoopPosition,
+    *,
+    model_name: str,
+    scaler_state: dict,
+    world_size: int,
+) -> None:
     """Write the state file (rank 0 only; `rng_states` holds every process's RNG, rank 0's first)."""
-    loop = {**asdict(position), "param_groups": optimizer.state_dict()["param_groups"], "model": model_name,
-            "scaler": scaler_state, "world_size": world_size}
+    loop = {
+        **asdict(position),
+        "param_groups": optimizer.state_dict()["param_groups"],
+        "model": model_name,
+        "scaler": scaler_state,
+        "world_size": world_size,
+    }
     tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
     for idx, st in optimizer.state_dict()["state"].items():
         for key, value in st.items():
@@ -57,8 +71,16 @@ def write_state(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optim
     write_bytes(path, tensors_to_bytes(tensors, {"loop": json.dumps(loop)}))
 
 
-def read_state(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer, *, n: int, batch: int,
-               rank: int = 0, seed: int = 0) -> tuple[LoopPosition, dict | None]:
+def read_state(
+    path: Path,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    *,
+    n: int,
+    batch: int,
+    rank: int = 0,
+    seed: int = 0,
+) -> tuple[LoopPosition, dict | None]:
     """Load weights, optimiser and this process's RNG from the state file into `model` and
     `optimizer`; returns the loop position and the saved loss-scaler state (or None).
     `n` and `batch` convert states written before positions were counted in samples."""
@@ -66,7 +88,7 @@ def read_state(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimi
     if "loop" not in metadata:
         raise ClvitError(f"{path}: not a clvit training state")
     loop = json.loads(metadata["loop"])
-    own = {k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")}
+    own = {k[len("model.") :]: v for k, v in tensors.items() if k.startswith("model.")}
     try:
         model.load_state_dict(own)
     except RuntimeError:

@@ -61,8 +61,13 @@ class TrainResult:
     model: torch.nn.Module | None = field(default=None, repr=False)  # the trained model, in memory
 
 
-def train(cfg: TrainConfig, *, train_samples: list[Sample] | None = None, val_samples: list[Sample] | None = None,
-          resume: bool = False) -> TrainResult:
+def train(
+    cfg: TrainConfig,
+    *,
+    train_samples: list[Sample] | None = None,
+    val_samples: list[Sample] | None = None,
+    resume: bool = False,
+) -> TrainResult:
     """Train cfg.model; with resume=True continue the run in cfg.out from its last saved state.
     Samples come from cfg.data / train_sites / val_site, or from the lists given (which replace
     them). Under torchrun every process calls this with the same arguments; all of them return
@@ -73,8 +78,13 @@ def train(cfg: TrainConfig, *, train_samples: list[Sample] | None = None, val_sa
 class Trainer:
     """The loop of `train`, in the parts listed in the module docstring."""
 
-    def __init__(self, cfg: TrainConfig, train_samples: list[Sample] | None = None,
-                 val_samples: list[Sample] | None = None, resume: bool = False):
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        train_samples: list[Sample] | None = None,
+        val_samples: list[Sample] | None = None,
+        resume: bool = False,
+    ):
         self.cfg = cfg.resolved()
         self.given_samples, self.resume = (train_samples, val_samples), resume
         self.out = Path(self.cfg.out)
@@ -103,15 +113,18 @@ class Trainer:
             if self.resume and not self.state_path.is_file():
                 raise ClvitError(f"{self.out}: nothing to resume (no state.safetensors)")
             if not self.resume and self.state_path.is_file():
-                raise ClvitError(f"{self.out}: already holds a run; use --resume to continue it or choose "
-                                 "another --out")
+                raise ClvitError(
+                    f"{self.out}: already holds a run; use --resume to continue it or choose another --out"
+                )
             self.train_samples, self.val_samples = resolve_samples(cfg, *self.given_samples)
             check_samples(self.train_samples + self.val_samples)  # before config.json and tb/ are written
-            check_model(cfg.model, cfg.model_kwargs, cfg.size, "train")  # on the meta device: no memory
+            check_model(cfg.model, cfg.model_kwargs, size, "train")  # on the meta device: no memory
             self.amp = amp_dtype(cfg.amp, device)
             if cfg.compile and not _compile_supported():
-                raise ClvitError(f"--compile: torch.compile does not support this Python/PyTorch "
-                                 f"(torch {torch.__version__}); train without --compile")
+                raise ClvitError(
+                    f"--compile: torch.compile does not support this Python/PyTorch "
+                    f"(torch {torch.__version__}); train without --compile"
+                )
         except ClvitError as e:
             error = str(e)
         distributed.raise_if_any(error)
@@ -123,16 +136,23 @@ class Trainer:
             torch.backends.cudnn.benchmark = True  # one input size for the whole run: let cuDNN pick kernels
 
         workers = data_workers(cfg.workers, device, ctx.local_world)
-        loader_options: dict[str, Any] = dict(num_workers=workers, pin_memory=device.type == "cuda",
-                                              persistent_workers=workers > 0,
-                                              worker_init_fn=_quiet_worker if workers else None)
-        train_set = SeededDataset(CavelineDataset(self.train_samples, size, augment=cfg.augment), cfg.seed)
+        loader_options: dict[str, Any] = dict(
+            num_workers=workers,
+            pin_memory=device.type == "cuda",
+            persistent_workers=workers > 0,
+            worker_init_fn=_quiet_worker if workers else None,
+        )
+        train_set = SeededDataset(CavelineDataset(self.train_samples, size, augment=cfg.augment or False), cfg.seed)
         self.n = len(train_set)
         self.sampler = EpochSampler(self.n, cfg.seed, world=ctx.world, rank=ctx.rank)
-        self.loader = DataLoader(train_set, batch_size=cfg.batch, sampler=self.sampler, drop_last=False,
-                                 **loader_options)
-        self.val_loader = (DataLoader(CavelineDataset(self.val_samples, size), batch_size=cfg.batch,
-                                      **loader_options) if self.rank0 and self.val_samples else None)
+        self.loader = DataLoader(
+            train_set, batch_size=cfg.batch, sampler=self.sampler, drop_last=False, **loader_options
+        )
+        self.val_loader = (
+            DataLoader(CavelineDataset(self.val_samples, size), batch_size=cfg.batch, **loader_options)
+            if self.rank0 and self.val_samples
+            else None
+        )
 
         net = create_model(cfg.model, pretrained=cfg.pretrained, **cfg.model_kwargs)
         if cfg.init_weights and not self.resume:  # on resume the saved state has the weights
@@ -149,30 +169,55 @@ class Trainer:
         self.optimizer = make_optimizer(self.recipe["optimizer"], net.parameters(), lr, weight_decay)
         # fp16 needs loss scaling (small gradients underflow); bf16 has fp32's range and does not.
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp is torch.float16)
-        self.meta = ModelMeta(model=cfg.model, width=size[0], height=size[1], threshold=cfg.threshold,
-                              model_kwargs=cfg.model_kwargs,
-                              extra={"train_sites": sorted({s.site for s in self.train_samples}),
-                                     "val_sites": sorted({s.site for s in self.val_samples}), "recipe": cfg.recipe})
+        self.meta = ModelMeta(
+            model=cfg.model,
+            width=size[0],
+            height=size[1],
+            threshold=cfg.threshold,
+            model_kwargs=cfg.model_kwargs,
+            extra={
+                "train_sites": sorted({s.site for s in self.train_samples}),
+                "val_sites": sorted({s.site for s in self.val_samples}),
+                "recipe": cfg.recipe,
+            },
+        )
 
         if self.resume:
-            self.position, scaler_state = read_state(self.state_path, self.net, self.optimizer, n=self.n,
-                                                     batch=cfg.batch, rank=ctx.rank, seed=cfg.seed)
+            self.position, scaler_state = read_state(
+                self.state_path, self.net, self.optimizer, n=self.n, batch=cfg.batch, rank=ctx.rank, seed=cfg.seed
+            )
             if scaler_state and self.scaler.is_enabled():
                 self.scaler.load_state_dict(scaler_state)
         if cfg.compile:
             net.compile()  # compile the module itself, then wrap it (PyTorch's advice for DDP)
-        self.model = (DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
-                      if ctx.distributed else net)
+        self.model = (
+            DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
+            if ctx.distributed
+            else net
+        )
         self.steps_per_epoch = steps_per_epoch(self.n, cfg.batch, ctx.world)
         self.total_steps = self.position.step + self.position.steps_left(self.n, cfg.epochs, cfg.batch, ctx.world)
         if self.rank0:
             gpu = torch.cuda.get_device_name(device) if device.type == "cuda" else None
-            save_run_config(self.out, cfg, runtime={
-                "world_size": ctx.world, "device": str(device), "gpu": gpu,
-                "amp": str(self.amp).replace("torch.", "") if self.amp else "off", "compile": cfg.compile,
-                "sync_bn": sync_bn, "workers": workers, "batch_per_process": cfg.batch,
-                "global_batch": cfg.batch * ctx.world, "torch": str(torch.__version__), "resumed": self.resume,
-                "train_samples": len(self.train_samples), "val_samples": len(self.val_samples)})
+            save_run_config(
+                self.out,
+                cfg,
+                runtime={
+                    "world_size": ctx.world,
+                    "device": str(device),
+                    "gpu": gpu,
+                    "amp": str(self.amp).replace("torch.", "") if self.amp else "off",
+                    "compile": cfg.compile,
+                    "sync_bn": sync_bn,
+                    "workers": workers,
+                    "batch_per_process": cfg.batch,
+                    "global_batch": cfg.batch * ctx.world,
+                    "torch": str(torch.__version__),
+                    "resumed": self.resume,
+                    "train_samples": len(self.train_samples),
+                    "val_samples": len(self.val_samples),
+                },
+            )
         self.tb = SummaryWriter(str(self.out / "tb")) if self.rank0 else None
 
     def step(self, batch: dict) -> dict:
@@ -190,7 +235,9 @@ class Trainer:
         try:
             with torch.autocast(self.device.type, dtype=self.amp) if self.amp else nullcontext():
                 logits = self.model(x)
-            loss = caveline_loss(logits.float(), y, w, cfg.lambda_ce, cfg.lambda_dice, lambda_thin=cfg.lambda_thin)
+            loss = caveline_loss(
+                logits.float(), y, w, cfg.lambda_ce, cfg.lambda_dice, lambda_thin=cfg.lambda_thin or 0.0
+            )
             self.optimizer.zero_grad(set_to_none=True)
             self.scaler.scale(loss).backward()  # DDP averages the gradients over processes here
         except Exception as e:  # compilation happens here, at the first step (and on a new batch size)
@@ -221,8 +268,12 @@ class Trainer:
             position.samples_in_epoch = 0
         if not (epoch_done or stopped):
             return
-        record = {"epoch": position.epoch, "step": position.step, "seconds": round(position.seconds, 1),
-                  "train_loss": self.last_loss}
+        record = {
+            "epoch": position.epoch,
+            "step": position.step,
+            "seconds": round(position.seconds, 1),
+            "train_loss": self.last_loss,
+        }
         if self.val_loader is not None:  # rank 0 only; the others wait for its record
             record.update(validate(self.net, self.val_loader, cfg, self.device, self.amp))
         record = distributed.broadcast(record)
@@ -241,8 +292,11 @@ class Trainer:
                 save_checkpoint(self.out / "best.safetensors", self.net, _meta_with(self.meta, position, record))
         self.save_state()
         if cfg.progress and self.rank0:  # one line per epoch, on a terminal and in a log alike
-            shown = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in record.items()
-                     if k in ("epoch", "train_loss", "val_loss", "val_iou", "val_f1")}
+            shown = {
+                k: (round(v, 4) if isinstance(v, float) else v)
+                for k, v in record.items()
+                if k in ("epoch", "train_loss", "val_loss", "val_iou", "val_f1")
+            }
             print(json.dumps(shown), file=sys.stderr, flush=True)  # stdout holds only --json's document
 
     def save_state(self) -> None:
@@ -251,8 +305,16 @@ class Trainer:
         rng_states = distributed.gather(torch.get_rng_state())
         if self.rank0:
             save_checkpoint(self.out / "last.safetensors", self.net, _meta_with(self.meta, self.position))
-            write_state(self.state_path, self.net, self.optimizer, rng_states, self.position, model_name=self.cfg.model,
-                        scaler_state=self.scaler.state_dict(), world_size=self.ctx.world)
+            write_state(
+                self.state_path,
+                self.net,
+                self.optimizer,
+                rng_states,
+                self.position,
+                model_name=self.cfg.model,
+                scaler_state=self.scaler.state_dict(),
+                world_size=self.ctx.world,
+            )
         self.last_save = time.perf_counter()
 
     def run(self) -> TrainResult:
@@ -264,9 +326,16 @@ class Trainer:
         stopped = distributed.broadcast_flags(self.out_of_budget())[0]
         while position.epoch < cfg.epochs and not stopped:
             self.sampler.set_epoch(position.epoch, skip=position.samples_in_epoch)
-            bar = progress_bar(self.loader, desc=f"epoch {position.epoch + 1}/{cfg.epochs}", unit="batch",
-                               total=self.steps_per_epoch, initial=self.steps_per_epoch - len(self.loader),
-                               enabled=cfg.progress and self.rank0, leave=False, every=0)
+            bar = progress_bar(
+                self.loader,
+                desc=f"epoch {position.epoch + 1}/{cfg.epochs}",
+                unit="batch",
+                total=self.steps_per_epoch,
+                initial=self.steps_per_epoch - len(self.loader),
+                enabled=cfg.progress and self.rank0,
+                leave=False,
+                every=0,
+            )
             self.step_end = time.perf_counter()
             for batch in bar:
                 bar.set_postfix(**self.step(batch))
@@ -284,8 +353,9 @@ class Trainer:
             self.tb.close()
         distributed.broadcast_buffers(self.net)  # every process returns rank 0's model, the one saved
         distributed.barrier()  # the files exist for every process once train() returns
-        return TrainResult(self.out / "best.safetensors", self.out / "last.safetensors", position.history,
-                           model=self.net)
+        return TrainResult(
+            self.out / "best.safetensors", self.out / "last.safetensors", position.history, model=self.net
+        )
 
     def out_of_budget(self) -> bool:
         """True once the run has used its max_minutes or max_steps."""
@@ -294,8 +364,9 @@ class Trainer:
         return out_of_time or (cfg.max_steps is not None and position.step >= cfg.max_steps)
 
 
-def resolve_samples(cfg: TrainConfig, train_samples: list[Sample] | None = None,
-                    val_samples: list[Sample] | None = None) -> tuple[list[Sample], list[Sample]]:
+def resolve_samples(
+    cfg: TrainConfig, train_samples: list[Sample] | None = None, val_samples: list[Sample] | None = None
+) -> tuple[list[Sample], list[Sample]]:
     """The lists given, else the samples of cfg.data's train_sites and val_site."""
     if train_samples is None:
         if cfg.data is None:
@@ -352,7 +423,10 @@ def validate(model, loader, cfg: TrainConfig, device, amp: torch.dtype | None = 
         with torch.autocast(device.type, dtype=amp) if amp else nullcontext():
             logits = model(x)
         logits = logits.float()
-        losses.append(caveline_loss(logits, y, None, cfg.lambda_ce, cfg.lambda_dice, lambda_thin=cfg.lambda_thin).item() * len(x))
+        losses.append(
+            caveline_loss(logits, y, None, cfg.lambda_ce, cfg.lambda_dice, lambda_thin=cfg.lambda_thin or 0.0).item()
+            * len(x)
+        )
         pred = (torch.sigmoid(logits) > cfg.threshold).cpu().numpy()
         for p, t in zip(pred[:, 0], y.cpu().numpy()[:, 0], strict=True):
             scores.update(p, t)
@@ -382,8 +456,9 @@ def _compile_supported() -> bool:
 
 def _compile_error(e: Exception) -> ClvitError:
     first = (str(e).strip().splitlines() or [""])[0][:200]
-    return ClvitError(f"--compile: torch.compile failed on this machine ({type(e).__name__}: {first}); "
-                      "train without --compile")
+    return ClvitError(
+        f"--compile: torch.compile failed on this machine ({type(e).__name__}: {first}); train without --compile"
+    )
 
 
 def _meta_with(meta: ModelMeta, position: LoopPosition, record: dict | None = None) -> ModelMeta:

@@ -54,9 +54,11 @@ def line_coverage(line: dict, width: int, height: int) -> float:
     if length == 0:
         return 0.0
     reach = 2 * math.hypot(width, height) / length  # far beyond the frame on both sides
-    inside, a, b = cv2.clipLine((0, 0, width, height),
-                                (round(line["x1"] - reach * dx), round(line["y1"] - reach * dy)),
-                                (round(line["x2"] + reach * dx), round(line["y2"] + reach * dy)))
+    inside, a, b = cv2.clipLine(
+        (0, 0, width, height),
+        (round(line["x1"] - reach * dx), round(line["y1"] - reach * dy)),
+        (round(line["x2"] + reach * dx), round(line["y2"] + reach * dy)),
+    )
     chord = math.hypot(b[0] - a[0], b[1] - a[1]) if inside else length
     return min(1.0, length / max(chord, 1.0))
 
@@ -135,6 +137,7 @@ def verdict_auc(verdicts: list[tuple[float, bool]]) -> float | None:
 
 def spearman(a, b) -> float | None:
     """Spearman rank correlation (average ranks for ties); None when either side is constant."""
+
     def ranks(x):
         x = np.asarray(x, dtype=np.float64)
         order = np.argsort(x, kind="stable")
@@ -144,6 +147,7 @@ def spearman(a, b) -> float | None:
             tie = x == value
             r[tie] = r[tie].mean()
         return r
+
     if len(a) < 2:
         return None
     return pearson(ranks(a), ranks(b))

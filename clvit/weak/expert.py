@@ -22,9 +22,9 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 
@@ -130,8 +130,12 @@ def expert_verdicts(project: Project, phases: Iterable[int]) -> list[tuple[float
     return out
 
 
-def confidence_tradeoff(project: Project, max_errors: Iterable[float] = (0.05, 0.1, 0.2),
-                        check_share: float = CHECK_SHARE, repeats: int = 20) -> list[dict]:
+def confidence_tradeoff(
+    project: Project,
+    max_errors: Iterable[float] = (0.05, 0.1, 0.2),
+    check_share: float = CHECK_SHARE,
+    repeats: int = 20,
+) -> list[dict]:
     """How many looks the confidence score would have spared, and at what error, measured on the
     expert's own verdicts: per phase, a random `check_share` of its verdicts stands in for the
     spot check, thresholds fitted to it (`calibrate_thresholds`) decide the rest where they
@@ -142,8 +146,13 @@ def confidence_tradeoff(project: Project, max_errors: Iterable[float] = (0.05, 0
     per phase. Later models would have trained on the automatic labels; that knock-on effect is
     not in these numbers (`weak run --auto-error` measures it).
     """
-    phases = sorted({d.phase for d in project.decisions(include_undone=False)
-                     if d.action in ("accept", "reject") and d.phase is not None})
+    phases = sorted(
+        {
+            d.phase
+            for d in project.decisions(include_undone=False)
+            if d.action in ("accept", "reject") and d.phase is not None
+        }
+    )
     verdicts = {k: expert_verdicts(project, [k]) for k in phases}
     out = []
     for target in max_errors:
@@ -162,9 +171,18 @@ def confidence_tradeoff(project: Project, max_errors: Iterable[float] = (0.05, 0
                         spared, wrong = spared + 1, wrong + (verdict != v[i][1])
             rows.append({"phase": k, "judged": len(v), "spared": spared / repeats, "wrong": wrong / repeats})
         judged, spared, wrong = (sum(r[key] for r in rows) for key in ("judged", "spared", "wrong"))
-        out.append({"max_error": target, "check_share": check_share, "judged": judged, "spared": spared,
-                    "wrong": wrong, "spared_share": spared / judged if judged else 0.0,
-                    "error": wrong / spared if spared else 0.0, "phases": rows})
+        out.append(
+            {
+                "max_error": target,
+                "check_share": check_share,
+                "judged": judged,
+                "spared": spared,
+                "wrong": wrong,
+                "spared_share": spared / judged if judged else 0.0,
+                "error": wrong / spared if spared else 0.0,
+                "phases": rows,
+            }
+        )
     return out
 
 
@@ -186,17 +204,23 @@ def sort_predictions(project: Project, gt: str | os.PathLike, policy: ExpertPoli
     gt_dir = resolve_ground_truth(gt)
     frames = project.frames(status="predicted", order="score_desc")
     phase = max((f.phase or 0 for f in frames), default=project.current_phase)
-    counts = dict(judged=0, accepted=0, rejected=0, expert_decisions=0, auto_accepted=0, auto_rejected=0,
-                  auto_wrong=0)
+    counts = dict(judged=0, accepted=0, rejected=0, expert_decisions=0, auto_accepted=0, auto_rejected=0, auto_wrong=0)
     accepted_ious = []
 
     def judge(frame: Frame, auto: bool | None) -> None:
         iou = prediction_iou(project, frame, gt_dir)
         expert_says = iou >= accept_iou
         verdict, who = (expert_says, policy.by) if auto is None else (auto, AUTO_BY)
-        project.decide(frame.id, "accept" if verdict else "reject", by=who,
-                       detail={"iou": round(iou, 4), "expert_verdict": "accept" if expert_says else "reject",
-                               "score": frame.score})
+        project.decide(
+            frame.id,
+            "accept" if verdict else "reject",
+            by=who,
+            detail={
+                "iou": round(iou, 4),
+                "expert_verdict": "accept" if expert_says else "reject",
+                "score": frame.score,
+            },
+        )
         counts["judged"] += 1
         counts["accepted" if verdict else "rejected"] += 1
         if who == AUTO_BY:
@@ -229,17 +253,24 @@ def sort_predictions(project: Project, gt: str | os.PathLike, policy: ExpertPoli
         "auto_error": counts["auto_wrong"] / auto if auto else 0.0,
         "spared_share": auto / counts["judged"] if counts["judged"] else 0.0,
         "label_iou_accepted": float(np.mean(accepted_ious)) if accepted_ious else None,
-        "accept_iou": accept_iou, "auto_accept": auto_accept, "auto_reject": auto_reject,
-        "auto_error_target": policy.auto_error, "spot_checked": checked,
+        "accept_iou": accept_iou,
+        "auto_accept": auto_accept,
+        "auto_reject": auto_reject,
+        "auto_error_target": policy.auto_error,
+        "spot_checked": checked,
     }
 
 
 def format_sort(result: dict) -> str:
-    text = (f"phase {result['phase']}: judged {result['judged']} predictions: {result['accepted']} accepted, "
-            f"{result['rejected']} rejected; {result['expert_decisions']} by the expert")
+    text = (
+        f"phase {result['phase']}: judged {result['judged']} predictions: {result['accepted']} accepted, "
+        f"{result['rejected']} rejected; {result['expert_decisions']} by the expert"
+    )
     if result["auto_accepted"] or result["auto_rejected"]:
-        text += (f", {result['auto_accepted'] + result['auto_rejected']} by confidence "
-                 f"({result['spared_share']:.0%} of looks spared, {result['auto_error']:.1%} of them wrong)")
+        text += (
+            f", {result['auto_accepted'] + result['auto_rejected']} by confidence "
+            f"({result['spared_share']:.0%} of looks spared, {result['auto_error']:.1%} of them wrong)"
+        )
     return text
 
 
@@ -250,14 +281,23 @@ def annotate(project: Project, gt: str | os.PathLike, budget: int | None, by: st
         raise ClvitError(f"--budget {budget}: must be 0 or more")
     gt_dir = resolve_ground_truth(gt)
     rejected = project.frames(status="rejected")
-    ranked = sorted(rejected, key=lambda f: (prediction_iou(project, f, gt_dir) if project.prediction(f) else 0.0,
-                                             f.score if f.score is not None else 0.0, f.name))
+    ranked = sorted(
+        rejected,
+        key=lambda f: (
+            prediction_iou(project, f, gt_dir) if project.prediction(f) else 0.0,
+            f.score if f.score is not None else 0.0,
+            f.name,
+        ),
+    )
     chosen = ranked if budget is None else ranked[:budget]
     for frame in chosen:
         shape = _image_shape(project, frame)
         project.save_hand_label(frame.id, true_mask(gt_dir, frame, shape), by=by, source="oracle")
-    return {"hand_labelled": len(chosen), "rejected_left": len(rejected) - len(chosen),
-            "frames": [f.name for f in chosen]}
+    return {
+        "hand_labelled": len(chosen),
+        "rejected_left": len(rejected) - len(chosen),
+        "frames": [f.name for f in chosen],
+    }
 
 
 def _image_shape(project: Project, frame: Frame) -> tuple[int, int]:
@@ -265,4 +305,5 @@ def _image_shape(project: Project, frame: Frame) -> tuple[int, int]:
     if pred is not None:
         return read_mask(pred).shape
     from ..io import read_image
+
     return read_image(project.image_path(frame)).shape[:2]

@@ -1,6 +1,6 @@
 """The labelled frames of a project as a dataset (`clvit weak export`), for `clvit train`.
 
-    export_dataset(Project.open("proj"), "data/")   # data/<site>/images, masks, labels.jsonl
+export_dataset(Project.open("proj"), "data/")   # data/<site>/images, masks, labels.jsonl
 """
 
 from __future__ import annotations
@@ -25,7 +25,9 @@ def export_dataset(project: Project, out: str | os.PathLike) -> dict:
     site_dir = Path(out) / project.config["site"]
     index_path = site_dir / "labels.jsonl"
     if site_dir.exists() and any(site_dir.iterdir()) and not index_path.is_file():
-        raise ClvitError(f"{site_dir}: exists and is not a previous 'weak export' (no labels.jsonl); choose another OUT")
+        raise ClvitError(
+            f"{site_dir}: exists and is not a previous 'weak export' (no labels.jsonl); choose another OUT"
+        )
     previous = set()
     if index_path.is_file():
         for line in index_path.read_text().splitlines():
@@ -44,8 +46,13 @@ def export_dataset(project: Project, out: str | os.PathLike) -> dict:
     for stale in previous - {r["image"] for r in records} - {r["mask"] for r in records}:
         (site_dir / stale).unlink(missing_ok=True)  # a label undone since the last export
     weak = sum(r["origin"] == "weak" for r in records)
-    return {"site_dir": str(site_dir), "frames": len(records), "weak": weak, "hand": len(records) - weak,
-            "unlabelled": project.status_counts()["total"] - len(records)}
+    return {
+        "site_dir": str(site_dir),
+        "frames": len(records),
+        "weak": weak,
+        "hand": len(records) - weak,
+        "unlabelled": project.status_counts()["total"] - len(records),
+    }
 
 
 IMPORT_SOURCES = ("cvat", "coco", "labelme", "import")
@@ -58,8 +65,17 @@ def _label_record(project: Project, frame: Frame, image_rel: str, mask_rel: str)
     else:
         origin = "import" if frame.label_source in IMPORT_SOURCES else "hand"
         source = frame.label_source
-    return {"name": frame.name, "image": image_rel, "mask": mask_rel, "origin": origin, "phase": frame.phase,
-            "source": source, "decided_by": frame.decided_by, "decided_at": frame.decided_at, "score": frame.score}
+    return {
+        "name": frame.name,
+        "image": image_rel,
+        "mask": mask_rel,
+        "origin": origin,
+        "phase": frame.phase,
+        "source": source,
+        "decided_by": frame.decided_by,
+        "decided_at": frame.decided_at,
+        "score": frame.score,
+    }
 
 
 def _copy_atomic(src: Path, dst: Path) -> None:

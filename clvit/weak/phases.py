@@ -31,8 +31,14 @@ BATCH = 4  # frames per forward pass when predicting
 
 
 # -------------------------------------------------------------------- predict
-def predict_phase(project: Project, phase: int | None = None, threads: int | None = None,
-                  progress: bool = True, runtime: str | None = None, precision: str = "auto") -> dict:
+def predict_phase(
+    project: Project,
+    phase: int | None = None,
+    threads: int | None = None,
+    progress: bool = True,
+    runtime: str | None = None,
+    precision: str = "auto",
+) -> dict:
     """Predict every frame that is not accepted or hand-labelled with phase `phase`'s model
     (default: the current one); frames already predicted in this phase are skipped. `runtime`
     and `precision`: see Predictor.from_weights (the phase's checkpoint is exported in memory)."""
@@ -52,18 +58,23 @@ def predict_phase(project: Project, phase: int | None = None, threads: int | Non
     if todo:
         predictor = Predictor.from_weights(checkpoint, threads=threads, runtime=runtime, precision=precision)
         threshold = predictor.meta.threshold
-        for i in progress_bar(range(0, len(todo), BATCH), desc=f"predict phase {phase}", unit="batch",
-                              enabled=progress):
-            chunk = todo[i:i + BATCH]
+        for i in progress_bar(
+            range(0, len(todo), BATCH), desc=f"predict phase {phase}", unit="batch", enabled=progress
+        ):
+            chunk = todo[i : i + BATCH]
             images = [read_image(project.image_path(f)) for f in chunk]
-            for frame, prob in zip(chunk, predictor.probabilities(images)):
+            for frame, prob in zip(chunk, predictor.probabilities(images), strict=True):
                 line = dominant_line(prob)
                 score = prediction_score(prob, line, threshold)
                 project.record_prediction(frame, phase, model_name, prob > threshold, score, line)
                 scores.append(score)
-    return {"phase": phase, "predicted": len(todo), "skipped": len(waiting) - len(todo),
-            "mean_score": float(np.mean(scores)) if scores else 0.0,
-            "seconds": round(time.perf_counter() - start, 2)}
+    return {
+        "phase": phase,
+        "predicted": len(todo),
+        "skipped": len(waiting) - len(todo),
+        "mean_score": float(np.mean(scores)) if scores else 0.0,
+        "seconds": round(time.perf_counter() - start, 2),
+    }
 
 
 # -------------------------------------------------------------------- train
@@ -75,18 +86,24 @@ def training_samples(project: Project, weak_weight: float | None = None) -> tupl
     config = project.config
     weak_weight = config["weak_weight"] if weak_weight is None else weak_weight
     seed = find_samples(config["seed_data"], config["seed_sites"]) if config["seed_sites"] else []
-    seed = seed[::config.get("seed_every", 1)]  # a reduced experiment keeps every k-th seed frame
+    seed = seed[:: config.get("seed_every", 1)]  # a reduced experiment keeps every k-th seed frame
     weak, hand = [], []
     for frame, mask, _origin in project.labelled_frames():
         is_hand = frame.status == "hand_labelled"
-        sample = Sample(image=project.image_path(frame), mask=mask, site=config["site"], name=frame.name,
-                        weight=1.0 if is_hand else float(weak_weight))
+        sample = Sample(
+            image=project.image_path(frame),
+            mask=mask,
+            site=config["site"],
+            name=frame.name,
+            weight=1.0 if is_hand else float(weak_weight),
+        )
         (hand if is_hand else weak).append(sample)
     return seed, weak, hand
 
 
-def train_phase(project: Project, weak_weight: float | None = None, warm_start: bool = True,
-                progress: bool = True, **options) -> dict:
+def train_phase(
+    project: Project, weak_weight: float | None = None, warm_start: bool = True, progress: bool = True, **options
+) -> dict:
     """Train the next phase (current + 1) on seed + weak + hand labels, or finish the run of a
     phase that was killed. With `warm_start`, phase k > 1 starts from phase k-1's weights
     (fine-tuning: cheaper than starting over, and it keeps what the seed sites taught).
@@ -100,29 +117,50 @@ def train_phase(project: Project, weak_weight: float | None = None, warm_start: 
     seed, weak, hand = training_samples(project, weak_weight)
     samples = seed + weak + hand
     if not samples:
-        raise ClvitError(f"{project.root}: nothing to train on (give 'weak init' --seed-data/--seed-sites, "
-                         "or label frames first)")
+        raise ClvitError(
+            f"{project.root}: nothing to train on (give 'weak init' --seed-data/--seed-sites, or label frames first)"
+        )
     out = project.model_dir(phase)
     config = project.config
     init = str(project.checkpoint(phase - 1)) if warm_start and phase > 1 else None
-    cfg = config_with(dict(model=config["model"], model_kwargs=config.get("model_kwargs", {}), out=str(out),
-                           size=project.size, init_weights=init, progress=progress), options)
+    cfg = config_with(
+        dict(
+            model=config["model"],
+            model_kwargs=config.get("model_kwargs", {}),
+            out=str(out),
+            size=project.size,
+            init_weights=init,
+            progress=progress,
+        ),
+        options,
+    )
     # A killed run left its state behind: carry on from it instead of starting over.
     # (Under torchrun every process trains; only rank 0 writes, in train() and below.)
     result = train(cfg, train_samples=samples, val_samples=[], resume=(out / "state.safetensors").is_file())
-    info = {"phase": phase, "samples": len(samples), "seed_samples": len(seed), "weak_samples": len(weak),
-            "hand_samples": len(hand), "weak_weight": config["weak_weight"] if weak_weight is None else weak_weight,
-            "init_weights": _relative(project, Path(init)) if init else None, "history": result.history}
+    info = {
+        "phase": phase,
+        "samples": len(samples),
+        "seed_samples": len(seed),
+        "weak_samples": len(weak),
+        "hand_samples": len(hand),
+        "weak_weight": config["weak_weight"] if weak_weight is None else weak_weight,
+        "init_weights": _relative(project, Path(init)) if init else None,
+        "history": result.history,
+    }
     # The last checkpoint, not "best": without a validation site, best would mean lowest
     # training loss of one batch, which says little.
     on_rank0(project.record_phase, phase, result.last, info)
-    return {**{k: v for k, v in info.items() if k != "history"}, "checkpoint": str(result.last),
-            "final": result.history[-1] if result.history else None}
+    return {
+        **{k: v for k, v in info.items() if k != "history"},
+        "checkpoint": str(result.last),
+        "final": result.history[-1] if result.history else None,
+    }
 
 
 # -------------------------------------------------------------------- evaluate
-def evaluate_phase(project: Project, gt, phase: int | None = None, threads: int | None = None,
-                   progress: bool = True) -> dict:
+def evaluate_phase(
+    project: Project, gt, phase: int | None = None, threads: int | None = None, progress: bool = True
+) -> dict:
     """Phase `phase`'s model on every frame of the project against ground truth: the metrics of
     clvit.metrics plus how well the confidence score ranks predictions by their IoU."""
     from ..inference import Predictor
@@ -135,24 +173,32 @@ def evaluate_phase(project: Project, gt, phase: int | None = None, threads: int 
     scores = SegmentationScores()
     confidence, ious = [], []
     frames = project.frames()
-    for i in progress_bar(range(0, len(frames), BATCH), desc=f"evaluate phase {phase}", unit="batch",
-                          enabled=progress):
-        chunk = frames[i:i + BATCH]
+    for i in progress_bar(range(0, len(frames), BATCH), desc=f"evaluate phase {phase}", unit="batch", enabled=progress):
+        chunk = frames[i : i + BATCH]
         probs = predictor.probabilities([read_image(project.image_path(f)) for f in chunk])
-        for frame, prob in zip(chunk, probs):
+        for frame, prob in zip(chunk, probs, strict=True):
             pred = prob > predictor.meta.threshold
             ious.append(scores.update(pred, true_mask(gt_dir, frame, pred.shape)))
             line = dominant_line(prob)
             confidence.append(prediction_score(prob, line, predictor.meta.threshold))
     result = scores.result()
-    result.update(phase=phase, score_iou_spearman=spearman(confidence, ious),
-                  score_iou_pearson=pearson(confidence, ious))
+    result.update(
+        phase=phase, score_iou_spearman=spearman(confidence, ious), score_iou_pearson=pearson(confidence, ious)
+    )
     return result
 
 
 # -------------------------------------------------------------------- the whole loop
-def run_loop(project: Project, gt, phases: int = 3, policy: ExpertPolicy = ExpertPolicy(), evaluate: bool = True,
-             threads: int | None = None, progress: bool = True, **train_options) -> dict:
+def run_loop(
+    project: Project,
+    gt,
+    phases: int = 3,
+    policy: ExpertPolicy | None = None,
+    evaluate: bool = True,
+    threads: int | None = None,
+    progress: bool = True,
+    **train_options,
+) -> dict:
     """train -> predict -> sort -> annotate for phases 1..`phases` with the simulated expert.
 
     Before the last phase the expert hand-labels `policy.budget(frames)` rejected frames per
@@ -166,6 +212,8 @@ def run_loop(project: Project, gt, phases: int = 3, policy: ExpertPolicy = Exper
     from .. import distributed
     from .report import project_status
 
+    policy = policy or ExpertPolicy()  # the defaults: accept at IoU 0.5, 8 % hand labels per phase
+
     distributed.setup()  # under torchrun: join the processes now, before any rank-0-only step
     if phases < 1:
         raise ClvitError(f"--phases {phases}: must be at least 1")
@@ -177,14 +225,26 @@ def run_loop(project: Project, gt, phases: int = 3, policy: ExpertPolicy = Exper
         if project.current_phase < k:
             step["train"] = train_phase(project, progress=progress, **train_options)
         # Training needs every process; the rest is one process's work (it writes the project).
-        step.update(distributed.on_rank0(_decide_phase, project, gt, k, k == phases, budget, policy, evaluate,
-                                         threads, progress))
+        step.update(
+            distributed.on_rank0(
+                _decide_phase, project, gt, k, k == phases, budget, policy, evaluate, threads, progress
+            )
+        )
         steps.append(step)
     return {"steps": steps, "status": distributed.on_rank0(project_status, project)}
 
 
-def _decide_phase(project: Project, gt, k: int, last: bool, budget: int, policy: ExpertPolicy, evaluate: bool,
-                  threads: int | None, progress: bool) -> dict:
+def _decide_phase(
+    project: Project,
+    gt,
+    k: int,
+    last: bool,
+    budget: int,
+    policy: ExpertPolicy,
+    evaluate: bool,
+    threads: int | None,
+    progress: bool,
+) -> dict:
     """Phase k's predict -> sort -> annotate (-> evaluate) with the simulated expert."""
     step = {"predict": predict_phase(project, k, threads=threads, progress=progress)}
     step["sort"] = sort_predictions(project, gt, policy)

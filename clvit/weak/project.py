@@ -63,9 +63,9 @@ import shutil
 import sqlite3
 import threading
 import time
-from datetime import datetime, timezone
+from collections.abc import Iterable, Iterator
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Iterable, Iterator
 
 import numpy as np
 
@@ -139,13 +139,13 @@ _UNDOABLE = ("status", "phase", "decided_by", "decided_at", "label", "label_sour
 class Frame:
     id: int
     name: str
-    image: str            # relative to the project root
+    image: str  # relative to the project root
     status: str
     phase: int | None
     decided_by: str | None
     decided_at: str | None
     score: float | None
-    label: str | None     # hand-label mask, relative to the project root
+    label: str | None  # hand-label mask, relative to the project root
     label_source: str | None
     label_geometry: dict | list | None
 
@@ -155,7 +155,7 @@ class Prediction:
     frame_id: int
     phase: int
     model: str
-    mask: str             # relative to the project root
+    mask: str  # relative to the project root
     score: float
     line: dict | None
     created_at: str
@@ -165,7 +165,7 @@ class Prediction:
 class Decision:
     id: int
     frame_id: int
-    action: str           # accept | reject | hand_label
+    action: str  # accept | reject | hand_label
     phase: int | None
     by: str
     at: str
@@ -175,7 +175,7 @@ class Decision:
 
 
 def utc_now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+    return datetime.now(UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
 class Project:
@@ -202,7 +202,7 @@ class Project:
         weak_weight: float = 0.5,
         model_kwargs: dict | None = None,
         progress: bool = False,
-    ) -> "Project":
+    ) -> Project:
         """Create a project in folder `path` over `pool` (a folder of images or a video file).
 
         Frames are copied (or extracted from the video, every `every`-th frame) into
@@ -266,10 +266,13 @@ class Project:
             db.executescript(_SCHEMA)
             db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
             db.execute("BEGIN")
-            db.executemany("INSERT INTO meta (key, value) VALUES (?, ?)",
-                           [(k, json.dumps(v)) for k, v in config.items()])
-            db.executemany("INSERT INTO frames (name, image) VALUES (?, ?)",
-                           [(p.stem, p.relative_to(root).as_posix()) for p in images])
+            db.executemany(
+                "INSERT INTO meta (key, value) VALUES (?, ?)", [(k, json.dumps(v)) for k, v in config.items()]
+            )
+            db.executemany(
+                "INSERT INTO frames (name, image) VALUES (?, ?)",
+                [(p.stem, p.relative_to(root).as_posix()) for p in images],
+            )
             db.execute("COMMIT")
         finally:
             db.close()
@@ -277,7 +280,7 @@ class Project:
         return cls.open(root)
 
     @classmethod
-    def open(cls, path: str | os.PathLike) -> "Project":
+    def open(cls, path: str | os.PathLike) -> Project:
         """Open an existing project folder (raises ClvitError if it is not one)."""
         root = Path(path)
         db_path = root / DB_NAME
@@ -296,7 +299,9 @@ class Project:
                 raise sqlite3.DatabaseError(problem)
         except sqlite3.DatabaseError as e:
             db.close()
-            raise ClvitError(f"{quote_path(db_path)}: damaged project database ({e}); restore it from a backup") from None
+            raise ClvitError(
+                f"{quote_path(db_path)}: damaged project database ({e}); restore it from a backup"
+            ) from None
         if version != SCHEMA_VERSION:
             db.close()
             raise ClvitError(f"{db_path}: project schema version {version}, this clvit reads {SCHEMA_VERSION}")
@@ -306,7 +311,7 @@ class Project:
         with self._lock:
             self._db.close()
 
-    def __enter__(self) -> "Project":
+    def __enter__(self) -> Project:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -337,8 +342,10 @@ class Project:
 
     def set_config(self, **values) -> None:
         with self.transaction() as db:
-            db.executemany("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)",
-                           [(k, json.dumps(v)) for k, v in values.items()])
+            db.executemany(
+                "INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)",
+                [(k, json.dumps(v)) for k, v in values.items()],
+            )
 
     @property
     def size(self) -> tuple[int, int]:
@@ -376,8 +383,13 @@ class Project:
         return self.root / "models" / f"phase{phase}"
 
     # ---------------------------------------------------------------- frames
-    def frames(self, status: str | Iterable[str] | None = None, order: str = "name",
-               phase: int | None = None, limit: int | None = None) -> list[Frame]:
+    def frames(
+        self,
+        status: str | Iterable[str] | None = None,
+        order: str = "name",
+        phase: int | None = None,
+        limit: int | None = None,
+    ) -> list[Frame]:
         """Frames, optionally only those with `status` (one or several) and `phase`.
 
         order: "name", "score_desc" (most confident first) or "score_asc"; frames without a
@@ -399,9 +411,11 @@ class Project:
         sql = "SELECT * FROM frames"
         if where:
             sql += " WHERE " + " AND ".join(where)
-        sql += {"name": " ORDER BY name",
-                "score_desc": " ORDER BY score IS NULL, score DESC, name",
-                "score_asc": " ORDER BY score IS NULL, score ASC, name"}[order]
+        sql += {
+            "name": " ORDER BY name",
+            "score_desc": " ORDER BY score IS NULL, score DESC, name",
+            "score_asc": " ORDER BY score IS NULL, score ASC, name",
+        }[order]
         if limit is not None:
             sql += f" LIMIT {int(limit)}"
         return [_frame_from_row(r) for r in self._query(sql, params)]
@@ -426,8 +440,9 @@ class Project:
         return counts
 
     # ---------------------------------------------------------------- predictions
-    def record_prediction(self, frame: Frame | int, phase: int, model: str, mask: np.ndarray,
-                          score: float, line: dict | None = None) -> Frame:
+    def record_prediction(
+        self, frame: Frame | int, phase: int, model: str, mask: np.ndarray, score: float, line: dict | None = None
+    ) -> Frame:
         """Store phase `phase`'s predicted mask (uint8 HxW, non-zero = caveline) for a frame.
 
         The mask file is written first, then the row; a frame already accepted or labelled by
@@ -438,12 +453,17 @@ class Project:
         write_image(self.root / rel, (np.asarray(mask) > 0).astype(np.uint8) * 255)
         now = utc_now()
         with self.transaction() as db:
-            db.execute("INSERT OR REPLACE INTO predictions (frame_id, phase, model, mask, score, line, created_at) "
-                       "VALUES (?, ?, ?, ?, ?, ?, ?)",
-                       (frame.id, phase, model, rel, float(score), json.dumps(line), now))
+            db.execute(
+                "INSERT OR REPLACE INTO predictions (frame_id, phase, model, mask, score, line, created_at) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (frame.id, phase, model, rel, float(score), json.dumps(line), now),
+            )
             db.execute("UPDATE frames SET score = ? WHERE id = ?", (float(score), frame.id))
-            db.execute("UPDATE frames SET status = 'predicted', phase = ?, decided_by = NULL, decided_at = NULL "
-                       "WHERE id = ? AND status IN ('unlabelled', 'predicted', 'rejected')", (phase, frame.id))
+            db.execute(
+                "UPDATE frames SET status = 'predicted', phase = ?, decided_by = NULL, decided_at = NULL "
+                "WHERE id = ? AND status IN ('unlabelled', 'predicted', 'rejected')",
+                (phase, frame.id),
+            )
         return self.frame(frame.id)
 
     def prediction(self, frame: Frame | int, phase: int | None = None) -> Prediction | None:
@@ -480,18 +500,27 @@ class Project:
             row = db.execute("SELECT * FROM frames WHERE id = ?", (_frame_id(frame),)).fetchone()
             if row is None:
                 raise ClvitError(f"{self.root}: no frame {frame!r}")
-            pred = db.execute("SELECT phase FROM predictions WHERE frame_id = ? ORDER BY phase DESC LIMIT 1",
-                              (row["id"],)).fetchone()
+            pred = db.execute(
+                "SELECT phase FROM predictions WHERE frame_id = ? ORDER BY phase DESC LIMIT 1", (row["id"],)
+            ).fetchone()
             if pred is None:
                 raise ClvitError(f"frame {row['name']}: has no prediction to {action} (run 'clvit weak predict')")
             now = utc_now()
             self._log(db, row, action, pred["phase"], by, now, detail)
-            db.execute("UPDATE frames SET status = ?, phase = ?, decided_by = ?, decided_at = ? WHERE id = ?",
-                       (status, pred["phase"], by, now, row["id"]))
+            db.execute(
+                "UPDATE frames SET status = ?, phase = ?, decided_by = ?, decided_at = ? WHERE id = ?",
+                (status, pred["phase"], by, now, row["id"]),
+            )
         return self.frame(row["id"])
 
-    def save_hand_label(self, frame: Frame | int, mask: np.ndarray, by: str, source: str = "polyline",
-                        geometry: dict | list | None = None) -> Frame:
+    def save_hand_label(
+        self,
+        frame: Frame | int,
+        mask: np.ndarray,
+        by: str,
+        source: str = "polyline",
+        geometry: dict | list | None = None,
+    ) -> Frame:
         """Label a frame by hand: `mask` uint8 HxW (non-zero = caveline), in the frame's size.
 
         The mask goes to a new file PROJ/labels/<name>.<n>.png (atomic write), then the frame
@@ -514,9 +543,11 @@ class Project:
             phase = _working_phase(db)
             now = utc_now()
             self._log(db, row, "hand_label", phase, by, now, {"source": source, "label": rel})
-            db.execute("UPDATE frames SET status = 'hand_labelled', phase = ?, decided_by = ?, decided_at = ?, "
-                       "label = ?, label_source = ?, label_geometry = ? WHERE id = ?",
-                       (phase, by, now, rel, source, geometry_json, frame.id))
+            db.execute(
+                "UPDATE frames SET status = 'hand_labelled', phase = ?, decided_by = ?, decided_at = ?, "
+                "label = ?, label_source = ?, label_geometry = ? WHERE id = ?",
+                (phase, by, now, rel, source, geometry_json, frame.id),
+            )
         return self.frame(frame.id)
 
     def undo(self, by: str, frame_id: int | None = None) -> Frame | None:
@@ -524,29 +555,45 @@ class Project:
         whoever made it). Returns the restored frame, or None if there is nothing to undo."""
         with self.transaction() as db:
             if frame_id is None:
-                d = db.execute("SELECT * FROM decisions WHERE by = ? AND undone_at IS NULL ORDER BY id DESC LIMIT 1",
-                               (by,)).fetchone()
+                d = db.execute(
+                    "SELECT * FROM decisions WHERE by = ? AND undone_at IS NULL ORDER BY id DESC LIMIT 1", (by,)
+                ).fetchone()
             else:
-                d = db.execute("SELECT * FROM decisions WHERE frame_id = ? AND undone_at IS NULL "
-                               "ORDER BY id DESC LIMIT 1", (int(frame_id),)).fetchone()
+                d = db.execute(
+                    "SELECT * FROM decisions WHERE frame_id = ? AND undone_at IS NULL ORDER BY id DESC LIMIT 1",
+                    (int(frame_id),),
+                ).fetchone()
             if d is None:
                 return None
-            later = db.execute("SELECT by FROM decisions WHERE frame_id = ? AND id > ? AND undone_at IS NULL",
-                               (d["frame_id"], d["id"])).fetchone()
+            later = db.execute(
+                "SELECT by FROM decisions WHERE frame_id = ? AND id > ? AND undone_at IS NULL", (d["frame_id"], d["id"])
+            ).fetchone()
             if later is not None:  # restoring d's "before" would silently drop the later change
-                raise ClvitError(f"frame {d['frame_id']}: changed by {later['by']} after {by}'s decision; "
-                                 "undo that one first")
+                raise ClvitError(
+                    f"frame {d['frame_id']}: changed by {later['by']} after {by}'s decision; undo that one first"
+                )
             previous = json.loads(d["previous"])
-            db.execute(f"UPDATE frames SET {', '.join(f'{c} = ?' for c in _UNDOABLE)} WHERE id = ?",
-                       [previous[c] for c in _UNDOABLE] + [d["frame_id"]])
+            db.execute(
+                f"UPDATE frames SET {', '.join(f'{c} = ?' for c in _UNDOABLE)} WHERE id = ?",
+                [previous[c] for c in _UNDOABLE] + [d["frame_id"]],
+            )
             db.execute("UPDATE decisions SET undone_by = ?, undone_at = ? WHERE id = ?", (by, utc_now(), d["id"]))
         return self.frame(d["frame_id"])
 
     def _log(self, db, row: sqlite3.Row, action: str, phase: int | None, by: str, now: str, detail) -> None:
         previous = {c: row[c] for c in _UNDOABLE}
-        db.execute("INSERT INTO decisions (frame_id, action, phase, by, at, detail, previous) VALUES (?, ?, ?, ?, ?, ?, ?)",
-                   (row["id"], action, phase, by, now, json.dumps(detail) if detail is not None else None,
-                    json.dumps(previous)))
+        db.execute(
+            "INSERT INTO decisions (frame_id, action, phase, by, at, detail, previous) VALUES (?, ?, ?, ?, ?, ?, ?)",
+            (
+                row["id"],
+                action,
+                phase,
+                by,
+                now,
+                json.dumps(detail) if detail is not None else None,
+                json.dumps(previous),
+            ),
+        )
 
     def decisions(self, frame_id: int | None = None, include_undone: bool = True) -> list[Decision]:
         """The decision log, oldest first."""
@@ -557,9 +604,20 @@ class Project:
         if not include_undone:
             where.append("undone_at IS NULL")
         sql = "SELECT * FROM decisions" + (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY id"
-        return [Decision(id=r["id"], frame_id=r["frame_id"], action=r["action"], phase=r["phase"], by=r["by"],
-                         at=r["at"], detail=json.loads(r["detail"]) if r["detail"] else None,
-                         undone_by=r["undone_by"], undone_at=r["undone_at"]) for r in self._query(sql, params)]
+        return [
+            Decision(
+                id=r["id"],
+                frame_id=r["frame_id"],
+                action=r["action"],
+                phase=r["phase"],
+                by=r["by"],
+                at=r["at"],
+                detail=json.loads(r["detail"]) if r["detail"] else None,
+                undone_by=r["undone_by"],
+                undone_at=r["undone_at"],
+            )
+            for r in self._query(sql, params)
+        ]
 
     # ---------------------------------------------------------------- phases
     @property
@@ -572,13 +630,22 @@ class Project:
         checkpoint = Path(checkpoint).resolve()
         rel = checkpoint.relative_to(self.root).as_posix() if checkpoint.is_relative_to(self.root) else str(checkpoint)
         with self.transaction() as db:
-            db.execute("INSERT OR REPLACE INTO phases (phase, checkpoint, trained_at, info) VALUES (?, ?, ?, ?)",
-                       (phase, rel, utc_now(), json.dumps(info)))
+            db.execute(
+                "INSERT OR REPLACE INTO phases (phase, checkpoint, trained_at, info) VALUES (?, ?, ?, ?)",
+                (phase, rel, utc_now(), json.dumps(info)),
+            )
 
     def phases(self) -> list[dict]:
         """Trained phases: [{"phase", "checkpoint" (absolute path), "trained_at", "info"}]."""
-        return [{"phase": r["phase"], "checkpoint": str(self.root / r["checkpoint"]), "trained_at": r["trained_at"],
-                 "info": json.loads(r["info"])} for r in self._query("SELECT * FROM phases ORDER BY phase")]
+        return [
+            {
+                "phase": r["phase"],
+                "checkpoint": str(self.root / r["checkpoint"]),
+                "trained_at": r["trained_at"],
+                "info": json.loads(r["info"]),
+            }
+            for r in self._query("SELECT * FROM phases ORDER BY phase")
+        ]
 
     def checkpoint(self, phase: int | None = None) -> Path:
         """Phase `phase`'s model (default: the current phase's)."""
@@ -604,8 +671,7 @@ class Project:
         """
         total = self.status_counts()["total"]
         frames = self.frames()
-        max_phase = max([self.current_phase] + [p.phase for p in self.predictions()] +
-                        [f.phase or 0 for f in frames])
+        max_phase = max([self.current_phase] + [p.phase for p in self.predictions()] + [f.phase or 0 for f in frames])
         # The verdict that counts per (frame, phase) is the last one not undone.
         verdicts: dict[tuple[int, int], Decision] = {}
         for d in self.decisions(include_undone=False):
@@ -619,19 +685,21 @@ class Project:
             hand_k = sum(f.status == "hand_labelled" and f.phase == k for f in frames)
             labelled += accepted + hand_k
             hand += hand_k
-            summary.append({
-                "phase": k,
-                "predicted": predicted_counts.get(k, 0),
-                "accepted": accepted,
-                "rejected": sum(v.action == "reject" for v in ks),
-                "hand_labelled": hand_k,
-                "decided_by_expert": sum(not v.by.startswith("auto") for v in ks),
-                "decided_automatically": sum(v.by.startswith("auto") for v in ks),
-                "good_share": accepted / total if total else 0.0,
-                "labelled": labelled,
-                "remaining": total - labelled,
-                "hand_share": hand / labelled if labelled else 0.0,
-            })
+            summary.append(
+                {
+                    "phase": k,
+                    "predicted": predicted_counts.get(k, 0),
+                    "accepted": accepted,
+                    "rejected": sum(v.action == "reject" for v in ks),
+                    "hand_labelled": hand_k,
+                    "decided_by_expert": sum(not v.by.startswith("auto") for v in ks),
+                    "decided_automatically": sum(v.by.startswith("auto") for v in ks),
+                    "good_share": accepted / total if total else 0.0,
+                    "labelled": labelled,
+                    "remaining": total - labelled,
+                    "hand_share": hand / labelled if labelled else 0.0,
+                }
+            )
         # Hand labels drawn before phase 1 was trained (phase 0) count into phase 1's numbers.
         early = sum(f.status == "hand_labelled" and f.phase == 0 for f in frames)
         if early and summary:
@@ -658,8 +726,9 @@ class Project:
 # -------------------------------------------------------------------- helpers
 def _working_phase(db) -> int:
     """The phase work is in: the latest trained or predicted phase (0 before any)."""
-    return db.execute("SELECT MAX(COALESCE((SELECT MAX(phase) FROM phases), 0), "
-                      "COALESCE((SELECT MAX(phase) FROM predictions), 0))").fetchone()[0]
+    return db.execute(
+        "SELECT MAX(COALESCE((SELECT MAX(phase) FROM phases), 0), COALESCE((SELECT MAX(phase) FROM predictions), 0))"
+    ).fetchone()[0]
 
 
 def _frame_id(frame: Frame | int) -> int:
@@ -667,16 +736,31 @@ def _frame_id(frame: Frame | int) -> int:
 
 
 def _frame_from_row(row: sqlite3.Row) -> Frame:
-    return Frame(id=row["id"], name=row["name"], image=row["image"], status=row["status"], phase=row["phase"],
-                 decided_by=row["decided_by"], decided_at=row["decided_at"], score=row["score"],
-                 label=row["label"], label_source=row["label_source"],
-                 label_geometry=json.loads(row["label_geometry"]) if row["label_geometry"] else None)
+    return Frame(
+        id=row["id"],
+        name=row["name"],
+        image=row["image"],
+        status=row["status"],
+        phase=row["phase"],
+        decided_by=row["decided_by"],
+        decided_at=row["decided_at"],
+        score=row["score"],
+        label=row["label"],
+        label_source=row["label_source"],
+        label_geometry=json.loads(row["label_geometry"]) if row["label_geometry"] else None,
+    )
 
 
 def _prediction_from_row(row: sqlite3.Row) -> Prediction:
-    return Prediction(frame_id=row["frame_id"], phase=row["phase"], model=row["model"], mask=row["mask"],
-                      score=row["score"], line=json.loads(row["line"]) if row["line"] else None,
-                      created_at=row["created_at"])
+    return Prediction(
+        frame_id=row["frame_id"],
+        phase=row["phase"],
+        model=row["model"],
+        mask=row["mask"],
+        score=row["score"],
+        line=json.loads(row["line"]) if row["line"] else None,
+        created_at=row["created_at"],
+    )
 
 
 def _copy_pool_folder(pool: Path, frames_dir: Path, every: int, progress: bool) -> list[Path]:

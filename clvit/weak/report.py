@@ -61,28 +61,42 @@ def project_status(project: Project) -> dict:
 
 
 def format_status(status: dict) -> str:
-    lines = [f"{status['project']}: site {status['site']}, {status['frames']} frames, "
-             f"model {status['model']}, phase {status['current_phase']}"]
-    header = f"{'phase':>5} {'predicted':>9} {'accepted':>8} {'rejected':>8} {'hand':>5} {'remaining':>9} " \
-             f"{'good %':>6} {'hand %':>6} {'IoU':>6}"
+    lines = [
+        f"{status['project']}: site {status['site']}, {status['frames']} frames, "
+        f"model {status['model']}, phase {status['current_phase']}"
+    ]
+    header = (
+        f"{'phase':>5} {'predicted':>9} {'accepted':>8} {'rejected':>8} {'hand':>5} {'remaining':>9} "
+        f"{'good %':>6} {'hand %':>6} {'IoU':>6}"
+    )
     lines.append(header)
     for p in status["phases"]:
         iou = f"{p['iou']:.3f}" if p.get("iou") is not None else "-"
-        lines.append(f"{p['phase']:>5} {p['predicted']:>9} {p['accepted']:>8} {p['rejected']:>8} "
-                     f"{p['hand_labelled']:>5} {p['remaining']:>9} {p['good_share']:>6.1%} {p['hand_share']:>6.1%} "
-                     f"{iou:>6}")
+        lines.append(
+            f"{p['phase']:>5} {p['predicted']:>9} {p['accepted']:>8} {p['rejected']:>8} "
+            f"{p['hand_labelled']:>5} {p['remaining']:>9} {p['good_share']:>6.1%} {p['hand_share']:>6.1%} "
+            f"{iou:>6}"
+        )
     c = status["counts"]
-    lines.append(f"now: {c['accepted']} weak labels, {c['hand_labelled']} hand labels, {c['predicted']} awaiting a "
-                 f"decision, {c['rejected']} rejected, {c['unlabelled']} not predicted; "
-                 f"{status['hand_share']:.1%} of labels drawn by hand")
+    lines.append(
+        f"now: {c['accepted']} weak labels, {c['hand_labelled']} hand labels, {c['predicted']} awaiting a "
+        f"decision, {c['rejected']} rejected, {c['unlabelled']} not predicted; "
+        f"{status['hand_share']:.1%} of labels drawn by hand"
+    )
     tradeoff = [t for t in status.get("confidence_tradeoff", []) if t["judged"]]
     if tradeoff:
-        lines.append(f"after a {tradeoff[0]['check_share']:.0%} spot check per phase, confidence could have decided: "
-                     + "; ".join(f"{t['spared']:.0f} of {t['judged']} verdicts at {t['error']:.1%} wrong "
-                                 f"(target {t['max_error']:.0%})" for t in tradeoff))
+        lines.append(
+            f"after a {tradeoff[0]['check_share']:.0%} spot check per phase, confidence could have decided: "
+            + "; ".join(
+                f"{t['spared']:.0f} of {t['judged']} verdicts at {t['error']:.1%} wrong (target {t['max_error']:.0%})"
+                for t in tradeoff
+            )
+        )
     d = status["decisions"]
     if d["automatic"]:
         error = f", {d['automatic_error']:.1%} wrong" if d["automatic_error"] is not None else ""
-        lines.append(f"decisions: {d['expert']} by the expert, {d['automatic']} by confidence "
-                     f"({d['spared_share']:.0%} spared{error})")
+        lines.append(
+            f"decisions: {d['expert']} by the expert, {d['automatic']} by confidence "
+            f"({d['spared_share']:.0%} spared{error})"
+        )
     return "\n".join(lines)

@@ -4,7 +4,6 @@ import subprocess
 import sys
 
 import pytest
-
 from test_dataset import make_site
 
 
@@ -34,12 +33,15 @@ def broken_data(tmp_path_factory):
     return root
 
 
-@pytest.mark.parametrize("site, fragments", [
-    ("nomask", ["nomask/images/f0.png", "no mask"]),
-    ("badsize", ["badsize/masks/f0.png", "60x48", "64x48"]),
-    ("truncated", ["truncated/images/f1.png", "not a readable image"]),
-    ("empty", ["empty/images", "no images"]),
-])
+@pytest.mark.parametrize(
+    "site, fragments",
+    [
+        ("nomask", ["nomask/images/f0.png", "no mask"]),
+        ("badsize", ["badsize/masks/f0.png", "60x48", "64x48"]),
+        ("truncated", ["truncated/images/f1.png", "not a readable image"]),
+        ("empty", ["empty/images", "no images"]),
+    ],
+)
 def test_train_rejects_broken_data(broken_data, tmp_path, site, fragments):
     out = tmp_path / "run"
     proc = clvit("train", "--data", broken_data, "--train-sites", site, "--val-site", "", "--out", out)
@@ -48,7 +50,9 @@ def test_train_rejects_broken_data(broken_data, tmp_path, site, fragments):
 
 
 def test_missing_data_folder_and_bad_flags(tmp_path):
-    assert_one_line_error(clvit("train", "--data", tmp_path / "nowhere", "--out", tmp_path / "r"), "nowhere", "does not exist")
+    assert_one_line_error(
+        clvit("train", "--data", tmp_path / "nowhere", "--out", tmp_path / "r"), "nowhere", "does not exist"
+    )
     assert_one_line_error(clvit("train", "--epochs", "many"), "--epochs")
     assert_one_line_error(clvit("train", "--data", tmp_path, "--size", "big"), "WIDTHxHEIGHT")
 
@@ -56,14 +60,19 @@ def test_missing_data_folder_and_bad_flags(tmp_path):
 def test_eval_rejects_a_checkpoint_of_another_model(tmp_path, broken_data):
     from clvit.checkpoint import ModelMeta, save_checkpoint
     from clvit.models import create_model
+
     # weights of another variant labelled as the default architecture
     odd = {"decoder_features": 64, "n_maps": 8}
     save_checkpoint(tmp_path / "w.safetensors", create_model("clvit-light", **odd), ModelMeta(model="clvit-light"))
-    assert_one_line_error(clvit("eval", "--weights", tmp_path / "w.safetensors", "--data", broken_data, "--sites", "good"),
-                          "w.safetensors", "do not fit")
+    assert_one_line_error(
+        clvit("eval", "--weights", tmp_path / "w.safetensors", "--data", broken_data, "--sites", "good"),
+        "w.safetensors",
+        "do not fit",
+    )
     (tmp_path / "model.pt").write_bytes(b"\x80\x04pickle")
-    assert_one_line_error(clvit("eval", "--weights", tmp_path / "model.pt", "--data", broken_data, "--sites", "good"),
-                          "model.pt")
+    assert_one_line_error(
+        clvit("eval", "--weights", tmp_path / "model.pt", "--data", broken_data, "--sites", "good"), "model.pt"
+    )
 
 
 def test_help_lists_the_commands():
@@ -110,18 +119,21 @@ def test_every_training_setting_is_a_train_flag_and_weak_takes_a_few():
     assert _train_overrides(args) == {"epochs": 3, "recipe": "paper", "weak_weight": 0.2}
 
 
-@pytest.mark.parametrize("argv, fragment", [
-    (["train", "--epochs", "0"], "--epochs"),
-    (["train", "--batch", "-2"], "--batch"),
-    (["train", "--threshold", "1.5"], "--threshold"),
-    (["train", "--lr", "-1e-3"], "--lr"),
-    (["train", "--recipe", "fast"], "--recipe"),
-    (["train", "--train-sites", ","], "at least one site"),
-    (["train", "--model-kwargs", "[1]"], "JSON object"),
-    (["detect", "x", "--weights", "w", "--out", "o", "--every", "0"], "--every"),
-    (["weak", "run", "p", "--oracle", "g", "--phases", "0"], "--phases"),
-    (["experiment", "table1", "--data", "d", "--out", "o", "--epochs", "0"], "--epochs"),
-])
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["train", "--epochs", "0"], "--epochs"),
+        (["train", "--batch", "-2"], "--batch"),
+        (["train", "--threshold", "1.5"], "--threshold"),
+        (["train", "--lr", "-1e-3"], "--lr"),
+        (["train", "--recipe", "fast"], "--recipe"),
+        (["train", "--train-sites", ","], "at least one site"),
+        (["train", "--model-kwargs", "[1]"], "JSON object"),
+        (["detect", "x", "--weights", "w", "--out", "o", "--every", "0"], "--every"),
+        (["weak", "run", "p", "--oracle", "g", "--phases", "0"], "--phases"),
+        (["experiment", "table1", "--data", "d", "--out", "o", "--epochs", "0"], "--epochs"),
+    ],
+)
 def test_impossible_flag_values_are_one_error_line(argv, fragment):
     assert_one_line_error(clvit(*argv), fragment)
 

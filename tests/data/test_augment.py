@@ -61,8 +61,11 @@ def test_geometric_transform_moves_the_mask_with_the_line(index, width_px):
 def test_dropout_clears_the_mask_it_covers():
     import albumentations as A
 
-    aug = _only(A.CoarseDropout(num_holes_range=(3, 3), hole_height_range=(0.3, 0.4), hole_width_range=(0.3, 0.4),
-                                fill=0, fill_mask=0))
+    aug = _only(
+        A.CoarseDropout(
+            num_holes_range=(3, 3), hole_height_range=(0.3, 0.4), hole_width_range=(0.3, 0.4), fill=0, fill_mask=0
+        )
+    )
     covered_line = 0
     for seed in range(6):
         image, mask = _line_frame(3, seed)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from clvit.cli import main
-from clvit.data.synth import (CHALLENGE_CONDITIONS, SITES, frame_rng, render_frame, write_dataset)
+from clvit.data.synth import CHALLENGE_CONDITIONS, SITES, frame_rng, render_frame, write_dataset
 from clvit.errors import ClvitError
 from clvit.io import read_image, read_mask
 
@@ -81,8 +81,9 @@ def test_same_seed_same_bytes_other_seed_other_bytes(dataset, tmp_path):
 def test_frames_do_not_depend_on_frame_count(dataset, tmp_path):
     out, _ = dataset
     write_dataset(tmp_path / "one", ["florida"], per_site=1, size=SMALL, seed=7, progress=False)
-    assert (tmp_path / "one/florida/images/florida_00000.jpg").read_bytes() == \
-        (out / "florida/images/florida_00000.jpg").read_bytes()
+    assert (tmp_path / "one/florida/images/florida_00000.jpg").read_bytes() == (
+        out / "florida/images/florida_00000.jpg"
+    ).read_bytes()
 
 
 def test_rerun_with_fewer_frames_removes_the_extra_ones(tmp_path):
@@ -134,8 +135,9 @@ def test_shadow_is_not_caveline():
 
 
 def test_florida_lines_are_thinner():
-    widths = {site: [render_frame(site, frame_rng(0, site, i), (960, 540))[2]["width_px"] for i in range(5)]
-              for site in SITES}
+    widths = {
+        site: [render_frame(site, frame_rng(0, site, i), (960, 540))[2]["width_px"] for i in range(5)] for site in SITES
+    }
     assert max(widths["florida"]) <= 4 and min(widths["florida"]) >= 2
     assert max(widths["florida"]) < min(widths["mexico"]) and max(widths["florida"]) < min(widths["spain"])
     # the width scales with the frame, but never below 2 px
@@ -167,13 +169,16 @@ def test_python_api_rejects_bad_input(tmp_path):
         render_frame("atlantis", np.random.default_rng(0), SMALL)
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["--size", "big"], "size"),
-    (["--size", "960x0"], "size"),
-    (["--sites", "florida,atlantis"], "atlantis"),
-    (["--per-site", "0"], "per-site"),
-    (["--challenge", "-1"], "challenge"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--size", "big"], "size"),
+        (["--size", "960x0"], "size"),
+        (["--sites", "florida,atlantis"], "atlantis"),
+        (["--per-site", "0"], "per-site"),
+        (["--challenge", "-1"], "challenge"),
+    ],
+)
 def test_cli_bad_input_one_line_exit_2(tmp_path, capsys, args, needle):
     assert main(["synth", str(tmp_path / "out"), "--per-site", "1", *args]) == 2
     err = capsys.readouterr().err
@@ -191,8 +196,24 @@ def test_cli_out_is_a_file(tmp_path, capsys):
 
 
 def test_cli_json_summary(tmp_path, capsys):
-    assert main(["synth", str(tmp_path / "d"), "--sites", "mexico", "--per-site", "2", "--size", "64x48",
-                 "--seed", "4", "--json"]) == 0
+    assert (
+        main(
+            [
+                "synth",
+                str(tmp_path / "d"),
+                "--sites",
+                "mexico",
+                "--per-site",
+                "2",
+                "--size",
+                "64x48",
+                "--seed",
+                "4",
+                "--json",
+            ]
+        )
+        == 0
+    )
     summary = json.loads(capsys.readouterr().out)
     assert summary["counts"] == {"mexico": 2} and summary["size"] == [64, 48] and summary["seed"] == 4
     assert {"sites", "frames", "seconds", "frames_per_second", "preview"} <= summary.keys()

@@ -26,10 +26,28 @@ from clvit.errors import ClvitError
 
 SIZE = (320, 180)
 # a frame with one plain line and nothing in front of it, so what the mask holds is the rope alone
-PLAIN = dict(line_wear="new", water="neutral", line_layout="single", loop=False, knots=0, markers=0, reel=False,
-             silt_cloud=False, distractors=(), distortion_k1=0.0, rolling_shutter_px=0.0, interlaced=False,
-             turbidity=0.0, white_balance=(1.0, 1.0, 1.0), vignetting=0.0, exposure=1.5, tie_off=False,
-             motion_blur_px=0.0, video_blocks=False, jpeg_quality=95)
+PLAIN = dict(
+    line_wear="new",
+    water="neutral",
+    line_layout="single",
+    loop=False,
+    knots=0,
+    markers=0,
+    reel=False,
+    silt_cloud=False,
+    distractors=(),
+    distortion_k1=0.0,
+    rolling_shutter_px=0.0,
+    interlaced=False,
+    turbidity=0.0,
+    white_balance=(1.0, 1.0, 1.0),
+    vignetting=0.0,
+    exposure=1.5,
+    tie_off=False,
+    motion_blur_px=0.0,
+    video_blocks=False,
+    jpeg_quality=95,
+)
 
 
 def _distance_to_polyline(points, shape) -> np.ndarray:
@@ -42,8 +60,9 @@ def _plain_frames(width_px, colour, count=3):
     """Frames whose line is long and not hidden in part (rock in front is drawn by chance)."""
     found = []
     for index in range(40):
-        image, mask, meta = render_frame("broad", frame_rng(0, "plain", index), SIZE, line_width_px=width_px,
-                                         line_colour=colour, **PLAIN)
+        image, mask, meta = render_frame(
+            "broad", frame_rng(0, "plain", index), SIZE, line_width_px=width_px, line_colour=colour, **PLAIN
+        )
         length = float(np.linalg.norm(np.diff(np.asarray(meta["points"]), axis=0), axis=1).sum())
         if not meta["occluded"] and length > 150:
             found.append((image, mask, meta, length))
@@ -68,11 +87,14 @@ def test_sub_pixel_line_has_a_one_pixel_mask():
         assert mask.sum() / length == pytest.approx(1.0, rel=0.15)
 
 
-@pytest.mark.parametrize("colour, check", [
-    ("white", lambda d: d.min() > 20 and d.min() / d.max() > 0.6),   # brighter, and in all channels alike
-    ("green", lambda d: d[1] > 30 and d[1] - max(d[0], d[2]) > 30),  # brighter in green than in red or blue
-    ("orange", lambda d: d[0] > 30 and d[0] - d[2] > 30),
-])
+@pytest.mark.parametrize(
+    "colour, check",
+    [
+        ("white", lambda d: d.min() > 20 and d.min() / d.max() > 0.6),  # brighter, and in all channels alike
+        ("green", lambda d: d[1] > 30 and d[1] - max(d[0], d[2]) > 30),  # brighter in green than in red or blue
+        ("orange", lambda d: d[0] > 30 and d[0] - d[2] > 30),
+    ],
+)
 def test_asked_colour_is_the_lines_colour(colour, check):
     for image, mask, meta, _ in _plain_frames(4.0, colour):
         assert meta["look"]["line_colour"] == colour
@@ -118,8 +140,9 @@ def test_same_seed_same_bytes(tmp_path):
     assert len(files) == 7
     for rel in files:
         assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes()
-    assert (tmp_path / "a/broad/images/broad_00000.jpg").read_bytes() != \
-        (tmp_path / "c/broad/images/broad_00000.jpg").read_bytes()
+    assert (tmp_path / "a/broad/images/broad_00000.jpg").read_bytes() != (
+        tmp_path / "c/broad/images/broad_00000.jpg"
+    ).read_bytes()
 
 
 def test_held_out_family_is_never_drawn_for_training_and_always_for_testing():
@@ -138,10 +161,19 @@ def test_held_out_family_is_never_drawn_for_training_and_always_for_testing():
 
 def test_named_spaces_render_into_their_own_folders(tmp_path):
     family = FAMILIES["open_water"]
-    write_dataset(tmp_path, [], per_site=4, size=(96, 64), seed=0, progress=False,
-                  spaces={"train": BroadSpace().without(family), "open_water": BroadSpace().only(family)})
-    scenes = {site: {json.loads(line)["look"]["scene"] for line in (tmp_path / site / "lines.jsonl").read_text().split()}
-              for site in ("train", "open_water")}
+    write_dataset(
+        tmp_path,
+        [],
+        per_site=4,
+        size=(96, 64),
+        seed=0,
+        progress=False,
+        spaces={"train": BroadSpace().without(family), "open_water": BroadSpace().only(family)},
+    )
+    scenes = {
+        site: {json.loads(line)["look"]["scene"] for line in (tmp_path / site / "lines.jsonl").read_text().split()}
+        for site in ("train", "open_water")
+    }
     assert scenes["open_water"] == {"open_water"} and "open_water" not in scenes["train"]
     with pytest.raises(ClvitError, match="plain folder name"):
         write_dataset(tmp_path, [], per_site=1, size=(96, 64), spaces={"mexico": BroadSpace()}, progress=False)
@@ -151,9 +183,17 @@ def test_mask_is_only_rope_and_markers_distractors_hide_it():
     """With markers, knots off, distractors on: every mask pixel lies on one of the recorded lines."""
     checked = 0
     for index in range(12):
-        _, mask, meta = render_frame("broad", frame_rng(1, "busy", index), SIZE, knots=0, distortion_k1=0.0,
-                                     rolling_shutter_px=0.0, interlaced=False, markers=3,
-                                     distractors=("diver", "hose", "bubbles"))
+        _, mask, meta = render_frame(
+            "broad",
+            frame_rng(1, "busy", index),
+            SIZE,
+            knots=0,
+            distortion_k1=0.0,
+            rolling_shutter_px=0.0,
+            interlaced=False,
+            markers=3,
+            distractors=("diver", "hose", "bubbles"),
+        )
         assert mask.any()
         near = np.zeros(mask.shape, bool)
         for line in meta["lines"]:
@@ -190,7 +230,6 @@ def test_bad_look_factors_are_user_errors():
 
 
 def test_cli_renders_broad(tmp_path, capsys):
-    assert main(["synth", str(tmp_path / "d"), "--sites", "broad", "--per-site", "2", "--size", "64x48",
-                 "--json"]) == 0
+    assert main(["synth", str(tmp_path / "d"), "--sites", "broad", "--per-site", "2", "--size", "64x48", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["counts"] == {"broad": 2}
     assert len(list((tmp_path / "d/broad/masks").glob("*.png"))) == 2

@@ -6,20 +6,66 @@ import json
 
 import pytest
 
-from clvit.experiments import table1
 from clvit.cli import main
+from clvit.experiments import table1
 
 
 def _result():
-    phases = [{"phase": 1, "iou": 0.25, "f1": 0.4, "good_share": 0.15, "accepted": 3, "rejected": 17,
-               "hand_labelled": 4, "labelled": 7, "remaining": 13, "decided_automatically": 0},
-              {"phase": 2, "iou": 0.5, "f1": 0.6667, "good_share": 0.4, "accepted": 8, "rejected": 5,
-               "hand_labelled": 5, "labelled": 20, "remaining": 0, "decided_automatically": 0}]
-    return {"data": "data", "phases": 2, "accept_iou": 0.5, "auto_error": None, "reduced": True, "size": [96, 64],
-            "epochs": 1, "frames_per_site": 20, "budget_per_phase": 4, "models": ["clvit-light", "unet"],
-            "cases": [{"train_sites": ["florida", "spain"], "test_site": "mexico",
-                       "models": {"clvit-light": {"frames": 20, "hand_labels": 9, "weak_labels": 11, "hand_share": 0.45,
-                                                  "decisions": {}, "seconds": 1.0, "phases": phases}}}]}
+    phases = [
+        {
+            "phase": 1,
+            "iou": 0.25,
+            "f1": 0.4,
+            "good_share": 0.15,
+            "accepted": 3,
+            "rejected": 17,
+            "hand_labelled": 4,
+            "labelled": 7,
+            "remaining": 13,
+            "decided_automatically": 0,
+        },
+        {
+            "phase": 2,
+            "iou": 0.5,
+            "f1": 0.6667,
+            "good_share": 0.4,
+            "accepted": 8,
+            "rejected": 5,
+            "hand_labelled": 5,
+            "labelled": 20,
+            "remaining": 0,
+            "decided_automatically": 0,
+        },
+    ]
+    return {
+        "data": "data",
+        "phases": 2,
+        "accept_iou": 0.5,
+        "auto_error": None,
+        "reduced": True,
+        "size": [96, 64],
+        "epochs": 1,
+        "frames_per_site": 20,
+        "budget_per_phase": 4,
+        "models": ["clvit-light", "unet"],
+        "cases": [
+            {
+                "train_sites": ["florida", "spain"],
+                "test_site": "mexico",
+                "models": {
+                    "clvit-light": {
+                        "frames": 20,
+                        "hand_labels": 9,
+                        "weak_labels": 11,
+                        "hand_share": 0.45,
+                        "decisions": {},
+                        "seconds": 1.0,
+                        "phases": phases,
+                    }
+                },
+            }
+        ],
+    }
 
 
 def test_markdown_rows_by_hand():
@@ -39,9 +85,29 @@ def test_bad_arguments(tmp_path, capsys):
 
 def test_one_tiny_case_end_to_end(synthetic_root, tmp_path, capsys):
     out = tmp_path / "t1"
-    code = main(["experiment", "table1", "--data", str(synthetic_root), "--models", "clvit-light",
-                 "--phases", "1", "--cases", "spain", "--size", "64x64", "--epochs", "1", "--batch", "8",
-                 "--out", str(out), "--json"])
+    code = main(
+        [
+            "experiment",
+            "table1",
+            "--data",
+            str(synthetic_root),
+            "--models",
+            "clvit-light",
+            "--phases",
+            "1",
+            "--cases",
+            "spain",
+            "--size",
+            "64x64",
+            "--epochs",
+            "1",
+            "--batch",
+            "8",
+            "--out",
+            str(out),
+            "--json",
+        ]
+    )
     assert code == 0
     result = json.loads(capsys.readouterr().out)
     assert result == json.loads((out / "table1.json").read_text())

@@ -42,8 +42,18 @@ def test_line_errors_count_misses_and_measure_found_lines():
 
 def test_tiny_run_end_to_end(tmp_path):
     out = tmp_path / "gen"
-    result = generalise(out, families=["tannic", "open_water"], size=(96, 64), train_frames=6, val_frames=2,
-                        test_frames=3, epochs=1, batch=4, model_kwargs=TINY_CLVIT, progress=False)
+    result = generalise(
+        out,
+        families=["tannic", "open_water"],
+        size=(96, 64),
+        train_frames=6,
+        val_frames=2,
+        test_frames=3,
+        epochs=1,
+        batch=4,
+        model_kwargs=TINY_CLVIT,
+        progress=False,
+    )
     assert result == json.loads((out / "generalise.json").read_text())
     assert set(result["families"]) == {"tannic", "open_water"} and result["rendered"] is True
     assert result["trained_on"] == "broad space without tannic, open_water"
@@ -55,6 +65,7 @@ def test_tiny_run_end_to_end(tmp_path):
 
     def looks(site):
         return [json.loads(line)["look"] for line in (out / "data" / site / "lines.jsonl").read_text().splitlines()]
+
     assert all(look["water"] == "tannic" and look["scene"] != "open_water" for look in looks("tannic"))
     assert all(look["scene"] == "open_water" and look["water"] != "tannic" for look in looks("open_water"))
     assert all(look["water"] != "tannic" and look["scene"] != "open_water" for look in looks("train") + looks("val"))
@@ -63,9 +74,27 @@ def test_tiny_run_end_to_end(tmp_path):
 
 
 def test_cli_scores_given_weights_and_rejects_bad_families(tiny_checkpoint, tmp_path, capsys):
-    code = main(["experiment", "generalise", "--out", str(tmp_path / "g"), "--families", "clay",
-                 "--size", "128x72", "--train-frames", "1", "--val-frames", "1", "--test-frames", "2",
-                 "--weights", str(tiny_checkpoint), "--json"])
+    code = main(
+        [
+            "experiment",
+            "generalise",
+            "--out",
+            str(tmp_path / "g"),
+            "--families",
+            "clay",
+            "--size",
+            "128x72",
+            "--train-frames",
+            "1",
+            "--val-frames",
+            "1",
+            "--test-frames",
+            "2",
+            "--weights",
+            str(tiny_checkpoint),
+            "--json",
+        ]
+    )
     assert code == 0
     result = json.loads(capsys.readouterr().out)
     assert result["trained_on"] is None and result["families"]["clay"]["frames"] == 2

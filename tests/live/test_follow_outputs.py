@@ -61,8 +61,11 @@ def frame_result(index=0, command=FOLLOWING, failsafe=None, lost=False):
     mask = np.zeros((H, W), np.uint8)
     mask[:, 30:34] = 1
     line = Line(32.0, 0.0, 32.0, 47.0, 90.0, 0.0, 180.0)
-    navigation = (NavigationState(None, None, True, metric=True) if lost else
-                  NavigationState(-12.0, 5.0, False, heading_error_rad=0.1, cross_track_m=0.2, metric=True))
+    navigation = (
+        NavigationState(None, None, True, metric=True)
+        if lost
+        else NavigationState(-12.0, 5.0, False, heading_error_rad=0.1, cross_track_m=0.2, metric=True)
+    )
     frame = CapturedFrame(index, image, 1_700_000_000_000_000_000 + index * 50_000_000, "cam_optical", 0.0, 0.0)
     followed = None if lost else line
     detection = Detection(frame, mask, LineResult(W, H, followed, []), followed, navigation, 0.0, 10.0, 2.0)
@@ -71,6 +74,7 @@ def frame_result(index=0, command=FOLLOWING, failsafe=None, lost=False):
 
 
 # --- MAVLink ----------------------------------------------------------------------------
+
 
 def test_mavlink_setpoints_are_body_velocities_rate_limited_and_decoded(tmp_path):
     from clvit.live.mavlink import MavlinkOutput
@@ -92,7 +96,10 @@ def test_mavlink_setpoints_are_body_velocities_rate_limited_and_decoded(tmp_path
     setpoints = [m for m in messages if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     # REP 103 (y left, yaw counter-clockwise) -> body NED (y right, z down): vy and yaw rate flip sign
     assert [(m.vx, m.vy, m.vz, m.yaw_rate) for m in setpoints] == [
-        pytest.approx((0.4, -0.1, 0.0, -0.25)), pytest.approx((0.3, 0.2, 0.0, 0.5)), (0.0, 0.0, 0.0, 0.0)]
+        pytest.approx((0.4, -0.1, 0.0, -0.25)),
+        pytest.approx((0.3, 0.2, 0.0, 0.5)),
+        (0.0, 0.0, 0.0, 0.0),
+    ]
     for m in setpoints:
         assert (m.coordinate_frame, m.type_mask, m.target_system, m.target_component) == (8, 1479, 1, 1)
 
@@ -130,6 +137,7 @@ def test_mavlink_url_that_cannot_be_bound_is_a_clvit_error():
 
 # --- MCAP -------------------------------------------------------------------------------
 
+
 def test_record_writes_ros2_messages_the_mcap_library_reads(tmp_path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -164,7 +172,7 @@ def test_record_writes_ros2_messages_the_mcap_library_reads(tmp_path):
     assert heading[0] == pytest.approx(math.radians(-12.0)) and math.isnan(heading[1])
     # the floor line: heading 0.1 rad, 0.2 m to the left. Its point nearest the vehicle lies on
     # the left normal of its direction (cos 0.1, sin 0.1): 0.2 * (-sin 0.1, cos 0.1)
-    (_, _, pose), = decoded[f"{ns}/navigation/floor_line"]  # none while lost
+    ((_, _, pose),) = decoded[f"{ns}/navigation/floor_line"]  # none while lost
     assert (pose.pose.position.x, pose.pose.position.y) == pytest.approx((-0.2 * math.sin(0.1), 0.2 * math.cos(0.1)))
     q = pose.pose.orientation
     assert 2 * math.atan2(q.z, q.w) == pytest.approx(0.1) and pose.header.frame_id == "base_link"
@@ -180,6 +188,7 @@ def test_record_writes_ros2_messages_the_mcap_library_reads(tmp_path):
 
 
 # --- Foxglove ---------------------------------------------------------------------------
+
 
 def test_foxglove_server_on_loopback_sends_every_channel_and_survives_the_client_leaving():
     from websockets.sync.client import connect
@@ -200,8 +209,14 @@ def test_foxglove_server_on_loopback_sends_every_channel_and_survives_the_client
             topics = {c["topic"]: c for c in channels.values()}
             assert set(topics) == {resolve_topic("/clvit", t) for t in FOLLOW_TOPICS} | {"/clvit/annotations"}
             assert topics["/clvit/cmd_vel"]["schemaName"] == "geometry_msgs/msg/TwistStamped"
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                {"id": i, "channelId": cid} for i, cid in enumerate(channels)]}))
+            ws.send(
+                json.dumps(
+                    {
+                        "op": "subscribe",
+                        "subscriptions": [{"id": i, "channelId": cid} for i, cid in enumerate(channels)],
+                    }
+                )
+            )
             time.sleep(0.3)  # the server registers the subscriptions
             publisher.frame(frame_result(0))
             by_subscription, end = {}, time.monotonic() + 5
@@ -239,6 +254,7 @@ def test_foxglove_port_in_use_is_a_clvit_error():
 
 # --- clvit follow, end to end -------------------------------------------------------------
 
+
 class BrightPixels(torch.nn.Module):
     """A stand-in model: the caveline is every bright pixel, so the line is known."""
 
@@ -266,22 +282,40 @@ def scene(tmp_path_factory):
         writer.write(image)
     writer.release()
     # straight down, 1 m up, f = 100 px: metres = pixels / 100 (clvit.camera's hand-worked example)
-    (root / "cam.yaml").write_text("width: 192\nheight: 108\nfx: 100.0\nfy: 100.0\ncx: 95.5\ncy: 53.5\n"
-                                   "mount: {height_m: 1.0, pitch_deg: 90}\n")
+    (root / "cam.yaml").write_text(
+        "width: 192\nheight: 108\nfx: 100.0\nfy: 100.0\ncx: 95.5\ncy: 53.5\nmount: {height_m: 1.0, pitch_deg: 90}\n"
+    )
     return root
 
 
 def follow(*args, timeout=120, **kw):
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
-    return subprocess.Popen([sys.executable, "-m", "clvit", "follow", *map(str, args)], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+    return subprocess.Popen(
+        [sys.executable, "-m", "clvit", "follow", *map(str, args)],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
 
 
 def test_follow_steers_by_mavlink_and_sigterm_sends_neutral(scene):
     port = free_port()
     link = receiver(port)
-    proc = follow(scene / "line.mp4", "--weights", scene / "bright.onnx", "--camera", scene / "cam.yaml",
-                  "--mavlink", f"udpout:127.0.0.1:{port}", "--mavlink-rate", "20", "--json")
+    proc = follow(
+        scene / "line.mp4",
+        "--weights",
+        scene / "bright.onnx",
+        "--camera",
+        scene / "cam.yaml",
+        "--mavlink",
+        f"udpout:127.0.0.1:{port}",
+        "--mavlink-rate",
+        "20",
+        "--json",
+    )
     messages, end = [], time.monotonic() + 60
     while time.monotonic() < end:
         msg = link.recv_match(type="SET_POSITION_TARGET_LOCAL_NED", blocking=True, timeout=0.1)
@@ -310,9 +344,22 @@ def test_follow_steers_by_mavlink_and_sigterm_sends_neutral(scene):
 def test_follow_records_and_outlives_a_vanished_mavlink_peer(scene, tmp_path):
     from mcap.reader import make_reader
 
-    proc = follow(scene / "line.mp4", "--weights", scene / "bright.onnx", "--camera", scene / "cam.yaml",
-                  "--as-fast-as-possible", "--max-frames", "30", "--mavlink", f"udpout:127.0.0.1:{free_port()}",
-                  "--record", tmp_path / "out.mcap", "--ns", "rov1")
+    proc = follow(
+        scene / "line.mp4",
+        "--weights",
+        scene / "bright.onnx",
+        "--camera",
+        scene / "cam.yaml",
+        "--as-fast-as-possible",
+        "--max-frames",
+        "30",
+        "--mavlink",
+        f"udpout:127.0.0.1:{free_port()}",
+        "--record",
+        tmp_path / "out.mcap",
+        "--ns",
+        "rov1",
+    )
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     with open(tmp_path / "out.mcap", "rb") as f:
@@ -322,14 +369,19 @@ def test_follow_records_and_outlives_a_vanished_mavlink_peer(scene, tmp_path):
     assert counts["/rov1/cmd_vel"] == 30 and counts["/rov1/image/compressed"] == 30
 
 
-@pytest.mark.parametrize("make_args,fragment", [
-    (lambda s, p: ["/dev/video99"], "camera /dev/video99: no such device"),
-    (lambda s, p: ["99"], "camera 99: not available"),
-    (lambda s, p: [f"http://127.0.0.1:{p}/stream.mjpg", "--first-frame-timeout", "2"], "no frame within 2 s"),
-    (lambda s, p: [s / "line.mp4", "--mavlink", "udpin:192.0.2.1:14550"],
-     "--mavlink udpin:192.0.2.1:14550: cannot open"),
-    (lambda s, p: [s / "line.mp4", "--foxglove", str(p)], "cannot serve on 127.0.0.1 (Failed to bind port"),
-])
+@pytest.mark.parametrize(
+    "make_args,fragment",
+    [
+        (lambda s, p: ["/dev/video99"], "camera /dev/video99: no such device"),
+        (lambda s, p: ["99"], "camera 99: not available"),
+        (lambda s, p: [f"http://127.0.0.1:{p}/stream.mjpg", "--first-frame-timeout", "2"], "no frame within 2 s"),
+        (
+            lambda s, p: [s / "line.mp4", "--mavlink", "udpin:192.0.2.1:14550"],
+            "--mavlink udpin:192.0.2.1:14550: cannot open",
+        ),
+        (lambda s, p: [s / "line.mp4", "--foxglove", str(p)], "cannot serve on 127.0.0.1 (Failed to bind port"),
+    ],
+)
 def test_follow_bad_input_is_one_error_line(scene, make_args, fragment, capsys):
     from clvit.cli import main
 
@@ -339,8 +391,9 @@ def test_follow_bad_input_is_one_error_line(scene, make_args, fragment, capsys):
     accepted = []
     threading.Thread(target=lambda: accepted.append(silent.accept()[0]), daemon=True).start()
     try:
-        status = main(["follow", *map(str, make_args(scene, silent.getsockname()[1])),
-                       "--weights", str(scene / "bright.onnx")])
+        status = main(
+            ["follow", *map(str, make_args(scene, silent.getsockname()[1])), "--weights", str(scene / "bright.onnx")]
+        )
     finally:
         for connection in [*accepted, silent]:  # the stream ends, so its reader gives up too
             connection.close()

@@ -53,8 +53,9 @@ class FakeDetector:
         time.sleep(self.hang_s if frame.index in self.hang_on else self.work_s)
         lost = self.lost_from is not None and frame.index >= self.lost_from
         lines = LineResult(32, 24, None if lost else LINE, [] if lost else [LINE])
-        return Detection(frame, np.zeros((24, 32), np.uint8), lines, lines.dominant, LOST if lost else SEEN, taken_s,
-                         1.0, 0.5)
+        return Detection(
+            frame, np.zeros((24, 32), np.uint8), lines, lines.dominant, LOST if lost else SEEN, taken_s, 1.0, 0.5
+        )
 
 
 class RecordingOutput:
@@ -78,8 +79,14 @@ class RecordingOutput:
 def run_loop(source, detector, params=None, controller=None, outputs=None, events=None):
     outputs = outputs if outputs is not None else [RecordingOutput()]
     on_event = events.append if events is not None else lambda _: None
-    loop = FollowLoop(lambda: source, detector, controller or LineFollower(), outputs,
-                      params or LoopParams(tick_s=0.02), on_event=on_event)
+    loop = FollowLoop(
+        lambda: source,
+        detector,
+        controller or LineFollower(),
+        outputs,
+        params or LoopParams(tick_s=0.02),
+        on_event=on_event,
+    )
     return loop, loop.run(), outputs
 
 
@@ -166,8 +173,9 @@ def test_camera_stall_commands_neutral_then_follows_again():
 
 
 def test_detector_failure_commands_neutral_and_the_loop_goes_on():
-    _, summary, (out,) = run_loop(FakeSource(8, kind="camera"), FakeDetector(fail_on={3}),
-                                  EVERY_FRAME)  # every frame: 3 fails
+    _, summary, (out,) = run_loop(
+        FakeSource(8, kind="camera"), FakeDetector(fail_on={3}), EVERY_FRAME
+    )  # every frame: 3 fails
     failed = [(c, reason) for c, reason, force in out.commands if reason and reason.startswith("detector failed")]
     assert failed and failed[0] == (NEUTRAL, "detector failed (RuntimeError: model crashed)")
     assert summary.frames == 7 and 3 not in [r.detection.frame.index for r in out.frames]
@@ -175,17 +183,20 @@ def test_detector_failure_commands_neutral_and_the_loop_goes_on():
 
 
 def test_detector_stall_commands_neutral():
-    _, summary, (out,) = run_loop(FakeSource(6, kind="camera", delays_s={i: 0.02 for i in range(6)}),
-                                  FakeDetector(hang_on={2}, hang_s=0.5),
-                                  LoopParams(tick_s=0.02, detector_timeout_s=0.2, camera_timeout_s=5.0))
+    _, summary, (out,) = run_loop(
+        FakeSource(6, kind="camera", delays_s={i: 0.02 for i in range(6)}),
+        FakeDetector(hang_on={2}, hang_s=0.5),
+        LoopParams(tick_s=0.02, detector_timeout_s=0.2, camera_timeout_s=5.0),
+    )
     assert any(reason and reason.startswith("detector stalled") for _, reason, _ in out.commands)
     assert "detector stalled" in [e.split(" (")[0] for e in summary.failsafe_events]
 
 
 def test_line_lost_beyond_the_hold_time_commands_neutral():
     gains = ControlGains(hold_heading_s=0.1)
-    _, summary, (out,) = run_loop(FakeSource(30, fps=50.0), FakeDetector(lost_from=5), controller=LineFollower(gains),
-                                  params=EVERY_FRAME)
+    _, summary, (out,) = run_loop(
+        FakeSource(30, fps=50.0), FakeDetector(lost_from=5), controller=LineFollower(gains), params=EVERY_FRAME
+    )
     modes = [(r.detection.frame.index, r.command.mode, r.failsafe) for r in out.frames]
     # frames are 20 ms apart on the video's clock (also as fast as possible): lost from frame 5,
     # the hold covers 5 frames (0.1 s), then neutral
@@ -198,8 +209,7 @@ def test_line_lost_beyond_the_hold_time_commands_neutral():
 
 def test_no_line_yet_and_no_camera_model_command_neutral():
     # lost from the first frame: the controller's hold would surge on blind; neutral instead
-    _, summary, (out,) = run_loop(FakeSource(10, fps=100.0), FakeDetector(lost_from=0),
-                                  params=EVERY_FRAME)
+    _, summary, (out,) = run_loop(FakeSource(10, fps=100.0), FakeDetector(lost_from=0), params=EVERY_FRAME)
     assert all(r.command == NEUTRAL and r.failsafe == "no line yet" for r in out.frames)
 
     class PixelsOnly(FakeDetector):  # what a filter without a camera model gives

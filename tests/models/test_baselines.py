@@ -17,11 +17,11 @@ BASELINES = ["unet", "deeplabv3plus", "pan", "dpt", "emanet"]
 
 # Paper figures where it gives them (MB / 4 bytes); otherwise the documented library variant.
 EXPECTED_PARAMS_M = {
-    "unet": 31.0,           # paper 124.2 MB
+    "unet": 31.0,  # paper 124.2 MB
     "deeplabv3plus": 26.0,  # paper 105 MB
-    "dpt": 124.0,           # paper 496.2 MB; ours 134.2 M (smp's DPT decoder), see docs/models.md
-    "pan": 24.26,           # smp PAN, ResNet-50 (paper gives no size)
-    "emanet": 53.64,        # ResNet-101 + EMA head with 512 channels, 64 bases (paper gives no size)
+    "dpt": 124.0,  # paper 496.2 MB; ours 134.2 M (smp's DPT decoder), see docs/models.md
+    "pan": 24.26,  # smp PAN, ResNet-50 (paper gives no size)
+    "emanet": 53.64,  # ResNet-101 + EMA head with 512 channels, 64 bases (paper gives no size)
 }
 
 

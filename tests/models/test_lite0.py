@@ -55,6 +55,7 @@ def _batch_norm_fit(state: dict) -> float:
 
     def hook(module, inputs, _):
         fits.append(np.corrcoef(inputs[0].mean(dim=(0, 2, 3)).numpy(), module.running_mean.numpy())[0, 1])
+
     for module in net.modules():
         if isinstance(module, torch.nn.BatchNorm2d):
             module.register_forward_hook(hook)

@@ -1,3 +1,4 @@
+import param_counts
 import pytest
 import torch
 from conftest import TINY_CLVIT
@@ -5,8 +6,6 @@ from conftest import TINY_CLVIT
 from clvit.errors import ClvitError
 from clvit.models import create_model, list_models
 from clvit.models.base import AnySizeModel
-
-import param_counts
 
 
 @pytest.mark.parametrize("name, expected_m", [("clvit-light-paper", 12.67), ("clvit-base", 78.4)])
@@ -25,10 +24,13 @@ def test_fast_light_parameter_count():
     assert params == param_counts.clvit_light_params() == 5_866_913
     assert sum(p.numel() for p in model.decoder.parameters()) == param_counts.clvit_light_decoder()
     assert model.refiner.patch_embed.weight.shape == (128, 32, 16, 16)
-    assert (sum(p.numel() for p in model.encoder.parameters())
-            == param_counts.torchvision_features("mobilenet_v3_large"))  # MobileNetV3-Large, as in the paper
-    assert (sum(p.numel() for p in model.refiner.parameters()) + sum(p.numel() for p in model.head.parameters())
-            == param_counts.clvit_light_refiner_and_head())
+    assert sum(p.numel() for p in model.encoder.parameters()) == param_counts.torchvision_features(
+        "mobilenet_v3_large"
+    )  # MobileNetV3-Large, as in the paper
+    assert (
+        sum(p.numel() for p in model.refiner.parameters()) + sum(p.numel() for p in model.head.parameters())
+        == param_counts.clvit_light_refiner_and_head()
+    )
 
 
 @pytest.mark.parametrize("name", ["clvit-light", "clvit-light-paper"])

@@ -10,11 +10,11 @@ import pytest
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+from conftest import TINY_CLVIT
 
 from clvit.models import create_model
 from clvit.models.clvit import FastViTRefiner, ViTRefiner
 from clvit.optimize import for_onnx_runtime, fuse_batchnorm, optimize_for_cpu
-from conftest import TINY_CLVIT
 
 # The paper build with small widths: the same blocks, cheap enough for a test.
 TINY_PAPER = {"decoder_features": 128, "n_maps": 16}
@@ -60,7 +60,7 @@ def test_collapsed_refiner_has_the_same_gradients():
         torch.manual_seed(1)
         head = nn.Conv2d(10, 1, 1)
         out = refiner.logits(x, head) if collapsed else head(ViTRefiner.forward(refiner, x))
-        (out ** 2).mean().backward()
+        (out**2).mean().backward()
         grads.append({n: p.grad for n, p in [*refiner.named_parameters(), *head.named_parameters(prefix="head")]})
     assert grads[0].keys() == grads[1].keys()
     for name in grads[0]:
@@ -94,6 +94,7 @@ def test_blocked_layout_squeeze_excite_computes_the_same_function():
     model = with_batchnorm_statistics(create_model("clvit-light", **TINY_CLVIT))
     rewritten = for_onnx_runtime(model)
     from timm.models._efficientnet_blocks import SqueezeExcite
+
     se = [m for m in rewritten.modules() if isinstance(m, SqueezeExcite)]
     assert len(se) == 8 and all(type(m) is not SqueezeExcite for m in se)  # every gate rewritten
     assert all(type(m) is SqueezeExcite for m in model.modules() if isinstance(m, SqueezeExcite))  # a copy

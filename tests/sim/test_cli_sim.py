@@ -17,9 +17,17 @@ def test_tiny_suite_json_and_outputs(tmp_path, capsys):
     results = json.loads(capsys.readouterr().out)
     assert set(results["detectors"]) == {"oracle", "blind"}
     oracle = results["detectors"]["oracle"]["summary"]
-    for field in ("metres_before_first_intervention", "interventions_per_100m", "cross_track_mean_m",
-                  "cross_track_p95_m", "heading_error_mean_deg", "heading_error_p95_deg", "lost_time_share",
-                  "recoveries", "junctions_right_line"):
+    for field in (
+        "metres_before_first_intervention",
+        "interventions_per_100m",
+        "cross_track_mean_m",
+        "cross_track_p95_m",
+        "heading_error_mean_deg",
+        "heading_error_p95_deg",
+        "lost_time_share",
+        "recoveries",
+        "junctions_right_line",
+    ):
         assert field in oracle
     assert oracle["interventions"] == 0
     assert json.loads((out / "results.json").read_text()) == results
@@ -36,16 +44,19 @@ def test_table_has_a_row_per_detector(capsys):
 CAMERA = "width: 480\nheight: 270\nfx: 340\nfy: 340\ncx: 240\ncy: 135\nmount: {height_m: 0.8, pitch_deg: 35}\n"
 
 
-@pytest.mark.parametrize("make,flags,problem", [
-    (None, ["--camera", "{p}"], "no such camera file"),
-    ("width: [\n", ["--camera", "{p}"], "not valid YAML"),
-    (CAMERA.replace("pitch_deg: 35", "pitch_deg: -5"), ["--camera", "{p}"], "horizon"),
-    (None, ["--control", "{p}"], "no such control gains file"),
-    ("speed: 3\n", ["--control", "{p}"], "unknown gain"),
-    (None, ["--detector", "oracle,yolo"], "detector 'yolo'"),
-    ("not a checkpoint", ["--detector", "{p}.safetensors"], "not a readable .safetensors"),
-    (None, ["--fps", "30"], "5 to 10 Hz"),
-])
+@pytest.mark.parametrize(
+    "make,flags,problem",
+    [
+        (None, ["--camera", "{p}"], "no such camera file"),
+        ("width: [\n", ["--camera", "{p}"], "not valid YAML"),
+        (CAMERA.replace("pitch_deg: 35", "pitch_deg: -5"), ["--camera", "{p}"], "horizon"),
+        (None, ["--control", "{p}"], "no such control gains file"),
+        ("speed: 3\n", ["--control", "{p}"], "unknown gain"),
+        (None, ["--detector", "oracle,yolo"], "detector 'yolo'"),
+        ("not a checkpoint", ["--detector", "{p}.safetensors"], "not a readable .safetensors"),
+        (None, ["--fps", "30"], "5 to 10 Hz"),
+    ],
+)
 def test_bad_input_is_one_error_line(tmp_path, capsys, make, flags, problem):
     path = tmp_path / "input.yaml"
     if make is not None:

@@ -55,7 +55,8 @@ def test_rendered_view_gives_the_true_signal(offset_m, yaw_deg):
     left = np.array([-math.sin(direction), math.cos(direction)])
     _, mask = renderer.render(xy - offset_m * left, direction + math.radians(yaw_deg), 0)
     signal = NavigationFilter(NavigationParams(smoothing=1.0), camera=CAMERA).update(
-        detect_lines(mask).dominant, CAMERA.width, CAMERA.height)
+        detect_lines(mask).dominant, CAMERA.width, CAMERA.height
+    )
     # camera right of the line by offset: the line is offset to the left; turned left by
     # yaw: the line heads yaw to the right
     assert signal.cross_track_m == pytest.approx(offset_m, abs=0.08)

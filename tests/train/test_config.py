@@ -11,9 +11,9 @@ import yaml
 from clvit import __version__
 from clvit.cli import build_parser, main
 from clvit.cli.train import train_config_of_args
-from clvit.train.config import git_revision, load_config, merge_config, save_run_config
 from clvit.errors import ClvitError
 from clvit.train import TrainConfig
+from clvit.train.config import git_revision, load_config, merge_config, save_run_config
 
 
 def config_of(argv):
@@ -21,9 +21,23 @@ def config_of(argv):
 
 
 def test_run_config_round_trips_through_yaml_and_json(tmp_path):
-    cfg = TrainConfig(model="unet", data="data", train_sites=["florida", "mexico"], val_site=None, out=str(tmp_path),
-                      size=(160, 96), epochs=3, batch=5, lr=1e-4, lambda_dice=0.5, seed=7, amp="bf16",
-                      sync_bn=False, model_kwargs={"n_maps": 16, "nested": {"a": [1, 2]}}, max_steps=40)
+    cfg = TrainConfig(
+        model="unet",
+        data="data",
+        train_sites=["florida", "mexico"],
+        val_site=None,
+        out=str(tmp_path),
+        size=(160, 96),
+        epochs=3,
+        batch=5,
+        lr=1e-4,
+        lambda_dice=0.5,
+        seed=7,
+        amp="bf16",
+        sync_bn=False,
+        model_kwargs={"n_maps": 16, "nested": {"a": [1, 2]}},
+        max_steps=40,
+    )
     record = save_run_config(tmp_path, cfg, runtime={"world_size": 2, "device": "cpu"})
     for name in ("config.yaml", "config.json"):
         assert TrainConfig(**load_config(tmp_path / name)) == cfg
@@ -49,21 +63,41 @@ def test_git_commit_is_that_of_the_source_tree():
 
 def test_flags_given_win_over_the_file_which_wins_over_defaults(tmp_path):
     path = tmp_path / "run.yaml"
-    path.write_text("model: unet\ndata: data\ntrain-sites: florida,mexico\nval_site: ''\nsize: 160x96\n"
-                    "epochs: 7\nbatch: 3\nlr: 0.01\nmodel_kwargs: {n_maps: 16}\n")
+    path.write_text(
+        "model: unet\ndata: data\ntrain-sites: florida,mexico\nval_site: ''\nsize: 160x96\n"
+        "epochs: 7\nbatch: 3\nlr: 0.01\nmodel_kwargs: {n_maps: 16}\n"
+    )
     cfg, resume = config_of(["--config", str(path), "--epochs", "9", "--batch", "8", "--lambda-ce", "2"])
     assert not resume
-    assert (cfg.epochs, cfg.batch, cfg.lambda_ce) == (9, 8, 2.0)       # flags, even --batch 8 = the default
-    assert (cfg.model, cfg.train_sites, cfg.val_site, cfg.size, cfg.lr) == ("unet", ["florida", "mexico"], None,
-                                                                           (160, 96), 0.01)  # the file
+    assert (cfg.epochs, cfg.batch, cfg.lambda_ce) == (9, 8, 2.0)  # flags, even --batch 8 = the default
+    assert (cfg.model, cfg.train_sites, cfg.val_site, cfg.size, cfg.lr) == (
+        "unet",
+        ["florida", "mexico"],
+        None,
+        (160, 96),
+        0.01,
+    )  # the file
     assert cfg.model_kwargs == {"n_maps": 16}
     assert (cfg.lambda_dice, cfg.seed, cfg.device, cfg.out) == (1.0, 0, "auto", "runs/unet")  # defaults
     assert merge_config(load_config(path), {"epochs": 1}).epochs == 1
 
 
 def test_print_config_gives_a_file_that_reads_back_the_same(tmp_path, capsys):
-    argv = ["--data", "d", "--size", "128x72", "--model-kwargs", '{"decoder_features": 128}', "--no-sync-bn",
-            "--val-site", "", "--amp", "off", "--out", str(tmp_path / "o")]
+    argv = [
+        "--data",
+        "d",
+        "--size",
+        "128x72",
+        "--model-kwargs",
+        '{"decoder_features": 128}',
+        "--no-sync-bn",
+        "--val-site",
+        "",
+        "--amp",
+        "off",
+        "--out",
+        str(tmp_path / "o"),
+    ]
     assert main(["train", *argv, "--print-config"]) == 0
     path = tmp_path / "printed.yaml"
     path.write_text(capsys.readouterr().out)
@@ -71,18 +105,21 @@ def test_print_config_gives_a_file_that_reads_back_the_same(tmp_path, capsys):
     assert not (tmp_path / "o").exists()  # printing trains nothing
 
 
-@pytest.mark.parametrize("text, message", [
-    ("epoch: 3\n", "unknown setting 'epoch' (did you mean 'epochs'?)"),
-    ("epochs: ten\n", "epochs: expected an integer, got 'ten'"),
-    ("size: 12x8\n", "size: expected WIDTHxHEIGHT"),
-    ("compile: yes please\n", "compile: expected true or false"),
-    ("train_sites: []\n", "train_sites: expected a list of names"),
-    ("epochs: [3\n", "not valid YAML"),
-    ("- a\n- b\n", "expected a mapping of settings"),
-    ("epochs: 0\n", "epochs: must be at least 1"),
-    ("threshold: 1.5\n", "threshold: must be at most 1"),
-    ("recipe: fast\n", "recipe: expected one of cpu, paper"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("epoch: 3\n", "unknown setting 'epoch' (did you mean 'epochs'?)"),
+        ("epochs: ten\n", "epochs: expected an integer, got 'ten'"),
+        ("size: 12x8\n", "size: expected WIDTHxHEIGHT"),
+        ("compile: yes please\n", "compile: expected true or false"),
+        ("train_sites: []\n", "train_sites: expected a list of names"),
+        ("epochs: [3\n", "not valid YAML"),
+        ("- a\n- b\n", "expected a mapping of settings"),
+        ("epochs: 0\n", "epochs: must be at least 1"),
+        ("threshold: 1.5\n", "threshold: must be at most 1"),
+        ("recipe: fast\n", "recipe: expected one of cpu, paper"),
+    ],
+)
 def test_bad_config_file_is_one_error_line(tmp_path, capsys, text, message):
     path = tmp_path / "bad.yaml"
     path.write_text(text)

@@ -9,12 +9,12 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import TINY_CLVIT
 
 from clvit import distributed
 from clvit.checkpoint import read_meta, read_safetensors
 from clvit.errors import ClvitError
 from clvit.train import EpochSampler, TrainConfig, amp_dtype, train
-from conftest import TINY_CLVIT
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -42,9 +42,20 @@ def torchrun(*args, timeout=240) -> subprocess.CompletedProcess:
 
 
 def tiny(root, out, **kw) -> dict:
-    base = dict(model="clvit-light", data=str(root), train_sites=["florida", "spain"], val_site=None,
-                out=str(out), size=[128, 72], epochs=1, batch=2, lr=3e-3, model_kwargs=TINY_CLVIT,
-                progress=False, device="cpu")
+    base = dict(
+        model="clvit-light",
+        data=str(root),
+        train_sites=["florida", "spain"],
+        val_site=None,
+        out=str(out),
+        size=[128, 72],
+        epochs=1,
+        batch=2,
+        lr=3e-3,
+        model_kwargs=TINY_CLVIT,
+        progress=False,
+        device="cpu",
+    )
     return {**base, **kw}
 
 
@@ -58,17 +69,17 @@ def loop_of(run) -> dict:
 
 
 def test_sampler_position_is_counted_in_samples_whatever_the_world_size():
-    n, batch = 11, 2
+    n = 11
     perm = [i for i in EpochSampler(n, seed=3, epoch=1)]  # one process: the permutation itself
     assert sorted(perm) == list(range(n, 2 * n))
     for world in (1, 2, 3):
         for skip in (0, 4, 9):
             shares = [list(EpochSampler(n, seed=3, epoch=1, skip=skip, world=world, rank=r)) for r in range(world)]
-            assert len({len(s) for s in shares}) == 1            # the same number of steps everywhere
+            assert len({len(s) for s in shares}) == 1  # the same number of steps everywhere
             # Step k of every rank together uses the next batch*world samples of the permutation.
             dealt = [s[i] for i in range(len(shares[0])) for s in shares]
             assert dealt[: n - skip] == perm[skip:]
-            assert set(dealt[n - skip:]) <= set(perm[skip:])    # padding repeats, never adds
+            assert set(dealt[n - skip :]) <= set(perm[skip:])  # padding repeats, never adds
 
 
 @pytest.mark.distributed
@@ -169,9 +180,11 @@ def test_compile_unavailable_is_a_clear_error_before_anything_is_written(synthet
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(os.environ.get("CLVIT_TEST_COMPILE") != "1",
-                    reason="torch.compile of even the tiny model takes minutes on 2 shared cores "
-                    "(inductor builds C++); set CLVIT_TEST_COMPILE=1 to run it")
+@pytest.mark.skipif(
+    os.environ.get("CLVIT_TEST_COMPILE") != "1",
+    reason="torch.compile of even the tiny model takes minutes on 2 shared cores "
+    "(inductor builds C++); set CLVIT_TEST_COMPILE=1 to run it",
+)
 def test_compile_trains_a_tiny_model_on_the_cpu(synthetic_root, tmp_path):
     # asked for (CLVIT_TEST_COMPILE=1), a compile that fails is a failure, not a skip
     result = train(TrainConfig(**tiny(synthetic_root, tmp_path / "c", compile=True, max_steps=2)))

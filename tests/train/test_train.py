@@ -7,6 +7,7 @@ import time
 import numpy as np
 import pytest
 import torch
+from conftest import TINY_CLVIT
 
 from clvit.checkpoint import load_model, read_meta, read_safetensors
 from clvit.data.dataset import find_samples
@@ -14,24 +15,35 @@ from clvit.errors import ClvitError
 from clvit.evaluate import evaluate_predictor
 from clvit.inference import Predictor
 from clvit.train import TrainConfig, caveline_loss, train
-from conftest import TINY_CLVIT
 
 
 def tiny_config(root, out, **kw):
-    base = dict(model="clvit-light", data=str(root), train_sites=["florida", "spain"], val_site="mexico",
-                out=str(out), size=(128, 72), epochs=6, batch=4, lr=3e-3, model_kwargs=TINY_CLVIT,
-                progress=False)
+    base = dict(
+        model="clvit-light",
+        data=str(root),
+        train_sites=["florida", "spain"],
+        val_site="mexico",
+        out=str(out),
+        size=(128, 72),
+        epochs=6,
+        batch=4,
+        lr=3e-3,
+        model_kwargs=TINY_CLVIT,
+        progress=False,
+    )
     return TrainConfig(**{**base, **kw})
 
 
 def test_loss_matches_hand_computed_values():
-    logits = torch.zeros(1, 1, 2, 2)                      # p = 0.5 everywhere
+    logits = torch.zeros(1, 1, 2, 2)  # p = 0.5 everywhere
     target = torch.tensor([[[[1.0, 0.0], [0.0, 0.0]]]])
     bce = np.log(2)
-    dice = 1 - (2 * 0.5 + 1) / (1 + 4 * 0.25 + 1)          # smooth = 1
+    dice = 1 - (2 * 0.5 + 1) / (1 + 4 * 0.25 + 1)  # smooth = 1
     assert caveline_loss(logits, target, lambda_ce=1, lambda_dice=0).item() == pytest.approx(bce, rel=1e-5)
     assert caveline_loss(logits, target, lambda_ce=0, lambda_dice=1).item() == pytest.approx(dice, rel=1e-5)
-    assert caveline_loss(logits, target, lambda_ce=2, lambda_dice=3).item() == pytest.approx(2 * bce + 3 * dice, rel=1e-5)
+    assert caveline_loss(logits, target, lambda_ce=2, lambda_dice=3).item() == pytest.approx(
+        2 * bce + 3 * dice, rel=1e-5
+    )
     # per-sample weights: a weight-0 sample does not count
     two = torch.cat([logits, torch.full((1, 1, 2, 2), 5.0)])
     targets = torch.cat([target, target])
@@ -50,6 +62,7 @@ def test_training_lowers_the_loss_and_beats_an_untrained_model(synthetic_root, t
     trained = evaluate_predictor(Predictor.from_model(model, meta), samples)
     torch.manual_seed(0)
     from clvit.models import create_model
+
     untrained = evaluate_predictor(Predictor.from_model(create_model("clvit-light", **TINY_CLVIT), meta), samples)
     assert trained["iou"] > untrained["iou"] + 0.05
     assert (tmp_path / "run" / "metrics.jsonl").read_text().count("\n") == len(result.history)
@@ -73,8 +86,26 @@ def test_interrupted_run_resumes_to_the_same_weights(synthetic_root, tmp_path):
 
 def test_killed_process_resumes_from_the_command_line(synthetic_root, tmp_path):
     run = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "clvit", "train", "--data", str(synthetic_root), "--train-sites", "florida,spain",
-           "--val-site", "", "--out", str(run), "--size", "128x72", "--epochs", "50", "--batch", "4"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "clvit",
+        "train",
+        "--data",
+        str(synthetic_root),
+        "--train-sites",
+        "florida,spain",
+        "--val-site",
+        "",
+        "--out",
+        str(run),
+        "--size",
+        "128x72",
+        "--epochs",
+        "50",
+        "--batch",
+        "4",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 240
     while not (run / "state.safetensors").exists() and time.time() < deadline:
@@ -84,10 +115,17 @@ def test_killed_process_resumes_from_the_command_line(synthetic_root, tmp_path):
     assert (run / "state.safetensors").exists()
     step_at_kill = json.loads(read_safetensors(run / "state.safetensors")[1]["loop"])["step"]
     # Resume with a small budget: it must continue from the saved step, not from zero.
-    out = subprocess.run([sys.executable, "-c",
-                          "from clvit.cli.train import config_of_run; from clvit.train import train;"
-                          f"c=config_of_run({str(run)!r}); c.max_steps={step_at_kill}+2; c.progress=False;"
-                          "train(c, resume=True)"], capture_output=True, text=True)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "from clvit.cli.train import config_of_run; from clvit.train import train;"
+            f"c=config_of_run({str(run)!r}); c.max_steps={step_at_kill}+2; c.progress=False;"
+            "train(c, resume=True)",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert out.returncode == 0, out.stderr
     assert read_meta(run / "last.safetensors").extra["step"] == step_at_kill + 2
 

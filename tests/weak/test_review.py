@@ -28,8 +28,15 @@ from clvit.weak.review import CSRF_HEADER, create_app, make_server
 W, H = 160, 96
 SCORES = [0.55, 0.95, 0.15, 0.75, 0.35, 0.85]  # frame_000 .. frame_005
 CHROMIUM = os.environ.get("CLVIT_CHROMIUM", "/usr/bin/chromium")
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-                 "--disable-sync", "--no-first-run", "--disable-quic"]
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
 POST = {CSRF_HEADER: "1"}
 
 
@@ -97,18 +104,23 @@ def test_decide_undo_and_label_through_the_api(client, project_path):
         frame = project.frame(fid)
         mask = read_mask(project.label_mask_path(frame))
         assert frame.label_source == "polyline" and frame.label_geometry["shapes"][0]["width_px"] == 5
-    assert mask[48:53, 80].all() and mask[47, 80] == 0 and mask[53, 80] == 0 and mask.sum() == 5 * 121 + 2 * (5 + 3)  # + round caps
+    assert (
+        mask[48:53, 80].all() and mask[47, 80] == 0 and mask[53, 80] == 0 and mask.sum() == 5 * 121 + 2 * (5 + 3)
+    )  # + round caps
 
 
 def test_bad_requests_are_refused(client, project_path):
     fid = _id(project_path, "frame_000")
     url = f"/api/frames/{fid}/decision"
-    assert client.post(url, json={"action": "accept"}).status_code == 403              # no custom header
-    assert client.post(url, json={"action": "accept"}, headers={**POST, "Origin": "http://evil.example"}
-                       ).status_code == 403                                             # other origin
-    assert client.post(url, json={"action": "accept"}, headers={**POST, "Sec-Fetch-Site": "cross-site"}
-                       ).status_code == 403
-    assert client.post(url, data="action=accept", headers=POST).status_code == 415     # not JSON
+    assert client.post(url, json={"action": "accept"}).status_code == 403  # no custom header
+    assert (
+        client.post(url, json={"action": "accept"}, headers={**POST, "Origin": "http://evil.example"}).status_code
+        == 403
+    )  # other origin
+    assert (
+        client.post(url, json={"action": "accept"}, headers={**POST, "Sec-Fetch-Site": "cross-site"}).status_code == 403
+    )
+    assert client.post(url, data="action=accept", headers=POST).status_code == 415  # not JSON
     assert client.post(url, json=["accept"], headers=POST).status_code == 400
     assert client.post(url, json={"action": "delete"}, headers=POST).status_code == 400
     assert client.post("/api/frames/999/decision", json={"action": "accept"}, headers=POST).status_code == 404
@@ -125,7 +137,7 @@ def test_only_files_of_the_project_are_served(client, project_path):
     fid = _id(project_path, "frame_000")
     assert client.get(f"/frames/{fid}/image").status_code == 200
     assert client.get(f"/frames/{fid}/overlay/prediction.png?w=80").mimetype == "image/png"
-    assert client.get(f"/frames/{fid}/overlay/label.png").status_code == 404           # no hand label yet
+    assert client.get(f"/frames/{fid}/overlay/label.png").status_code == 404  # no hand label yet
     assert client.get(f"/frames/{fid}/overlay/..%2f..%2fsecret.txt").status_code == 404
     assert client.get("/frames/..%2f..%2fsecret.txt/image").status_code == 404
     # A database row that points outside the project (tampered) is refused, not followed.
@@ -142,8 +154,11 @@ def test_page_gets_statuses_filters_and_colours_from_the_server(client):
     from clvit.weak.project import STATUSES
 
     page = client.get("/").get_data(as_text=True)
-    config = json.loads(html.unescape(re.search(r'<script id="page-config" type="application/json">(.*?)</script>',
-                                                page, re.S).group(1)))
+    config = json.loads(
+        html.unescape(
+            re.search(r'<script id="page-config" type="application/json">(.*?)</script>', page, re.S).group(1)
+        )
+    )
     assert sorted(config["statuses"]) == sorted(STATUSES)  # every status the database knows
     assert all(re.fullmatch(r"rgb\(\d+, \d+, \d+\)", v["colour"]) for v in config["statuses"].values())
     assert config["overlay"]["label"] == config["statuses"]["hand_labelled"]["colour"] == "rgb(255, 176, 0)"
@@ -159,10 +174,10 @@ def test_beyond_the_loopback_a_token_and_the_host_allow_list_are_required(projec
     app = create_app(project_path, by="alice", allowed_hosts=("192.0.2.7", "cave-pc"), token="s3cret")
     client = app.test_client(use_cookies=False)  # each request carries exactly the cookie it names
     here = {"Host": "192.0.2.7:8765"}
-    assert client.get("/api/summary", headers=here).status_code == 401                 # no token
+    assert client.get("/api/summary", headers=here).status_code == 401  # no token
     assert client.get("/?token=wrong", headers=here).status_code == 401
-    r = client.get("/?token=s3cret", headers=here)                                      # the printed address
-    assert r.status_code == 303 and "token" not in r.headers["Location"]               # leaves the address bar
+    r = client.get("/?token=s3cret", headers=here)  # the printed address
+    assert r.status_code == 303 and "token" not in r.headers["Location"]  # leaves the address bar
     name, value = r.headers["Set-Cookie"].split(";")[0].split("=", 1)
     assert value == "s3cret" and "HttpOnly" in r.headers["Set-Cookie"] and "SameSite=Strict" in r.headers["Set-Cookie"]
     with_cookie = {**here, "Cookie": f"{name}={value}"}
@@ -175,8 +190,9 @@ def test_beyond_the_loopback_a_token_and_the_host_allow_list_are_required(projec
     # attacker's name (refused), and the browser sends that page no cookie of ours anyway.
     rebound = {"Host": "attacker.example:8765", "Origin": "http://attacker.example:8765", **POST}
     assert client.post(url, json={"action": "accept"}, headers=rebound).status_code == 403
-    assert client.post(url, json={"action": "accept"}, headers={**rebound, "Cookie": f"{name}={value}"}
-                       ).status_code == 403
+    assert (
+        client.post(url, json={"action": "accept"}, headers={**rebound, "Cookie": f"{name}={value}"}).status_code == 403
+    )
     assert _status(project_path, "frame_001") == "predicted"
     r = client.post(url, json={"action": "accept"}, headers={**with_cookie, **POST, "Origin": "http://192.0.2.7:8765"})
     assert r.status_code == 200 and _status(project_path, "frame_001") == "accepted"
@@ -188,8 +204,23 @@ def test_cli_review_listens_on_loopback_by_default_and_asks_a_token_beyond_it(pr
 
     args = build_parser().parse_args(["review", str(project_path)])
     assert (args.host, args.port) == ("127.0.0.1", 8765)
-    proc = subprocess.Popen([sys.executable, "-m", "clvit", "review", str(project_path), "--port", "0",
-                             "--host", "0.0.0.0", "--allow-host", "cave-pc.local"], stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "clvit",
+            "review",
+            str(project_path),
+            "--port",
+            "0",
+            "--host",
+            "0.0.0.0",
+            "--allow-host",
+            "cave-pc.local",
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         warning, banner = proc.stderr.readline(), proc.stderr.readline()
         assert warning.startswith("warning: listening on 0.0.0.0, not the loopback"), warning
@@ -285,16 +316,19 @@ def test_browser_accept_reject_undo_draw_and_reload(page, server_url, project_pa
     # Most confident first, the first card focused.
     assert _names(page) == ["frame_001", "frame_005", "frame_003", "frame_000", "frame_004", "frame_002"]
     assert page.locator(".card.focused .name").inner_text() == "frame_001"
-    page.keyboard.press("a")                        # accept frame_001, focus moves on
-    page.keyboard.press("r")                        # reject frame_005
-    page.keyboard.press("a")                        # accept frame_003 ...
-    page.keyboard.press("u")                        # ... and undo that
+    page.keyboard.press("a")  # accept frame_001, focus moves on
+    page.keyboard.press("r")  # reject frame_005
+    page.keyboard.press("a")  # accept frame_003 ...
+    page.keyboard.press("u")  # ... and undo that
     page.wait_for_selector(".toast:has-text('Undone: frame_003')")  # the four requests ran, in order
     _wait_status(page, "frame_001", "accepted")
     _wait_status(page, "frame_005", "rejected")
     _wait_status(page, "frame_003", "predicted")
-    assert [_status(project_path, n) for n in ("frame_001", "frame_005", "frame_003")] == \
-        ["accepted", "rejected", "predicted"]
+    assert [_status(project_path, n) for n in ("frame_001", "frame_005", "frame_003")] == [
+        "accepted",
+        "rejected",
+        "predicted",
+    ]
     assert page.locator("[data-count='accepted'] b").inner_text() == "1"
 
     # Least confident first.
@@ -308,7 +342,7 @@ def test_browser_accept_reject_undo_draw_and_reload(page, server_url, project_pa
     page.wait_for_selector("#editor:not([hidden])")
     assert page.input_value("#base") == "empty" and "active" in page.get_attribute("[data-tool=polyline]", "class")
     page.keyboard.press("[")
-    page.keyboard.press("[")                         # 6 -> 4 px
+    page.keyboard.press("[")  # 6 -> 4 px
     assert page.inner_text("#width-value") == "4 px"
     box = page.locator("#canvas").bounding_box()
     clicks = [(0.1, 0.25), (0.5, 0.5), (0.9, 0.5)]
@@ -334,8 +368,10 @@ def test_browser_accept_reject_undo_draw_and_reload(page, server_url, project_pa
     page.wait_for_selector("body[data-ready='1']")
     page.select_option("#filter", "all")
     expect(page.locator(".card")).to_have_count(6)
-    statuses = {n: page.locator(f".card:has(.name:text-is('{n}'))").get_attribute("data-status")
-                for n in ("frame_001", "frame_005", "frame_003")}
+    statuses = {
+        n: page.locator(f".card:has(.name:text-is('{n}'))").get_attribute("data-status")
+        for n in ("frame_001", "frame_005", "frame_003")
+    }
     assert statuses == {"frame_001": "accepted", "frame_005": "hand_labelled", "frame_003": "predicted"}
     assert "/overlay/label.png" in _card(page, "frame_005").locator("img.overlay").get_attribute("src")
     page.screenshot(path=str(tmp_path / "grid.png"))
@@ -347,7 +383,7 @@ def test_browser_brush_and_eraser_fix_a_prediction(page, project_path):
     page.keyboard.press("d")
     page.wait_for_selector("#editor:not([hidden])")
     assert page.input_value("#base") == "prediction"
-    page.keyboard.press("e")                         # eraser across the top half of the line
+    page.keyboard.press("e")  # eraser across the top half of the line
     box = page.locator("#canvas").bounding_box()
     to_screen = lambda x, y: (box["x"] + x / W * box["width"], box["y"] + y / H * box["height"])
     page.mouse.move(*to_screen(0, 20))
@@ -355,7 +391,7 @@ def test_browser_brush_and_eraser_fix_a_prediction(page, project_path):
     for x in range(10, 161, 10):
         page.mouse.move(*to_screen(x, 20))
     page.mouse.up()
-    page.keyboard.press("b")                         # brush: a dot far from the line
+    page.keyboard.press("b")  # brush: a dot far from the line
     page.mouse.click(*to_screen(140.5, 80.5))
     page.keyboard.press("s")
     _wait_status(page, "frame_001", "hand_labelled")
@@ -364,26 +400,26 @@ def test_browser_brush_and_eraser_fix_a_prediction(page, project_path):
         label = read_mask(project.label_mask_path(frame))
         prediction = read_mask(project.prediction_mask_path(frame))
         assert frame.label_source == "brush" and frame.label_geometry["base"] == "prediction"
-    assert prediction[20].any() and not label[18:23].any()             # erased where the eraser went
-    assert np.array_equal(label[40:70], prediction[40:70])             # kept elsewhere
-    assert label[80, 140] == 1 and prediction[80, 140] == 0             # the brush dot
+    assert prediction[20].any() and not label[18:23].any()  # erased where the eraser went
+    assert np.array_equal(label[40:70], prediction[40:70])  # kept elsewhere
+    assert label[80, 140] == 1 and prediction[80, 140] == 0  # the brush dot
 
 
 @pytest.mark.browser
 def test_browser_two_tabs_share_the_database(page, browser, server_url, project_path):
     tab_b = browser.new_context(viewport={"width": 1280, "height": 800}).new_page()
     _open(tab_b, server_url)
-    page.keyboard.press("a")                         # tab A: accept frame_001
+    page.keyboard.press("a")  # tab A: accept frame_001
     _wait_status(page, "frame_001", "accepted")
     tab_b.keyboard.press("j")
-    tab_b.keyboard.press("r")                        # tab B (opened before): reject frame_005
+    tab_b.keyboard.press("r")  # tab B (opened before): reject frame_005
     _wait_status(tab_b, "frame_005", "rejected")
-    page.keyboard.press("Control+z")                 # tab A: undo = the expert's last decision, B's reject
+    page.keyboard.press("Control+z")  # tab A: undo = the expert's last decision, B's reject
     page.wait_for_selector(".toast:has-text('frame_005')")
     assert _status(project_path, "frame_005") == "predicted" and _status(project_path, "frame_001") == "accepted"
-    tab_b.keyboard.press("a")                        # tab B: accept frame_003 (its focus moved on)
+    tab_b.keyboard.press("a")  # tab B: accept frame_003 (its focus moved on)
     _wait_status(tab_b, "frame_003", "accepted")
-    tab_b.evaluate("window.dispatchEvent(new Event('focus'))")   # B comes back into view: it refreshes
+    tab_b.evaluate("window.dispatchEvent(new Event('focus'))")  # B comes back into view: it refreshes
     _wait_status(tab_b, "frame_005", "predicted")
     _wait_status(tab_b, "frame_001", "accepted")
     with Project.open(project_path) as project:
@@ -396,8 +432,14 @@ def test_browser_two_tabs_share_the_database(page, browser, server_url, project_
 @pytest.mark.browser
 def test_browser_cannot_reach_files_outside_the_project(page, server_url):
     host, port = server_url.removeprefix("http://").split(":")
-    for path in ("/frames/1/image/../../../secret.txt", "/static/../../secret.txt", "/static/..%2f..%2fsecret.txt",
-                 "/frames/1/overlay/..%2f..%2f..%2fsecret.txt.png", "/project.db", "/static/../project.db"):
+    for path in (
+        "/frames/1/image/../../../secret.txt",
+        "/static/../../secret.txt",
+        "/static/..%2f..%2fsecret.txt",
+        "/frames/1/overlay/..%2f..%2f..%2fsecret.txt.png",
+        "/project.db",
+        "/static/../project.db",
+    ):
         conn = http.client.HTTPConnection(host, int(port), timeout=10)
         conn.request("GET", path)  # sent as is: no client-side clean-up of the path
         response = conn.getresponse()
@@ -426,7 +468,8 @@ def test_browser_a_page_on_another_origin_cannot_decide(page, server_url, projec
     try:
         page.goto(f"http://127.0.0.1:{evil.server_port}/")
         fid = _id(project_path, "frame_000")
-        results = page.evaluate("""async (url) => {
+        results = page.evaluate(
+            """async (url) => {
             const out = [];
             try {  // with the custom header: needs a CORS preflight the app never grants
                 const r = await fetch(url, {method: 'POST', body: '{"action": "accept"}',
@@ -441,13 +484,15 @@ def test_browser_a_page_on_another_origin_cannot_decide(page, server_url, projec
             } catch (e) { /* expected */ }
             out.push('sent');
             return out;
-        }""", f"{server_url}/api/frames/{fid}/decision")
+        }""",
+            f"{server_url}/api/frames/{fid}/decision",
+        )
     finally:
         evil.shutdown()
         evil.server_close()
     assert results == ["blocked", "sent"]
     decision_url = f"/api/frames/{fid}/decision"
-    assert ("POST", decision_url, 403) in seen_requests                 # reached the app, refused
+    assert ("POST", decision_url, 403) in seen_requests  # reached the app, refused
     assert not any(m == "POST" and p == decision_url and code == 200 for m, p, code in seen_requests)
     assert _status(project_path, "frame_000") == "predicted"
     with Project.open(project_path) as project:

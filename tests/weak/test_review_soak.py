@@ -34,11 +34,13 @@ from clvit.weak.review import CSRF_HEADER
 CLIENTS, FRAMES_PER_CLIENT, OPS_PER_CLIENT = 4, 6, 400
 W, H = 32, 24
 STATUS_OF = {"accept": "accepted", "reject": "rejected", "hand_label": "hand_labelled"}
-SERVE = ("import sys\nfrom clvit.weak.review import make_server\n"
-         "server = make_server(sys.argv[1], port=int(sys.argv[2]), by='soak')\n"
-         "print(server.server_port, flush=True)\n"
-         "try:\n    server.serve_forever()\nexcept KeyboardInterrupt:\n    pass\n"
-         "server.server_close()\nserver.app.extensions['clvit_project'].close()\n")
+SERVE = (
+    "import sys\nfrom clvit.weak.review import make_server\n"
+    "server = make_server(sys.argv[1], port=int(sys.argv[2]), by='soak')\n"
+    "print(server.server_port, flush=True)\n"
+    "try:\n    server.serve_forever()\nexcept KeyboardInterrupt:\n    pass\n"
+    "server.server_close()\nserver.app.extensions['clvit_project'].close()\n"
+)
 
 
 class Server:
@@ -51,8 +53,13 @@ class Server:
     def start(self) -> None:
         env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
         with open(self.log, "a") as log:
-            self.process = subprocess.Popen([sys.executable, "-c", SERVE, str(self.project), str(self.port)],
-                                            stdout=subprocess.PIPE, stderr=log, text=True, env=env)
+            self.process = subprocess.Popen(
+                [sys.executable, "-c", SERVE, str(self.project), str(self.port)],
+                stdout=subprocess.PIPE,
+                stderr=log,
+                text=True,
+                env=env,
+            )
         self.port = int(self.process.stdout.readline())
         self.up.set()
 
@@ -66,11 +73,11 @@ class Client(threading.Thread):
     def __init__(self, server: Server, frame_ids: list[int], seed: int, ops: list, inflight: list):
         super().__init__(daemon=True)
         self.server, self.rng = server, random.Random(seed)
-        self.active = list(frame_ids)                          # frames whose every outcome is known so far
+        self.active = list(frame_ids)  # frames whose every outcome is known so far
         self.stack: dict[int, list] = {f: [] for f in frame_ids}  # its not-undone decisions, as answered
-        self.answered: list[tuple] = []                        # (frame, action, at) that got a 200
-        self.undone: list[tuple] = []                          # the decisions undone by a 200
-        self.unknown: dict[int, int] = {}                      # frame -> requests without an answer
+        self.answered: list[tuple] = []  # (frame, action, at) that got a 200
+        self.undone: list[tuple] = []  # the decisions undone by a 200
+        self.unknown: dict[int, int] = {}  # frame -> requests without an answer
         self.failures: list[str] = []
         self.ops, self.inflight = ops, inflight
 
@@ -79,8 +86,7 @@ class Client(threading.Thread):
         connection = http.client.HTTPConnection("127.0.0.1", self.server.port, timeout=30)
         self.inflight.append(1)
         try:
-            connection.request("POST", path, json.dumps(body),
-                               {"Content-Type": "application/json", CSRF_HEADER: "1"})
+            connection.request("POST", path, json.dumps(body), {"Content-Type": "application/json", CSRF_HEADER: "1"})
             response = connection.getresponse()
             return response.status, json.loads(response.read() or b"null")
         finally:

@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import TINY_CLVIT
 
 from clvit.cli import main
 from clvit.errors import ClvitError
@@ -27,8 +28,6 @@ from clvit.io import read_mask, write_image
 from clvit.weak import confidence, expert, export, phases, report
 from clvit.weak.expert import ExpertPolicy
 from clvit.weak.project import Project
-
-from conftest import TINY_CLVIT
 
 W, H = 96, 64
 
@@ -41,7 +40,7 @@ def _pool(folder, n):
 
 def _line_mask(row):
     mask = np.zeros((H, W), np.uint8)
-    mask[row:row + 3] = 1
+    mask[row : row + 3] = 1
     return mask
 
 
@@ -52,8 +51,14 @@ def project(tmp_path):
 
 # -------------------------------------------------------------------- state
 def test_create_copies_frames_and_refuses_a_second_time(tmp_path, project):
-    assert project.status_counts() == {"unlabelled": 10, "predicted": 0, "accepted": 0, "rejected": 0,
-                                       "hand_labelled": 0, "total": 10}
+    assert project.status_counts() == {
+        "unlabelled": 10,
+        "predicted": 0,
+        "accepted": 0,
+        "rejected": 0,
+        "hand_labelled": 0,
+        "total": 10,
+    }
     f = project.frame("f03")
     assert f.image == "frames/f03.png" and project.image_path(f).is_file()
     assert project.config["site"] == "pool" and project.size == (W, H)
@@ -88,7 +93,7 @@ def test_decide_undo_and_hand_label(project):
     with pytest.raises(ClvitError, match="changed by bob"):
         project.undo(by="ann")
     assert project.undo(by="ann", frame_id=f.id).status == "rejected"  # bob's label undone
-    assert project.undo(by="ann").status == "predicted"                # then ann's reject
+    assert project.undo(by="ann").status == "predicted"  # then ann's reject
     assert project.undo(by="ann") is None
     assert [d.undone_by for d in project.decisions()] == ["ann", "ann"]
     # A prediction in a later phase does not overwrite an accepted label.
@@ -133,8 +138,14 @@ def _two_phases(project):
 def test_status_numbers_by_hand(project, capsys):
     _two_phases(project)
     status = report.project_status(project)
-    assert status["counts"] == {"unlabelled": 0, "predicted": 0, "accepted": 5, "rejected": 0,
-                                "hand_labelled": 5, "total": 10}
+    assert status["counts"] == {
+        "unlabelled": 0,
+        "predicted": 0,
+        "accepted": 5,
+        "rejected": 0,
+        "hand_labelled": 5,
+        "total": 10,
+    }
     p1, p2 = status["phases"]
     assert (p1["predicted"], p1["accepted"], p1["rejected"], p1["hand_labelled"]) == (10, 2, 8, 3)
     assert (p1["labelled"], p1["remaining"], p1["good_share"], p1["hand_share"]) == (5, 5, 0.2, 0.6)
@@ -193,8 +204,10 @@ _WRITER = textwrap.dedent("""
 def test_two_processes_write_at_once(project):
     for f in project.frames():
         project.record_prediction(f, 1, "m", _line_mask(5), 0.5)
-    writers = [subprocess.Popen([sys.executable, "-c", _WRITER, str(project.root), name],
-                                stderr=subprocess.PIPE) for name in ("tab1", "tab2")]
+    writers = [
+        subprocess.Popen([sys.executable, "-c", _WRITER, str(project.root), name], stderr=subprocess.PIPE)
+        for name in ("tab1", "tab2")
+    ]
     for w in writers:
         assert w.wait(timeout=120) == 0, w.stderr.read().decode()
     db = sqlite3.connect(project.root / "project.db")
@@ -334,9 +347,14 @@ def site_data(tmp_path_factory):
 @pytest.fixture(scope="module")
 def phase1(site_data, tmp_path_factory):
     """A project over mexico, seeded with florida + spain, phase 1 trained."""
-    project = Project.create(tmp_path_factory.mktemp("weak") / "proj", site_data / "mexico" / "images",
-                             seed_data=site_data, seed_sites=["florida", "spain"], size=(W, H),
-                             model_kwargs=TINY_CLVIT)
+    project = Project.create(
+        tmp_path_factory.mktemp("weak") / "proj",
+        site_data / "mexico" / "images",
+        seed_data=site_data,
+        seed_sites=["florida", "spain"],
+        size=(W, H),
+        model_kwargs=TINY_CLVIT,
+    )
     result = phases.train_phase(project, epochs=EPOCHS, batch=BATCH, progress=False)
     assert (result["phase"], result["seed_samples"], result["weak_samples"], result["hand_samples"]) == (1, 24, 0, 0)
     return project.root
@@ -349,8 +367,15 @@ def _copy(root, tmp_path):
 
 def test_loop_labels_everything_within_budget_and_improves(phase1, site_data, tmp_path):
     project = _copy(phase1, tmp_path)
-    result = phases.run_loop(project, site_data / "mexico", phases=2, policy=ExpertPolicy(budget_per_phase=3),
-                            progress=False, epochs=EPOCHS, batch=BATCH)
+    result = phases.run_loop(
+        project,
+        site_data / "mexico",
+        phases=2,
+        policy=ExpertPolicy(budget_per_phase=3),
+        progress=False,
+        epochs=EPOCHS,
+        batch=BATCH,
+    )
     status = result["status"]
     assert status["counts"]["accepted"] + status["counts"]["hand_labelled"] == 12 and status["remaining"] == 0
     p1, p2 = status["phases"]
@@ -367,8 +392,15 @@ def test_loop_labels_everything_within_budget_and_improves(phase1, site_data, tm
     drawn = [f.id for f in project.frames(status="hand_labelled", phase=1)]
     assert max(ious[i] for i in drawn) <= min(v for i, v in ious.items() if i not in drawn)
     # run again: nothing left to do, nothing changes
-    again = phases.run_loop(project, site_data / "mexico", phases=2, policy=ExpertPolicy(budget_per_phase=3),
-                          progress=False, epochs=EPOCHS, batch=BATCH)
+    again = phases.run_loop(
+        project,
+        site_data / "mexico",
+        phases=2,
+        policy=ExpertPolicy(budget_per_phase=3),
+        progress=False,
+        epochs=EPOCHS,
+        batch=BATCH,
+    )
     assert again["status"]["phases"] == status["phases"]
 
 
@@ -396,14 +428,23 @@ def test_predict_crash_then_resume(phase1, tmp_path, monkeypatch):
 
 
 def test_train_killed_then_resumed(site_data, tmp_path):
-    project = Project.create(tmp_path / "proj", site_data / "mexico" / "images", seed_data=site_data,
-                             seed_sites=["florida", "spain"], size=(W, H), model_kwargs=TINY_CLVIT)
+    project = Project.create(
+        tmp_path / "proj",
+        site_data / "mexico" / "images",
+        seed_data=site_data,
+        seed_sites=["florida", "spain"],
+        size=(W, H),
+        model_kwargs=TINY_CLVIT,
+    )
     project.set_config(seed_every=2)  # 12 seed frames: 3 steps an epoch
     state = project.model_dir(1) / "state.safetensors"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    child = subprocess.Popen([sys.executable, "-m", "clvit", "weak", "train", str(project.root),
-                              "--epochs", "3", "--batch", str(BATCH)], env=env,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    child = subprocess.Popen(
+        [sys.executable, "-m", "clvit", "weak", "train", str(project.root), "--epochs", "3", "--batch", str(BATCH)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.time() + 120
     while not state.is_file() and time.time() < deadline and child.poll() is None:
         time.sleep(0.05)

@@ -35,6 +35,7 @@ POST = {CSRF_HEADER: "1"}
 # ==================================================================== the corpus
 def forged_png(width: int, height: int) -> bytes:
     """A PNG of a few bytes whose header claims width x height RGB pixels."""
+
     def chunk(kind: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
 
@@ -44,47 +45,75 @@ def forged_png(width: int, height: int) -> bytes:
 
 
 def _cvat(image_attributes: str, shapes: str) -> bytes:
-    return f'<annotations><image {image_attributes}>{shapes}</image></annotations>'.encode()
+    return f"<annotations><image {image_attributes}>{shapes}</image></annotations>".encode()
 
 
 def _coco(width, height, segmentation) -> bytes:
-    return json.dumps({"images": [{"id": 1, "file_name": "frame_000.png", "width": width, "height": height}],
-                       "annotations": [{"id": 1, "image_id": 1, "category_id": 1, "segmentation": segmentation}],
-                       "categories": [{"id": 1, "name": "caveline"}]}).encode()
+    return json.dumps(
+        {
+            "images": [{"id": 1, "file_name": "frame_000.png", "width": width, "height": height}],
+            "annotations": [{"id": 1, "image_id": 1, "category_id": 1, "segmentation": segmentation}],
+            "categories": [{"id": 1, "name": "caveline"}],
+        }
+    ).encode()
 
 
 def _labelme(width, height) -> bytes:
     shape = {"label": "caveline", "shape_type": "linestrip", "points": [[1, 1], [9, 9]]}
-    return json.dumps({"imagePath": "frame_000.png", "imageWidth": width, "imageHeight": height,
-                       "shapes": [shape]}).encode()
+    return json.dumps(
+        {"imagePath": "frame_000.png", "imageWidth": width, "imageHeight": height, "shapes": [shape]}
+    ).encode()
 
 
 HUGE = 100_000  # a side: 10^10 pixels claimed
 # name -> (format, file bytes, what the one error line says)
 CORPUS = {
-    "cvat_no_name": ("cvat", _cvat('width="32" height="24"', '<polyline label="c" points="1,1;9,9"/>'),
-                     "no name attribute"),
-    "cvat_huge_mask": ("cvat", _cvat(f'name="frame_000.png" width="{HUGE}" height="{HUGE}"',
-                                     f'<mask label="c" rle="0, {HUGE * HUGE}" left="0" top="0" '
-                                     f'width="{HUGE}" height="{HUGE}"/>'), "pixels"),
+    "cvat_no_name": (
+        "cvat",
+        _cvat('width="32" height="24"', '<polyline label="c" points="1,1;9,9"/>'),
+        "no name attribute",
+    ),
+    "cvat_huge_mask": (
+        "cvat",
+        _cvat(
+            f'name="frame_000.png" width="{HUGE}" height="{HUGE}"',
+            f'<mask label="c" rle="0, {HUGE * HUGE}" left="0" top="0" width="{HUGE}" height="{HUGE}"/>',
+        ),
+        "pixels",
+    ),
     "coco_huge_rle": ("coco", _coco(HUGE, HUGE, {"size": [HUGE, HUGE], "counts": [0, HUGE * HUGE]}), "pixels"),
     "coco_huge_polygon": ("coco", _coco(HUGE, HUGE, [[0, 0, 10, 0, 10, 10]]), "pixels"),
-    "coco_infinite_width": ("coco", b'{"images": [{"id": 1, "file_name": "a.png", "width": 1e999, "height": 4}],'
-                                    b' "annotations": []}', "width and height"),
+    "coco_infinite_width": (
+        "coco",
+        b'{"images": [{"id": 1, "file_name": "a.png", "width": 1e999, "height": 4}], "annotations": []}',
+        "width and height",
+    ),
     "coco_negative_rle": ("coco", _coco(W, H, {"size": [H, W], "counts": [-1, W * H + 1]}), "negative"),
     "coco_non_ascii_rle": ("coco", _coco(W, H, {"size": [H, W], "counts": "0é"}), "ASCII"),
     "coco_garbage_rle": ("coco", _coco(W, H, {"size": [H, W], "counts": "zzzz~~"}), "outside"),
     "coco_rle_overrun": ("coco", _coco(W, H, {"size": [H, W], "counts": "0" + "o" * 12 + "1"}), "groups"),
     "coco_rle_wrong_total": ("coco", _coco(W, H, {"size": [H, W], "counts": "52"}), "add up to 7"),
-    "coco_unhashable_ids": ("coco", b'{"images": [{"id": [1], "file_name": "a.png", "width": 4, "height": 4}],'
-                                    b' "annotations": []}', "image id"),
-    "coco_deep_nesting": ("coco", b'{"images": [], "annotations": ' + b"[" * 100_000 + b"]" * 100_000 + b"}",
-                          "nested too deeply"),
-    "labelme_deep_nesting": ("labelme", b'{"imagePath": "a.png", "shapes": [' + b'{"a": ' * 50_000 + b"1"
-                             + b"}" * 50_000 + b"]}", "nested too deeply"),
+    "coco_unhashable_ids": (
+        "coco",
+        b'{"images": [{"id": [1], "file_name": "a.png", "width": 4, "height": 4}], "annotations": []}',
+        "image id",
+    ),
+    "coco_deep_nesting": (
+        "coco",
+        b'{"images": [], "annotations": ' + b"[" * 100_000 + b"]" * 100_000 + b"}",
+        "nested too deeply",
+    ),
+    "labelme_deep_nesting": (
+        "labelme",
+        b'{"imagePath": "a.png", "shapes": [' + b'{"a": ' * 50_000 + b"1" + b"}" * 50_000 + b"]}",
+        "nested too deeply",
+    ),
     "labelme_huge": ("labelme", _labelme(HUGE, HUGE), "pixels"),
-    "labelme_infinite": ("labelme", b'{"imagePath": "a.png", "imageWidth": -1e999, "imageHeight": 4,'
-                                    b' "shapes": []}', "imageWidth"),
+    "labelme_infinite": (
+        "labelme",
+        b'{"imagePath": "a.png", "imageWidth": -1e999, "imageHeight": 4, "shapes": []}',
+        "imageWidth",
+    ),
 }
 
 
@@ -118,11 +147,12 @@ def test_rle_runs_agree_with_pycocotools_on_random_masks():
     for _ in range(30):
         h, w = rng.integers(1, 40, 2)
         mask = (rng.random((h, w)) < rng.random()).astype(np.uint8)
-        shape = mask_to_rle_shape(mask)            # pycocotools' encoder: the reference
+        shape = mask_to_rle_shape(mask)  # pycocotools' encoder: the reference
         assert np.array_equal(decode_rle(shape, int(w), int(h)), mask)
         runs = rle_runs(shape["counts"], int(w), int(h))
-        assert runs.sum() == w * h and np.array_equal(np.repeat(np.arange(len(runs)) % 2, runs),
-                                                      mask.T.ravel())  # down the columns
+        assert runs.sum() == w * h and np.array_equal(
+            np.repeat(np.arange(len(runs)) % 2, runs), mask.T.ravel()
+        )  # down the columns
 
 
 def test_rle_counts_are_checked_by_hand_worked_strings():
@@ -134,7 +164,7 @@ def test_rle_counts_are_checked_by_hand_worked_strings():
     # the sign bit 0x10 set in a last group: 31 - 32 = -1; as the fourth number the run is 3 + (-1).
     assert rle_runs("_035O", 25, 1).tolist() == [15, 3, 5, 2]
     with pytest.raises(ClvitError, match="negative"):
-        rle_runs("04O", 4, 1)   # the third number: -1 stands as it is
+        rle_runs("04O", 4, 1)  # the third number: -1 stands as it is
     with pytest.raises(ClvitError, match="middle of a number"):
         rle_runs("0_", 4, 1)
     with pytest.raises(ClvitError, match="longer than the image"):
@@ -168,8 +198,12 @@ def test_review_app_refuses_a_decompression_bomb_before_decoding_it(client, proj
         project.image_path(frame).write_bytes(forged_png(HUGE, HUGE))
         project.prediction_mask_path(project.frame(3)).write_bytes(forged_png(HUGE, HUGE))
         project.prediction_mask_path(project.frame(4)).write_bytes(forged_png(W + 1, H))
-    for url in ("/frames/2/image", "/frames/2/image?w=64", "/frames/3/overlay/prediction.png",
-                "/frames/3/overlay/prediction.png?w=16"):
+    for url in (
+        "/frames/2/image",
+        "/frames/2/image?w=64",
+        "/frames/3/overlay/prediction.png",
+        "/frames/3/overlay/prediction.png?w=16",
+    ):
         r = client.get(url)
         assert r.status_code == 400 and "pixels" in r.json["error"], (url, r.status_code, r.data[:200])
     r = client.post("/api/frames/2/label", json={"shapes": [], "base": "empty"}, headers=POST)
@@ -182,11 +216,14 @@ def test_review_app_refuses_a_decompression_bomb_before_decoding_it(client, proj
 
 def test_claimed_size_is_checked_against_the_frame_before_anything_is_drawn(project_path, tmp_path):
     # Within the pixel limit, but not the frame's size: refused before a 10^8-pixel mask exists.
-    side = int(MAX_IMAGE_PIXELS ** 0.5)
+    side = int(MAX_IMAGE_PIXELS**0.5)
     path = tmp_path / "big.xml"
-    path.write_bytes(_cvat(f'name="frame_000.png" width="{side}" height="{side}"',
-                           f'<mask label="caveline" rle="0, {side * side}" left="0" top="0" '
-                           f'width="{side}" height="{side}"/>'))
+    path.write_bytes(
+        _cvat(
+            f'name="frame_000.png" width="{side}" height="{side}"',
+            f'<mask label="caveline" rle="0, {side * side}" left="0" top="0" width="{side}" height="{side}"/>',
+        )
+    )
     with Project.open(project_path) as project:
         tracemalloc.start()
         try:
@@ -252,10 +289,12 @@ def fuzz_client(tmp_path_factory):
 SIZES = st.one_of(st.integers(-2, 40), st.sampled_from([0, HUGE, 2**31, 2**63, 10**30]))
 NUMBER_TEXT = st.one_of(SIZES.map(str), st.sampled_from(["", "1.5", "nan", "inf", "-0", "1e3", " 7 ", "x"]))
 SAFE_TEXT = st.text(st.characters(blacklist_categories=("Cs",)), max_size=8)
-JSON_LEAVES = st.one_of(st.none(), st.booleans(), st.integers(-(2**70), 2**70), st.floats(allow_nan=True),
-                        SAFE_TEXT)
-JSON_VALUES = st.recursive(JSON_LEAVES, lambda inner: st.lists(inner, max_size=4)
-                           | st.dictionaries(SAFE_TEXT, inner, max_size=4), max_leaves=12)
+JSON_LEAVES = st.one_of(st.none(), st.booleans(), st.integers(-(2**70), 2**70), st.floats(allow_nan=True), SAFE_TEXT)
+JSON_VALUES = st.recursive(
+    JSON_LEAVES,
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(SAFE_TEXT, inner, max_size=4),
+    max_leaves=12,
+)
 COORDS = st.one_of(st.floats(-50, 80), st.sampled_from([float("nan"), float("inf"), -1e308]))
 RLE_TEXT = st.text(st.characters(min_codepoint=40, max_codepoint=130), max_size=24)
 
@@ -297,7 +336,7 @@ def cvat_files(draw) -> bytes:
     data = ET.tostring(root)
     if draw(st.integers(0, 5)) == 0:  # a damaged file
         cut = draw(st.integers(0, len(data)))
-        data = data[:cut] + draw(st.binary(max_size=8)) + data[cut + 1:]
+        data = data[:cut] + draw(st.binary(max_size=8)) + data[cut + 1 :]
     return data
 
 
@@ -308,9 +347,15 @@ def _maybe(draw, value):
 
 @st.composite
 def coco_files(draw) -> bytes:
-    images = [{"id": _maybe(draw, k), "file_name": _maybe(draw, f"frame_{k:03d}.png"),
-               "width": _maybe(draw, draw(SIZES)), "height": _maybe(draw, draw(SIZES))}
-              for k in range(draw(st.integers(0, 2)))]
+    images = [
+        {
+            "id": _maybe(draw, k),
+            "file_name": _maybe(draw, f"frame_{k:03d}.png"),
+            "width": _maybe(draw, draw(SIZES)),
+            "height": _maybe(draw, draw(SIZES)),
+        }
+        for k in range(draw(st.integers(0, 2)))
+    ]
     annotations = []
     for _ in range(draw(st.integers(0, 3))):
         kind = draw(st.sampled_from(["polygon", "rle_text", "rle_list", "box"]))
@@ -322,21 +367,34 @@ def coco_files(draw) -> bytes:
             size = draw(st.sampled_from([[H, W], [0, 0], [HUGE, HUGE]]) | st.lists(SIZES, max_size=3))
             counts = draw(RLE_TEXT) if kind == "rle_text" else draw(st.lists(st.integers(-3, W * H + 3), max_size=8))
             segmentation = {"size": size, "counts": counts}
-        annotations.append({"id": len(annotations), "image_id": _maybe(draw, draw(st.integers(0, 2))),
-                            "category_id": _maybe(draw, 1), "segmentation": _maybe(draw, segmentation)})
-    data = {"images": _maybe(draw, images), "annotations": _maybe(draw, annotations),
-            "categories": _maybe(draw, [{"id": 1, "name": "caveline"}])}
+        annotations.append(
+            {
+                "id": len(annotations),
+                "image_id": _maybe(draw, draw(st.integers(0, 2))),
+                "category_id": _maybe(draw, 1),
+                "segmentation": _maybe(draw, segmentation),
+            }
+        )
+    data = {
+        "images": _maybe(draw, images),
+        "annotations": _maybe(draw, annotations),
+        "categories": _maybe(draw, [{"id": 1, "name": "caveline"}]),
+    }
     return json.dumps(_maybe(draw, data)).encode()
 
 
 @st.composite
 def labelme_files(draw) -> bytes:
-    shapes = [{"label": _maybe(draw, draw(st.sampled_from(["caveline", "__ignore__", "x"]))),
-               "shape_type": _maybe(draw, draw(st.sampled_from(["linestrip", "line", "polygon", "rectangle",
-                                                                "circle", "mask", None]))),
-               "points": _maybe(draw, draw(st.lists(st.lists(COORDS, max_size=3),
-                                                    max_size=5)))}
-              for _ in range(draw(st.integers(0, 3)))]
+    shapes = [
+        {
+            "label": _maybe(draw, draw(st.sampled_from(["caveline", "__ignore__", "x"]))),
+            "shape_type": _maybe(
+                draw, draw(st.sampled_from(["linestrip", "line", "polygon", "rectangle", "circle", "mask", None]))
+            ),
+            "points": _maybe(draw, draw(st.lists(st.lists(COORDS, max_size=3), max_size=5))),
+        }
+        for _ in range(draw(st.integers(0, 3)))
+    ]
     data = {"imagePath": _maybe(draw, "frame_000.png"), "shapes": _maybe(draw, shapes)}
     for key in ("imageWidth", "imageHeight"):
         if draw(st.integers(0, 4)):
@@ -393,24 +451,46 @@ def label_bodies(draw):
     for _ in range(draw(st.integers(0, 3))):
         kind = draw(st.sampled_from(["polyline", "polygon", "rle", "circle"]))
         if kind == "rle":
-            shape = {"type": "rle", "size": _maybe(draw, [H, W]),
-                     "counts": draw(RLE_TEXT | st.lists(st.integers(-3, W * H + 3), max_size=6))}
+            shape = {
+                "type": "rle",
+                "size": _maybe(draw, [H, W]),
+                "counts": draw(RLE_TEXT | st.lists(st.integers(-3, W * H + 3), max_size=6)),
+            }
         else:
-            shape = {"type": kind, "points": _maybe(draw, draw(st.lists(
-                st.lists(st.one_of(st.integers(-(2**70), 2**70), st.floats(allow_nan=True)), min_size=2, max_size=2),
-                max_size=5)))}
+            shape = {
+                "type": kind,
+                "points": _maybe(
+                    draw,
+                    draw(
+                        st.lists(
+                            st.lists(
+                                st.one_of(st.integers(-(2**70), 2**70), st.floats(allow_nan=True)),
+                                min_size=2,
+                                max_size=2,
+                            ),
+                            max_size=5,
+                        )
+                    ),
+                ),
+            }
             if draw(st.booleans()):
                 shape["width_px"] = _maybe(draw, draw(st.floats(-1, 300)))
         if draw(st.booleans()):
             shape["erase"] = _maybe(draw, draw(st.booleans()))
         shapes.append({k: _maybe(draw, v) for k, v in shape.items()})
-    return {"shapes": _maybe(draw, shapes), "base": _maybe(draw, draw(st.sampled_from(["empty", "prediction",
-                                                                                       "label", "x"])))}
+    return {
+        "shapes": _maybe(draw, shapes),
+        "base": _maybe(draw, draw(st.sampled_from(["empty", "prediction", "label", "x"]))),
+    }
 
 
 FRAME_IDS = st.one_of(st.integers(0, 8), st.sampled_from([2**63 - 1, 2**63, 2**64, 10**40]))
-BODIES = st.one_of(JSON_VALUES, st.fixed_dictionaries({"action": JSON_VALUES | st.sampled_from(["accept", "reject"])}),
-                   st.fixed_dictionaries({"frame_id": JSON_VALUES | FRAME_IDS}), label_bodies())
+BODIES = st.one_of(
+    JSON_VALUES,
+    st.fixed_dictionaries({"action": JSON_VALUES | st.sampled_from(["accept", "reject"])}),
+    st.fixed_dictionaries({"frame_id": JSON_VALUES | FRAME_IDS}),
+    label_bodies(),
+)
 
 
 def _answer(client, method, url, **kwargs):
@@ -423,8 +503,9 @@ def _answer(client, method, url, **kwargs):
 
 @pytest.mark.fuzz
 @FUZZ
-@given(endpoint=st.sampled_from(["decision", "label", "undo"]), frame_id=FRAME_IDS,
-       body=BODIES | st.binary(max_size=40))
+@given(
+    endpoint=st.sampled_from(["decision", "label", "undo"]), frame_id=FRAME_IDS, body=BODIES | st.binary(max_size=40)
+)
 @example(endpoint="label", frame_id=1, body={"shapes": [{"type": "rle", "size": [H, W], "counts": [-1, 5]}]})
 @example(endpoint="undo", frame_id=0, body={"frame_id": 2**63})
 @example(endpoint="decision", frame_id=2**63, body={"action": "accept"})
@@ -437,10 +518,16 @@ def test_fuzz_review_api_bodies(fuzz_client, endpoint, frame_id, body):
 
 @pytest.mark.fuzz
 @FUZZ
-@given(frame_id=FRAME_IDS, path=st.sampled_from(["", "/image", "/image?w={n}", "/overlay/prediction.png?w={n}",
-                                                 "/overlay/label.png", "/overlay/x.png", "list"]),
-       n=st.one_of(st.integers(-5, 5000), st.just(2**70)), query=st.dictionaries(
-           st.sampled_from(["status", "order", "w"]), SAFE_TEXT | st.sampled_from(["all", "name", "labelled,x"])))
+@given(
+    frame_id=FRAME_IDS,
+    path=st.sampled_from(
+        ["", "/image", "/image?w={n}", "/overlay/prediction.png?w={n}", "/overlay/label.png", "/overlay/x.png", "list"]
+    ),
+    n=st.one_of(st.integers(-5, 5000), st.just(2**70)),
+    query=st.dictionaries(
+        st.sampled_from(["status", "order", "w"]), SAFE_TEXT | st.sampled_from(["all", "name", "labelled,x"])
+    ),
+)
 def test_fuzz_review_api_reads(fuzz_client, frame_id, path, n, query):
     if path == "list":
         url = "/api/frames?" + urlencode(query)

@@ -47,7 +47,7 @@ def _motion_blur(image, length_px: int, angle_deg: float):
 def _sensor(f, image, noise_sigma: float, row: int) -> np.ndarray:
     """Sensor noise on the tone-mapped image, then 8-bit BGR. The noise starts at bank row `row`
     (whole rows: a contiguous slice of the bank, no copy)."""
-    image = cv2.scaleAdd(_noise_bank(f.w, f.h)[row:row + f.h], noise_sigma, image)
+    image = cv2.scaleAdd(_noise_bank(f.w, f.h)[row : row + f.h], noise_sigma, image)
     return cv2.cvtColor(cv2.convertScaleAbs(image, alpha=255.0), cv2.COLOR_RGB2BGR)  # |.|: noise below black folds up
 
 

@@ -46,7 +46,7 @@ def distractors(f):
         a = coverage[ys, xs].astype(np.float32)
         albedo = linear(np.clip(premultiplied[ys, xs] / np.maximum(a, 1)[:, None], 0, 1))
         near_m = rng.uniform(1.0, 3.0)
-        light = (f.low.at(f.cone, ys, xs, nearest=True) * (f.gain / near_m ** 2))[:, None] * np.exp(-2 * near_m * f.beta)
+        light = (f.low.at(f.cone, ys, xs, nearest=True) * (f.gain / near_m**2))[:, None] * np.exp(-2 * near_m * f.beta)
         composite(f.image, ys, xs, a * (1 / 255), albedo * light * (0.8 + 0.3 * f.detail[ys, xs, None]))
         hidden = (coverage >= 128) & (f.mask > 0)
         if int(hidden.sum()) <= 0.6 * int(f.mask.sum()):  # keep every frame a caveline frame
@@ -74,8 +74,12 @@ def _diver(rng, f, coverage, premultiplied):
     suit = _SUIT_SRGB[int(rng.integers(len(_SUIT_SRGB)))]
     kit = _KIT_SRGB[int(rng.integers(len(_KIT_SRGB)))]
     _paint(coverage, premultiplied, ellipse_polygon(centre, (length * 0.32, length * 0.11), angle), suit)
-    _paint(coverage, premultiplied, ellipse_polygon(centre - axis * length * 0.05, (length * 0.2, length * 0.06),
-                                                    angle), kit)  # tank
+    _paint(
+        coverage,
+        premultiplied,
+        ellipse_polygon(centre - axis * length * 0.05, (length * 0.2, length * 0.06), angle),
+        kit,
+    )  # tank
     head = centre + axis * length * 0.38
     _paint(coverage, premultiplied, ellipse_polygon(head, (length * 0.08, length * 0.07), angle), suit)
     normal = np.array([-axis[1], axis[0]])
@@ -83,11 +87,17 @@ def _diver(rng, f, coverage, premultiplied):
         hip = centre - axis * length * 0.28 + normal * side * length * 0.05
         foot = hip - axis * length * 0.3 + normal * side * length * 0.05
         draw_polyline(coverage, np.array([hip, foot]), max(2, int(length * 0.07)))
-        draw_polyline(premultiplied, np.array([hip, foot]), max(2, int(length * 0.07)),
-                      tuple(int(v * 255) for v in suit))
-        fin = np.array([foot + normal * length * 0.04, foot - normal * length * 0.04,
-                        foot - axis * length * 0.22 - normal * length * 0.07,
-                        foot - axis * length * 0.22 + normal * length * 0.07])
+        draw_polyline(
+            premultiplied, np.array([hip, foot]), max(2, int(length * 0.07)), tuple(int(v * 255) for v in suit)
+        )
+        fin = np.array(
+            [
+                foot + normal * length * 0.04,
+                foot - normal * length * 0.04,
+                foot - axis * length * 0.22 - normal * length * 0.07,
+                foot - axis * length * 0.22 + normal * length * 0.07,
+            ]
+        )
         _paint(coverage, premultiplied, fin, kit if rng.random() < 0.5 else suit)
     _bubbles(rng, f, head + axis * length * 0.1, int(rng.integers(5, 25)))
 
@@ -130,6 +140,3 @@ def _bubbles(rng, f, centre, count):
     ys, xs = nonzero(ring)
     light = f.low.at(f.cone, ys, xs, nearest=True) * f.gain * 0.5
     f.image[ys, xs] += (ring[ys, xs].astype(np.float32) * (1 / 255) * light)[:, None] * linear((0.9, 0.95, 1.0))
-
-
-

@@ -1,15 +1,15 @@
 """One frame: the steps in the order things stand from the wall to the camera.
 
-    1. the main line's geometry (the lamp and the challenge conditions are placed around it)
-    2. water.lamp_and_water   lamp cones, the passage's distance map, colour cast, turbidity
-    3. scene.rock             rock texture, relief, speleothems, flowstone, a sediment floor
-    4. line.line_shadow       the line's shadow on the wall (not caveline)
-    5. line.caveline          the line(s), knots, loops, tie-offs; the mask
-    6. line.markers           arrows, cookies, REMs, reels (never caveline)
-    7. scene.occluders        rock, columns or silt in front of the line (the mask loses them)
-    8. distractors            divers, bubbles, hoses, robots
-    9. water.backscatter      haze, marine snow, flakes
-   10. camera                 blur, exposure, white balance, vignetting, noise, distortion, compression
+ 1. the main line's geometry (the lamp and the challenge conditions are placed around it)
+ 2. water.lamp_and_water   lamp cones, the passage's distance map, colour cast, turbidity
+ 3. scene.rock             rock texture, relief, speleothems, flowstone, a sediment floor
+ 4. line.line_shadow       the line's shadow on the wall (not caveline)
+ 5. line.caveline          the line(s), knots, loops, tie-offs; the mask
+ 6. line.markers           arrows, cookies, REMs, reels (never caveline)
+ 7. scene.occluders        rock, columns or silt in front of the line (the mask loses them)
+ 8. distractors            divers, bubbles, hoses, robots
+ 9. water.backscatter      haze, marine snow, flakes
+10. camera                 blur, exposure, white balance, vignetting, noise, distortion, compression
 """
 
 from __future__ import annotations
@@ -41,8 +41,15 @@ def frame_rng(seed: int, site: str, index: int) -> np.random.Generator:
     return np.random.default_rng([seed, zlib.crc32(site.encode()), index])
 
 
-def render_frame(style: str, rng: np.random.Generator, size=(960, 540), condition: str | None = None, *,
-                 space: BroadSpace | None = None, **look):
+def render_frame(
+    style: str,
+    rng: np.random.Generator,
+    size=(960, 540),
+    condition: str | None = None,
+    *,
+    space: BroadSpace | None = None,
+    **look,
+):
     """Render one frame of a site style ('florida', 'mexico', 'spain', 'challenge') or of the broad space.
 
     Returns (image RGB uint8 HxWx3 - with the JPEG artefacts a camera leaves, mask uint8 HxW in
@@ -97,8 +104,9 @@ class Frame:
     """One frame under construction: the steps read and add attributes, and layer on `image`
     (linear RGB float32). `look` is None for the site styles."""
 
-    def __init__(self, site: str, condition: str | None, rng: np.random.Generator, w: int, h: int,
-                 look: Look | None = None):
+    def __init__(
+        self, site: str, condition: str | None, rng: np.random.Generator, w: int, h: int, look: Look | None = None
+    ):
         self.site, self.condition, self.rng, self.look = site, condition, rng, look
         self.st = SITE_STYLES[site] if look is None else style_of(look)
         self.w, self.h = w, h
@@ -127,9 +135,14 @@ class Frame:
             "markers": self.markers_meta,
             "occluded": bool(self.occluded),
             "line_rgb": [int(round(float(v) * 255)) for v in self.line_rgb],
-            "lamp": {"x": round(float(self.lamp[0]), 1), "y": round(float(self.lamp[1]), 1),
-                     "radius_px": round(float(self.radius), 1)},
-            "shadow_offset_px": None if self.shadow_offset is None else [round(float(v), 1) for v in self.shadow_offset],
+            "lamp": {
+                "x": round(float(self.lamp[0]), 1),
+                "y": round(float(self.lamp[1]), 1),
+                "radius_px": round(float(self.radius), 1),
+            },
+            "shadow_offset_px": None
+            if self.shadow_offset is None
+            else [round(float(v), 1) for v in self.shadow_offset],
             "jpeg_quality": self.jpeg_quality,
         }
         if self.look is not None:

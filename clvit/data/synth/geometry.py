@@ -12,7 +12,7 @@ import math
 import cv2
 import numpy as np
 
-AA_SHIFT = 4            # OpenCV draws at 1/16 px precision
+AA_SHIFT = 4  # OpenCV draws at 1/16 px precision
 AA_ONE = 1 << AA_SHIFT
 
 
@@ -46,8 +46,15 @@ def to_fixed(points: np.ndarray) -> np.ndarray:
 
 
 def draw_polyline(canvas, points, thickness: int, value=255, antialias=True):
-    cv2.polylines(canvas, [to_fixed(points)], False, value, int(thickness),
-                  cv2.LINE_AA if antialias else cv2.LINE_8, shift=AA_SHIFT)
+    cv2.polylines(
+        canvas,
+        [to_fixed(points)],
+        False,
+        value,
+        int(thickness),
+        cv2.LINE_AA if antialias else cv2.LINE_8,
+        shift=AA_SHIFT,
+    )
 
 
 def fill_polygon(canvas, points, value=255, antialias=True):
@@ -90,7 +97,7 @@ class LowRes:
     def __init__(self, w, h):
         self.w, self.h = w, h
         self.lw, self.lh = max(8, w // 4), max(8, h // 4)
-        yy, xx = np.mgrid[0:self.lh, 0:self.lw].astype(np.float32)
+        yy, xx = np.mgrid[0 : self.lh, 0 : self.lw].astype(np.float32)
         self.x = (xx + 0.5) * (w / self.lw) - 0.5  # pixel coordinates of the grid points
         self.y = (yy + 0.5) * (h / self.lh) - 0.5
 
@@ -99,7 +106,9 @@ class LowRes:
 
     def at(self, field, ys, xs, nearest=False):
         if nearest:  # for large areas; smooth fields barely change across one grid cell
-            return field[np.minimum(ys * self.lh // self.h, self.lh - 1), np.minimum(xs * self.lw // self.w, self.lw - 1)]
+            return field[
+                np.minimum(ys * self.lh // self.h, self.lh - 1), np.minimum(xs * self.lw // self.w, self.lw - 1)
+            ]
         fx = np.clip((xs + 0.5) * (self.lw / self.w) - 0.5, 0, self.lw - 1.001)
         fy = np.clip((ys + 0.5) * (self.lh / self.h) - 0.5, 0, self.lh - 1.001)
         x0, y0 = fx.astype(np.intp), fy.astype(np.intp)
@@ -184,8 +193,7 @@ def _thin_out(points, min_step_px: float):
 def rock_blob(rng, centre, radius, n=28):
     """An irregular rock outline: a circle whose radius wobbles at two scales."""
     angles = np.linspace(0, 2 * math.pi, n, endpoint=False) + rng.uniform(0, 0.2)
-    wobble = (0.25 * np.sin(angles * rng.integers(2, 4) + rng.uniform(0, 6.3))
-              + rng.uniform(-0.12, 0.12, n))
+    wobble = 0.25 * np.sin(angles * rng.integers(2, 4) + rng.uniform(0, 6.3)) + rng.uniform(-0.12, 0.12, n)
     radii = radius * (1 + wobble)
     return np.stack([centre[0] + radii * np.cos(angles), centre[1] + radii * np.sin(angles)], 1)
 

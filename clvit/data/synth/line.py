@@ -32,7 +32,7 @@ from .geometry import (
 )
 from .presets import LINE_COLOURS, MARKER_COLOURS
 
-MIN_LINE_PX = 2          # site styles: thinner masks vanish when a dataset is resized for training
+MIN_LINE_PX = 2  # site styles: thinner masks vanish when a dataset is resized for training
 POINTS_PER_LINE = 40
 
 
@@ -42,7 +42,7 @@ def _visible(dense, w, h):
     idx = np.flatnonzero(inside)
     if len(idx) < 2:
         return None
-    visible = dense[max(idx[0] - 1, 0):min(idx[-1] + 1, len(dense) - 1) + 1]
+    visible = dense[max(idx[0] - 1, 0) : min(idx[-1] + 1, len(dense) - 1) + 1]
     keep = list(range(0, len(visible), max(1, len(visible) // POINTS_PER_LINE)))
     if keep[-1] != len(visible) - 1:
         keep.append(len(visible) - 1)
@@ -157,16 +157,24 @@ def caveline(f):
         core = np.zeros((h, w), np.uint8)
         draw_polyline(core, f.points, max(1, f.width_px // 3))
         glow *= 1 + 0.35 * core[ys, xs].astype(np.float32) * (1 / 255)
-    composite(f.image, ys, xs, coverage[ys, xs].astype(np.float32) * (1 / 255),
-              linear(f.line_rgb) * f.low.at(f.line_light, ys, xs) * glow[:, None])
+    composite(
+        f.image,
+        ys,
+        xs,
+        coverage[ys, xs].astype(np.float32) * (1 / 255),
+        linear(f.line_rgb) * f.low.at(f.line_light, ys, xs) * glow[:, None],
+    )
     f.mask = np.zeros((h, w), np.uint8)
     draw_polyline(f.mask, f.points, f.width_px, value=1, antialias=False)
     f.lines_meta = [_line_meta(f.points, f.width_px, f.line_rgb)]
 
 
 def _line_meta(points, width_px, srgb):
-    return {"points": [[round(float(x), 1), round(float(y), 1)] for x, y in points],
-            "width_px": round(float(width_px), 2), "line_rgb": [int(round(float(v) * 255)) for v in srgb]}
+    return {
+        "points": [[round(float(x), 1), round(float(y), 1)] for x, y in points],
+        "width_px": round(float(width_px), 2),
+        "line_rgb": [int(round(float(v) * 255)) for v in srgb],
+    }
 
 
 def ropes(f):
@@ -178,8 +186,11 @@ def ropes(f):
     lines = [(f.points, f.width_px, f.line_rgb)]
     for pts in extra_lines(f):
         width = f.width_px * rng.uniform(0.5, 1.5)
-        srgb = f.line_rgb if rng.random() < 0.5 else np.asarray(
-            list(LINE_COLOURS.values())[int(rng.integers(len(LINE_COLOURS)))], np.float32)
+        srgb = (
+            f.line_rgb
+            if rng.random() < 0.5
+            else np.asarray(list(LINE_COLOURS.values())[int(rng.integers(len(LINE_COLOURS)))], np.float32)
+        )
         lines.append((pts, max(width, 0.3 * f.scale), srgb))
     if look.tie_off:
         _tie_off_rock(f)
@@ -201,8 +212,13 @@ def ropes(f):
         coverage = np.zeros((f.h, f.w), np.uint8)
         fill_polygon(coverage, knot)
         ys, xs = nonzero(coverage)
-        composite(f.image, ys, xs, coverage[ys, xs] * np.float32(1 / 255),
-                  linear(f.line_rgb) * 0.8 * f.low.at(f.line_light, ys, xs))
+        composite(
+            f.image,
+            ys,
+            xs,
+            coverage[ys, xs] * np.float32(1 / 255),
+            linear(f.line_rgb) * 0.8 * f.low.at(f.line_light, ys, xs),
+        )
         fill_polygon(f.mask, knot, 1, antialias=False)
     f.lines_meta = [_line_meta(p, wd, c) for p, wd, c in lines]
 
@@ -291,9 +307,15 @@ def markers(f):
             fill_polygon(coverage, poly)
             fill_polygon(premultiplied, poly, colour)
             fill_polygon(blocked, poly, 1, antialias=False)
-        f.markers_meta.append({"kind": kind, "x": round(float(p[0]), 1), "y": round(float(p[1]), 1),
-                               "size_px": round(float(size_px), 1),
-                               "angle_deg": round(math.degrees(math.atan2(d[1], d[0])), 1)})
+        f.markers_meta.append(
+            {
+                "kind": kind,
+                "x": round(float(p[0]), 1),
+                "y": round(float(p[1]), 1),
+                "size_px": round(float(size_px), 1),
+                "angle_deg": round(math.degrees(math.atan2(d[1], d[0])), 1),
+            }
+        )
     if f.look is not None and f.look.reel:  # a reel still paying out line: a spool with a handle
         p, d = point_along(f.points, rng.uniform(0.6, 0.95))
         r = max(4.0, rng.uniform(18, 40) * scale)
@@ -302,8 +324,15 @@ def markers(f):
         for layer, value, aa in ((coverage, 255, True), (premultiplied, colour, True), (blocked, 1, False)):
             fill_circle(layer, p, r, value, aa)
             draw_polyline(layer, handle, max(2, int(0.25 * r)), value, aa)
-        f.markers_meta.append({"kind": "reel", "x": round(float(p[0]), 1), "y": round(float(p[1]), 1),
-                               "size_px": round(2 * r, 1), "angle_deg": round(math.degrees(math.atan2(d[1], d[0])), 1)})
+        f.markers_meta.append(
+            {
+                "kind": "reel",
+                "x": round(float(p[0]), 1),
+                "y": round(float(p[1]), 1),
+                "size_px": round(2 * r, 1),
+                "angle_deg": round(math.degrees(math.atan2(d[1], d[0])), 1),
+            }
+        )
     if f.markers_meta:
         ys, xs = nonzero(coverage)
         a = coverage[ys, xs].astype(np.float32)

@@ -52,30 +52,54 @@ class SiteStyle:
 
 SITE_STYLES = {
     "florida": SiteStyle(
-        rock_light=(0.60, 0.54, 0.44), rock_dark=(0.30, 0.26, 0.20),
-        water_attenuation_per_m=(0.24, 0.11, 0.20), haze=(0.30, 0.34, 0.24),
+        rock_light=(0.60, 0.54, 0.44),
+        rock_dark=(0.30, 0.26, 0.20),
+        water_attenuation_per_m=(0.24, 0.11, 0.20),
+        haze=(0.30, 0.34, 0.24),
         line_colours=((0.80, 0.80, 0.75), (0.68, 0.68, 0.64), (0.76, 0.73, 0.62), (0.88, 0.88, 0.85)),
-        line_width_px_at_960=(2.0, 4.0), line_brightness=(0.45, 0.95), stalactites=(0, 2), columns=(0, 0), flowstone=0.1,
+        line_width_px_at_960=(2.0, 4.0),
+        line_brightness=(0.45, 0.95),
+        stalactites=(0, 2),
+        columns=(0, 0),
+        flowstone=0.1,
         speleothem_colour=(0.62, 0.58, 0.50),
     ),
     "mexico": SiteStyle(
-        rock_light=(0.86, 0.83, 0.75), rock_dark=(0.62, 0.58, 0.50),
-        water_attenuation_per_m=(0.22, 0.07, 0.05), haze=(0.18, 0.30, 0.40),
+        rock_light=(0.86, 0.83, 0.75),
+        rock_dark=(0.62, 0.58, 0.50),
+        water_attenuation_per_m=(0.22, 0.07, 0.05),
+        haze=(0.18, 0.30, 0.40),
         line_colours=((0.96, 0.86, 0.14), (0.92, 0.78, 0.18), (0.98, 0.92, 0.30)),
-        line_width_px_at_960=(6.0, 11.0), line_brightness=(0.75, 1.05), stalactites=(6, 20), columns=(1, 3), flowstone=0.35,
+        line_width_px_at_960=(6.0, 11.0),
+        line_brightness=(0.75, 1.05),
+        stalactites=(6, 20),
+        columns=(1, 3),
+        flowstone=0.35,
         speleothem_colour=(0.88, 0.85, 0.78),
     ),
     "spain": SiteStyle(
-        rock_light=(0.54, 0.49, 0.44), rock_dark=(0.34, 0.26, 0.20),
-        water_attenuation_per_m=(0.20, 0.09, 0.12), haze=(0.24, 0.31, 0.30),
+        rock_light=(0.54, 0.49, 0.44),
+        rock_dark=(0.34, 0.26, 0.20),
+        water_attenuation_per_m=(0.20, 0.09, 0.12),
+        haze=(0.24, 0.31, 0.30),
         line_colours=((1.00, 0.50, 0.10), (0.96, 0.40, 0.08), (1.00, 0.58, 0.16)),
-        line_width_px_at_960=(5.0, 10.0), line_brightness=(0.75, 1.05), stalactites=(0, 4), columns=(0, 1), flowstone=0.15,
+        line_width_px_at_960=(5.0, 10.0),
+        line_brightness=(0.75, 1.05),
+        stalactites=(0, 4),
+        columns=(0, 1),
+        flowstone=0.15,
         speleothem_colour=(0.64, 0.58, 0.50),
     ),
 }
 
-MARKER_COLOURS = ((0.12, 0.12, 0.12), (0.95, 0.45, 0.08), (0.95, 0.95, 0.92), (0.15, 0.35, 0.80),
-                  (0.85, 0.12, 0.10), (0.95, 0.85, 0.15))
+MARKER_COLOURS = (
+    (0.12, 0.12, 0.12),
+    (0.95, 0.45, 0.08),
+    (0.95, 0.95, 0.92),
+    (0.15, 0.35, 0.80),
+    (0.85, 0.12, 0.10),
+    (0.95, 0.85, 0.15),
+)
 
 # --------------------------------------------------------------------------------------------
 # The broad space
@@ -90,8 +114,12 @@ WATER_CASTS = {
     "neutral": ((0.06, 0.06, 0.06), (0.25, 0.25, 0.25)),  # almost no cast: for tests and references
 }
 LINE_COLOURS = {
-    "white": (0.93, 0.93, 0.91), "grey": (0.62, 0.62, 0.60), "yellow": (0.96, 0.86, 0.14),
-    "orange": (1.00, 0.50, 0.10), "green": (0.35, 0.85, 0.25), "black": (0.10, 0.10, 0.10),
+    "white": (0.93, 0.93, 0.91),
+    "grey": (0.62, 0.62, 0.60),
+    "yellow": (0.96, 0.86, 0.14),
+    "orange": (1.00, 0.50, 0.10),
+    "green": (0.35, 0.85, 0.25),
+    "black": (0.10, 0.10, 0.10),
 }
 LINE_WEAR = ("new", "faded", "dirty")
 MIN_LINE_PX = 0.5  # in the frame's pixels: thinner is invisible at that size, yet its mask would say "line"
@@ -121,12 +149,20 @@ SCENES = {
     "sediment": Scene((0.70, 0.64, 0.52), (0.42, 0.37, 0.29), (0.66, 0.60, 0.50), floor=True, grain=0.6),
     "clay": Scene((0.56, 0.40, 0.26), (0.32, 0.21, 0.13), (0.60, 0.46, 0.32), grain=0.35, flowstone=0.0),
     "flowstone": Scene((0.86, 0.80, 0.68), (0.58, 0.52, 0.42), (0.88, 0.84, 0.74), flowstone=0.6, stalactites=(0, 4)),
-    "speleothems": Scene((0.84, 0.81, 0.74), (0.58, 0.54, 0.47), (0.90, 0.87, 0.80), stalactites=(8, 24),
-                         columns=(1, 4), flowstone=0.3),
-    "restriction": Scene((0.50, 0.45, 0.38), (0.24, 0.21, 0.17), (0.55, 0.50, 0.42), void_size=(0.03, 0.08),
-                         void_depth_m=(0.5, 2.0)),
-    "open_water": Scene((0.46, 0.43, 0.38), (0.22, 0.20, 0.17), (0.50, 0.46, 0.40), void_size=(0.6, 1.1),
-                        void_depth_m=(8.0, 20.0), grain=0.7),
+    "speleothems": Scene(
+        (0.84, 0.81, 0.74), (0.58, 0.54, 0.47), (0.90, 0.87, 0.80), stalactites=(8, 24), columns=(1, 4), flowstone=0.3
+    ),
+    "restriction": Scene(
+        (0.50, 0.45, 0.38), (0.24, 0.21, 0.17), (0.55, 0.50, 0.42), void_size=(0.03, 0.08), void_depth_m=(0.5, 2.0)
+    ),
+    "open_water": Scene(
+        (0.46, 0.43, 0.38),
+        (0.22, 0.20, 0.17),
+        (0.50, 0.46, 0.40),
+        void_size=(0.6, 1.1),
+        void_depth_m=(8.0, 20.0),
+        grain=0.7,
+    ),
 }
 
 
@@ -140,11 +176,15 @@ class Family:
     scenes: tuple[str, ...] | None = None
 
     def contains(self, look: Look) -> bool:
-        return ((self.water is None or look.water in self.water)
-                and (self.line_colours is None or look.line_colour in self.line_colours)
-                and (self.line_width_px_at_960 is None
-                     or self.line_width_px_at_960[0] <= look.line_width_px_at_960 <= self.line_width_px_at_960[1])
-                and (self.scenes is None or look.scene in self.scenes))
+        return (
+            (self.water is None or look.water in self.water)
+            and (self.line_colours is None or look.line_colour in self.line_colours)
+            and (
+                self.line_width_px_at_960 is None
+                or self.line_width_px_at_960[0] <= look.line_width_px_at_960 <= self.line_width_px_at_960[1]
+            )
+            and (self.scenes is None or look.scene in self.scenes)
+        )
 
 
 FAMILIES = {
@@ -171,14 +211,20 @@ class BroadSpace:
 
     def only(self, family: Family) -> BroadSpace:
         """This space narrowed to `family` (what a held-out test set is drawn from)."""
+
         def pick(mine, theirs):
             return mine if theirs is None else tuple(v for v in mine if v in theirs) or tuple(theirs)
+
         width = self.line_width_px_at_960
         if family.line_width_px_at_960 is not None:
             width = family.line_width_px_at_960
-        return dataclasses.replace(self, water=pick(self.water, family.water),
-                                   line_colours=pick(self.line_colours, family.line_colours),
-                                   line_width_px_at_960=width, scenes=pick(self.scenes, family.scenes))
+        return dataclasses.replace(
+            self,
+            water=pick(self.water, family.water),
+            line_colours=pick(self.line_colours, family.line_colours),
+            line_width_px_at_960=width,
+            scenes=pick(self.scenes, family.scenes),
+        )
 
     def without(self, *families: Family) -> BroadSpace:
         """This space with `families` left out (what a training set is drawn from)."""
@@ -193,39 +239,39 @@ class Look:
     water: str
     attenuation_per_m: RGB
     haze_srgb: RGB
-    turbidity: float            # 0 clear .. 1 silt-out: haze, backscatter, blur
-    lights: int                 # lamps on the vehicle (1 or 2)
-    hot_spot: float             # strength of the lamp's bright centre
-    falloff_exponent: float     # light falls as 1 / d ** this (2 for a point source)
-    ambient: float              # light beyond the lamp's cone (0: darkness)
+    turbidity: float  # 0 clear .. 1 silt-out: haze, backscatter, blur
+    lights: int  # lamps on the vehicle (1 or 2)
+    hot_spot: float  # strength of the lamp's bright centre
+    falloff_exponent: float  # light falls as 1 / d ** this (2 for a point source)
+    ambient: float  # light beyond the lamp's cone (0: darkness)
     line_colour: str
     line_srgb: RGB
-    line_wear: str              # new, faded or dirty
+    line_wear: str  # new, faded or dirty
     line_width_px_at_960: float
-    line_width_px: float        # in this frame's pixels: the width at 960 scaled, at least MIN_LINE_PX
-    line_layout: str            # single, junction, tee or crossing
-    sag: float                  # of the span, as a fraction of its length
-    curvature: float            # lateral wander between tie-offs, fraction of the frame diagonal
-    twist: float                # contrast of the laid rope's strands
-    fuzz: float                 # frayed fibres at the rope's edge
-    loop: bool                  # a slack loop
+    line_width_px: float  # in this frame's pixels: the width at 960 scaled, at least MIN_LINE_PX
+    line_layout: str  # single, junction, tee or crossing
+    sag: float  # of the span, as a fraction of its length
+    curvature: float  # lateral wander between tie-offs, fraction of the frame diagonal
+    twist: float  # contrast of the laid rope's strands
+    fuzz: float  # frayed fibres at the rope's edge
+    loop: bool  # a slack loop
     knots: int
-    tie_off: bool               # the line ends on a rock in view
-    markers: int                # arrows, cookies and REMs
+    tie_off: bool  # the line ends on a rock in view
+    markers: int  # arrows, cookies and REMs
     reel: bool
-    silt_cloud: bool            # a cloud of silt hiding part of the line
+    silt_cloud: bool  # a cloud of silt hiding part of the line
     distractors: tuple[str, ...]
     exposure: float
-    white_balance: RGB          # per-channel gains the camera applies
+    white_balance: RGB  # per-channel gains the camera applies
     noise_sigma: float
     defocus_sigma_px: float
     motion_blur_px: float
-    distortion_k1: float        # radial lens distortion (barrel < 0)
+    distortion_k1: float  # radial lens distortion (barrel < 0)
     vignetting: float
     jpeg_quality: int
-    video_blocks: bool          # a second, blocky compression pass like a video codec's
+    video_blocks: bool  # a second, blocky compression pass like a video codec's
     interlaced: bool
-    rolling_shutter_px: float   # horizontal skew from top to bottom row
+    rolling_shutter_px: float  # horizontal skew from top to bottom row
 
     def asdict(self) -> dict:
         out = {}
@@ -281,25 +327,44 @@ def _draw_look(rng, space: BroadSpace, size, fixed) -> Look:
     if rng.random() < space.distractor_rate:
         picks = rng.random(len(DISTRACTORS)) < 0.4
         picks[int(rng.integers(len(DISTRACTORS)))] = True
-        distractors = tuple(d for d, p in zip(DISTRACTORS, picks) if p)
+        distractors = tuple(d for d, p in zip(DISTRACTORS, picks, strict=True) if p)
     look = dict(
-        scene=choose(space.scenes), water=water, attenuation_per_m=attenuation, haze_srgb=tuple(haze),
-        turbidity=turbidity, lights=int(1 + (rng.random() < 0.4)), hot_spot=float(rng.uniform(0.1, 1.2)),
-        falloff_exponent=float(rng.uniform(1.4, 2.4)), ambient=float(rng.uniform(0.0, 0.05) ** 1.5),
-        line_colour=line_colour, line_srgb=tuple(float(v) for v in srgb), line_wear=wear,
-        line_width_px_at_960=width_960, line_width_px=max(width_960 * scale, MIN_LINE_PX),
+        scene=choose(space.scenes),
+        water=water,
+        attenuation_per_m=attenuation,
+        haze_srgb=tuple(haze),
+        turbidity=turbidity,
+        lights=int(1 + (rng.random() < 0.4)),
+        hot_spot=float(rng.uniform(0.1, 1.2)),
+        falloff_exponent=float(rng.uniform(1.4, 2.4)),
+        ambient=float(rng.uniform(0.0, 0.05) ** 1.5),
+        line_colour=line_colour,
+        line_srgb=tuple(float(v) for v in srgb),
+        line_wear=wear,
+        line_width_px_at_960=width_960,
+        line_width_px=max(width_960 * scale, MIN_LINE_PX),
         line_layout=choose(LINE_LAYOUTS) if rng.random() < 0.45 else "single",
-        sag=float(rng.uniform(0.0, 0.12)), curvature=float(rng.uniform(0.0, 0.05)),
-        twist=float(rng.uniform(0.0, 0.5)), fuzz=float(rng.uniform(0.0, 0.5)), loop=bool(rng.random() < 0.12),
-        knots=int(rng.choice([0, 0, 0, 1, 2])), tie_off=bool(rng.random() < 0.2),
-        markers=int(rng.choice([0, 0, 1, 1, 2, 3, 4])), reel=bool(rng.random() < 0.08),
-        silt_cloud=bool(rng.random() < 0.15), distractors=distractors,
+        sag=float(rng.uniform(0.0, 0.12)),
+        curvature=float(rng.uniform(0.0, 0.05)),
+        twist=float(rng.uniform(0.0, 0.5)),
+        fuzz=float(rng.uniform(0.0, 0.5)),
+        loop=bool(rng.random() < 0.12),
+        knots=int(rng.choice([0, 0, 0, 1, 2])),
+        tie_off=bool(rng.random() < 0.2),
+        markers=int(rng.choice([0, 0, 1, 1, 2, 3, 4])),
+        reel=bool(rng.random() < 0.08),
+        silt_cloud=bool(rng.random() < 0.15),
+        distractors=distractors,
         exposure=float(math.exp(rng.uniform(math.log(0.45), math.log(2.5)))),
         white_balance=tuple(float(v) for v in rng.uniform(0.75, 1.3, 3)),
-        noise_sigma=float(rng.uniform(0.004, 0.05)), defocus_sigma_px=float(rng.uniform(0.3, 2.5) * max(scale, 0.4)),
-        motion_blur_px=motion, distortion_k1=float(rng.uniform(-0.3, 0.1)) if rng.random() < 0.3 else 0.0,
-        vignetting=float(rng.uniform(0.0, 0.7)), jpeg_quality=int(rng.integers(20, 96)),
-        video_blocks=bool(rng.random() < 0.2), interlaced=bool(rng.random() < 0.1),
+        noise_sigma=float(rng.uniform(0.004, 0.05)),
+        defocus_sigma_px=float(rng.uniform(0.3, 2.5) * max(scale, 0.4)),
+        motion_blur_px=motion,
+        distortion_k1=float(rng.uniform(-0.3, 0.1)) if rng.random() < 0.3 else 0.0,
+        vignetting=float(rng.uniform(0.0, 0.7)),
+        jpeg_quality=int(rng.integers(20, 96)),
+        video_blocks=bool(rng.random() < 0.2),
+        interlaced=bool(rng.random() < 0.1),
         rolling_shutter_px=float(rng.uniform(-12, 12) * scale) if rng.random() < 0.15 else 0.0,
     )
     look.update(fixed)
@@ -318,8 +383,16 @@ def _draw_look(rng, space: BroadSpace, size, fixed) -> Look:
 def style_of(look: Look) -> SiteStyle:
     """The site style a broad frame's rock, water and line steps read."""
     scene = SCENES[look.scene]
-    return SiteStyle(rock_light=scene.rock_light, rock_dark=scene.rock_dark,
-                     water_attenuation_per_m=look.attenuation_per_m, haze=look.haze_srgb,
-                     line_colours=(look.line_srgb,), line_width_px_at_960=(look.line_width_px_at_960,) * 2,
-                     line_brightness=(1.0, 1.0), stalactites=scene.stalactites, columns=scene.columns,
-                     flowstone=scene.flowstone, speleothem_colour=scene.speleothem_colour)
+    return SiteStyle(
+        rock_light=scene.rock_light,
+        rock_dark=scene.rock_dark,
+        water_attenuation_per_m=look.attenuation_per_m,
+        haze=look.haze_srgb,
+        line_colours=(look.line_srgb,),
+        line_width_px_at_960=(look.line_width_px_at_960,) * 2,
+        line_brightness=(1.0, 1.0),
+        stalactites=scene.stalactites,
+        columns=scene.columns,
+        flowstone=scene.flowstone,
+        speleothem_colour=scene.speleothem_colour,
+    )

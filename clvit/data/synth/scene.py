@@ -41,7 +41,7 @@ def speleothems(rng, w, h, style: SiteStyle, scale):
         ts = np.linspace(0, 1, 7)
         widths = half * (1 - ts) ** rng.uniform(0.6, 1.4) * rng.uniform(0.85, 1.15, 7)
         ys = base_y + (tip_y - base_y) * ts
-        xs = x + rng.uniform(-0.4, 0.4) * half * ts ** 2
+        xs = x + rng.uniform(-0.4, 0.4) * half * ts**2
         poly = np.concatenate([np.stack([xs - widths, ys], 1), np.stack([xs + widths, ys], 1)[::-1]])
         fill_polygon(layer, poly)
     for _ in range(int(rng.integers(style.columns[0], style.columns[1] + 1))):
@@ -49,7 +49,7 @@ def speleothems(rng, w, h, style: SiteStyle, scale):
         waist = rng.uniform(8, 36) * scale + 1
         ys = np.linspace(-0.05 * h, 1.05 * h, 11)
         u = np.abs(np.linspace(-1, 1, 11))
-        widths = waist * (1 + 1.8 * u ** 2) * rng.uniform(0.85, 1.15, 11)
+        widths = waist * (1 + 1.8 * u**2) * rng.uniform(0.85, 1.15, 11)
         xs = x + np.cumsum(rng.normal(0, 0.12 * waist, 11))
         poly = np.concatenate([np.stack([xs - widths, ys], 1), np.stack([xs + widths, ys], 1)[::-1]])
         if rng.random() < 0.35:
@@ -59,18 +59,17 @@ def speleothems(rng, w, h, style: SiteStyle, scale):
     return layer, front
 
 
-
-
 def rock(f):
     """Rock texture with relief shading: blotches, ledges, flowstone and speleothem bumps at
     coarse scales (quarter res), grain at fine scales (full res)."""
     rng, w, h, low, lsize, st = f.rng, f.w, f.h, f.low, f.lsize, f.st
     coarse = fractal_noise(rng, lsize, (3, 7, 16, 40))
     ridges = 1.0 - np.abs(value_noise(rng, lsize, rng.uniform(5, 12)) * 2 - 1)
-    coarse += rng.uniform(0.3, 1.0) * ridges ** 4  # ledges and cracks
+    coarse += rng.uniform(0.3, 1.0) * ridges**4  # ledges and cracks
     if st.flowstone:  # vertical streaks where water ran down the wall, in patches
-        streaks = cv2.resize(rng.random((3, max(4, int(lsize[0] / 2))), dtype=np.float32), lsize,
-                             interpolation=cv2.INTER_CUBIC)
+        streaks = cv2.resize(
+            rng.random((3, max(4, int(lsize[0] / 2))), dtype=np.float32), lsize, interpolation=cv2.INTER_CUBIC
+        )
         coarse += st.flowstone * 4.0 * streaks * value_noise(rng, lsize, 3)
     crevices = coarse - cv2.GaussianBlur(coarse, (0, 0), 3)  # hollows collect no light
     spel, f.front_columns = speleothems(rng, w, h, st, f.scale)
@@ -85,8 +84,9 @@ def rock(f):
     rock_colour *= np.clip(1 + 0.6 * crevices, 0.3, 1.4)[..., None]
     if f.horizon_y is not None:  # sediment floor: paler, smooth, rippled where the current ran
         floor = np.clip((low.y - f.horizon_y) / (0.05 * h), 0, 1)[..., None]
-        ripples = 0.85 + 0.15 * np.sin(low.y * (rng.uniform(0.15, 0.4) / max(f.scale, 0.25))
-                                       + 3 * value_noise(rng, lsize, 4))
+        ripples = 0.85 + 0.15 * np.sin(
+            low.y * (rng.uniform(0.15, 0.4) / max(f.scale, 0.25)) + 3 * value_noise(rng, lsize, 4)
+        )
         rock_colour += floor * (linear(_SEDIMENT_RGB) * f.tint * ripples[..., None] - rock_colour)
 
     grain_a = value_noise(rng, (w, h), 110 * f.tex) - 0.5
@@ -145,8 +145,9 @@ def occluders(f):
     near_m = rng.uniform(0.4, 0.9)
     lit = (f.gain * rng.uniform(0.05, 0.35) / (near_m * near_m)) * np.exp(-2 * near_m * f.beta)
     # round it off: darker towards its outline, like a boulder lit from the front
-    dome = cv2.GaussianBlur(cv2.resize(coverage, f.lsize, interpolation=cv2.INTER_AREA).astype(np.float32),
-                            (0, 0), 0.02 * low.lw) * (1 / 255)
+    dome = cv2.GaussianBlur(
+        cv2.resize(coverage, f.lsize, interpolation=cv2.INTER_AREA).astype(np.float32), (0, 0), 0.02 * low.lw
+    ) * (1 / 255)
     light = low.at(f.cone, ys, xs, nearest=True) * np.sqrt(low.at(dome, ys, xs, nearest=True))
     face = linear(f.st.speleothem_colour) * lit * f.shade[h - 1 - ys, w - 1 - xs, None]  # wall texture, flipped
     composite(f.image, ys, xs, coverage[ys, xs].astype(np.float32) * (1 / 255), face * light[:, None])

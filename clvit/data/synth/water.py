@@ -39,8 +39,9 @@ def lamp_and_water(f):
     f.cone = _cone(low, lamp, f.radius, aspect, hot_spot) + ambient
     if look is not None and look.lights == 2:  # a second lamp: two hot spots, two shadows
         second = np.array([rng.uniform(0.1, 0.9) * w, rng.uniform(0.1, 0.9) * h], np.float32)
-        f.cone += rng.uniform(0.4, 1.0) * _cone(low, second, rng.uniform(0.2, 0.5) * w, rng.uniform(0.75, 1.3),
-                                                hot_spot * rng.uniform(0.5, 1.5))
+        f.cone += rng.uniform(0.4, 1.0) * _cone(
+            low, second, rng.uniform(0.2, 0.5) * w, rng.uniform(0.75, 1.3), hot_spot * rng.uniform(0.5, 1.5)
+        )
 
     # passage: walls near the frame edges, the cave going on into darkness somewhere
     scene = SCENES[look.scene] if look is not None else None
@@ -49,8 +50,10 @@ def lamp_and_water(f):
     sy = sx * rng.uniform(0.5, 1.1)
     void = np.exp(-(((low.x - vp[0]) / sx) ** 2 + ((low.y - vp[1]) / sy) ** 2))
     d_near = rng.uniform(0.7, 1.3)
-    depth = (d_near * (0.8 + 0.5 * value_noise(rng, f.lsize, 3))
-             + rng.uniform(*(scene.void_depth_m if scene else (3.0, 8.0))) * void)
+    depth = (
+        d_near * (0.8 + 0.5 * value_noise(rng, f.lsize, 3))
+        + rng.uniform(*(scene.void_depth_m if scene else (3.0, 8.0))) * void
+    )
     if scene is not None and scene.floor:  # a sediment floor: nearer towards the bottom of the frame
         f.horizon_y = float(rng.uniform(0.25, 0.6) * h)
         below = np.clip((low.y - f.horizon_y) / max(h - f.horizon_y, 1), 1e-3, 1)
@@ -83,8 +86,9 @@ def lamp_and_water(f):
         f.line_light = f.wall_light
     else:  # the line hangs in the water in front of the walls, nearer at one end than the other
         line_len = float(np.linalg.norm(np.diff(f.points, axis=0), axis=1).sum())
-        along = np.clip(((low.x - f.points[0, 0]) * f.axis[0] + (low.y - f.points[0, 1]) * f.axis[1])
-                        / max(line_len, 1), 0, 1)
+        along = np.clip(
+            ((low.x - f.points[0, 0]) * f.axis[0] + (low.y - f.points[0, 1]) * f.axis[1]) / max(line_len, 1), 0, 1
+        )
         d_a, d_b = d_near * rng.uniform(0.65, 1.1, 2)
         f.line_light = lit(f, d_a + (d_b - d_a) * along)
     if cond == "outside_light":  # the line in the dark, just visible as in the paper's Fig. 5d
@@ -100,7 +104,7 @@ def _cone(low, centre, radius_px, aspect, hot_spot):
 def lit(f, distance_m):
     """Lamp light that comes back from a surface `distance_m` away (per pixel of the low grid)."""
     d = distance_m[..., None]
-    falloff = d * d if f.falloff_exponent == 2.0 else d ** f.falloff_exponent
+    falloff = d * d if f.falloff_exponent == 2.0 else d**f.falloff_exponent
     return (f.gain * f.cone)[..., None] / falloff * np.exp(-2.0 * d * f.beta)
 
 
@@ -110,7 +114,7 @@ _SPECK_RGB = linear((0.85, 0.92, 0.95))
 def _add_specks(image, ys, xs, brightness, sigma_px):
     """Add small Gaussian dots (backscatter) at (ys, xs) without touching the rest of the frame."""
     r = max(1, int(math.ceil(2 * sigma_px)))
-    oy, ox = np.mgrid[-r:r + 1, -r:r + 1]
+    oy, ox = np.mgrid[-r : r + 1, -r : r + 1]
     weights = np.exp(-(oy * oy + ox * ox) / (2 * sigma_px * sigma_px)).astype(np.float32).ravel()
     h, w = image.shape[:2]
     yy = np.clip(ys[:, None] + oy.ravel()[None, :], 0, h - 1).ravel()
@@ -130,7 +134,6 @@ def backscatter(f):
     many = f.condition == "scattering" or (f.look is not None and f.look.turbidity > 0.4)
     for _ in range(int(rng.integers(0, 30 if many else 6))):
         c = (int(rng.integers(0, w)), int(rng.integers(0, h)))
-        cv2.circle(flakes, c, max(1, int(rng.uniform(3, 14) * f.scale)), int(rng.integers(20, 90)), -1,
-                   cv2.LINE_AA)
+        cv2.circle(flakes, c, max(1, int(rng.uniform(3, 14) * f.scale)), int(rng.integers(20, 90)), -1, cv2.LINE_AA)
     ys, xs = nonzero(flakes)
     f.image[ys, xs] += (flakes[ys, xs].astype(np.float32) * (0.0006 * f.gain))[:, None] * _SPECK_RGB

@@ -19,6 +19,7 @@ MAX_SIDE_PX = 4096
 PREVIEW_FRAMES_PER_SITE = 3
 # --------------------------------------------------------------------------------------------
 
+
 def parse_sites(sites, extra=()) -> list[str]:
     """'florida,mexico' or a list -> checked, de-duplicated site names in the order given; 'broad'
     draws from the whole broad space, `extra` names more (the keys of write_dataset's `spaces`)."""
@@ -38,9 +39,17 @@ def parse_sites(sites, extra=()) -> list[str]:
     return names
 
 
-def write_dataset(out, sites=SITES, per_site: int = 100, challenge: int = 0, size=(960, 540), seed: int = 0,
-                  preview: bool = False, progress: bool = True,
-                  spaces: dict[str, BroadSpace] | None = None) -> dict:
+def write_dataset(
+    out,
+    sites=SITES,
+    per_site: int = 100,
+    challenge: int = 0,
+    size=(960, 540),
+    seed: int = 0,
+    preview: bool = False,
+    progress: bool = True,
+    spaces: dict[str, BroadSpace] | None = None,
+) -> dict:
     """Render `per_site` frames for each site (and `challenge` CL-Challenge frames) into
 
         OUT/<site>/images/<site>_<index>.jpg   the frame (the camera's own JPEG, stored as is)
@@ -49,7 +58,8 @@ def write_dataset(out, sites=SITES, per_site: int = 100, challenge: int = 0, siz
 
     plus OUT/preview.png (a contact sheet) with `preview`. Site 'broad' draws every frame's look
     from the whole broad space; `spaces` adds named sites drawn from parts of it, e.g.
-    {"train": BroadSpace().without(FAMILIES["tannic"]), "tannic": BroadSpace().only(FAMILIES["tannic"])}. Returns a summary dict (the CLI's --json).
+    {"train": BroadSpace().without(FAMILIES["tannic"]), "tannic": BroadSpace().only(FAMILIES["tannic"])}.
+    Returns a summary dict (the CLI's --json).
     Frames listed in an earlier lines.jsonl but not rendered now are removed, so images, masks and
     lines.jsonl always agree.
     """
@@ -94,13 +104,24 @@ def write_dataset(out, sites=SITES, per_site: int = 100, challenge: int = 0, siz
             for index in range(count):
                 condition = CHALLENGE_CONDITIONS[index % len(CHALLENGE_CONDITIONS)] if site == CHALLENGE_SITE else None
                 style = BROAD_SITE if site in spaces else site
-                jpeg, image, mask, meta = render(style, frame_rng(seed, site, index), (w, h), condition,
-                                                 spaces.get(site))
+                jpeg, image, mask, meta = render(
+                    style, frame_rng(seed, site, index), (w, h), condition, spaces.get(site)
+                )
                 name = f"{site}_{index:05d}"
                 write_bytes(site_dir / "images" / f"{name}.jpg", jpeg)
                 write_image(site_dir / "masks" / f"{name}.png", mask * np.uint8(255))
-                lines.append(json.dumps({"name": name, "image": f"images/{name}.jpg", "mask": f"masks/{name}.png",
-                                         "site": site, **meta}, separators=(",", ":")))
+                lines.append(
+                    json.dumps(
+                        {
+                            "name": name,
+                            "image": f"images/{name}.jpg",
+                            "mask": f"masks/{name}.png",
+                            "site": site,
+                            **meta,
+                        },
+                        separators=(",", ":"),
+                    )
+                )
                 stale.discard(name)
                 if preview and index < PREVIEW_FRAMES_PER_SITE:
                     samples.setdefault(site, []).append((image, mask, meta["condition"] or name))
@@ -178,9 +199,9 @@ def contact_sheet(rows, panel_width: int = 320) -> np.ndarray:
             tinted = small.copy()
             tinted[small_mask] = (0.35 * tinted[small_mask] + 0.65 * np.array([255, 40, 200])).astype(np.uint8)
             y = top + caption_h
-            sheet[y:y + ph, left:left + panel_width] = small
-            sheet[y:y + ph, left + panel_width:left + 2 * panel_width] = tinted
-            cv2.putText(sheet, str(caption), (left + 2, top + caption_h - 5), font, 0.45, (200, 200, 200), 1,
-                        cv2.LINE_AA)
+            sheet[y : y + ph, left : left + panel_width] = small
+            sheet[y : y + ph, left + panel_width : left + 2 * panel_width] = tinted
+            cv2.putText(
+                sheet, str(caption), (left + 2, top + caption_h - 5), font, 0.45, (200, 200, 200), 1, cv2.LINE_AA
+            )
     return sheet
-

@@ -19,9 +19,23 @@ from .cvat import export_cvat, read_cvat_xml, write_cvat_xml
 from .importer import FORMATS, format_import, import_hand_labels, read_labels
 from .labelme import read_labelme_json
 from .labels import ImageLabel, ImportReport
-from .shapes import (DEFAULT_LINE_WIDTH_PX, mask_to_polygons, mask_to_rle_shape, render_caveline_mask,
-                     validate_shapes)
+from .shapes import DEFAULT_LINE_WIDTH_PX, mask_to_polygons, mask_to_rle_shape, render_caveline_mask, validate_shapes
 
-__all__ = ["FORMATS", "DEFAULT_LINE_WIDTH_PX", "ImageLabel", "ImportReport", "render_caveline_mask",
-           "validate_shapes", "mask_to_rle_shape", "read_labels", "read_cvat_xml", "read_coco_json",
-           "read_labelme_json", "import_hand_labels", "format_import", "mask_to_polygons", "write_cvat_xml", "export_cvat"]
+__all__ = [
+    "FORMATS",
+    "DEFAULT_LINE_WIDTH_PX",
+    "ImageLabel",
+    "ImportReport",
+    "render_caveline_mask",
+    "validate_shapes",
+    "mask_to_rle_shape",
+    "read_labels",
+    "read_cvat_xml",
+    "read_coco_json",
+    "read_labelme_json",
+    "import_hand_labels",
+    "format_import",
+    "mask_to_polygons",
+    "write_cvat_xml",
+    "export_cvat",
+]

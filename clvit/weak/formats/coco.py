@@ -10,9 +10,13 @@ from .labels import ImageLabel, ImportReport, check_claimed_size, read_json
 from .shapes import DEFAULT_LINE_WIDTH_PX, validate_shapes
 
 
-def read_coco_json(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH_PX,
-                   labels: set[str] | None = None, report: ImportReport | None = None,
-                   frame_size=None) -> list[ImageLabel]:
+def read_coco_json(
+    path: str | os.PathLike,
+    width_px: float = DEFAULT_LINE_WIDTH_PX,
+    labels: set[str] | None = None,
+    report: ImportReport | None = None,
+    frame_size=None,
+) -> list[ImageLabel]:
     """COCO instances JSON: each annotation's polygons (filled) or RLE; `labels` filters by
     category name. A box alone (``"segmentation": []``, as CVAT's COCO export writes every
     box) draws no caveline: it is skipped, not read as an empty label. (`width_px` is
@@ -21,13 +25,19 @@ def read_coco_json(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH
     path = Path(path)
     report = ImportReport() if report is None else report
     data = read_json(path)
-    if not isinstance(data, dict) or not isinstance(data.get("images"), list) \
-            or not isinstance(data.get("annotations"), list):
+    if (
+        not isinstance(data, dict)
+        or not isinstance(data.get("images"), list)
+        or not isinstance(data.get("annotations"), list)
+    ):
         raise ClvitError(f"{path}: not COCO JSON (expected an object with 'images' and 'annotations' lists)")
     if not isinstance(data.get("categories", []), list):
         raise ClvitError(f"{path}: 'categories' must be a list")
-    categories = {c["id"]: str(c.get("name", "")) for c in data.get("categories", [])
-                  if isinstance(c, dict) and _is_id(c.get("id"))}
+    categories = {
+        c["id"]: str(c.get("name", ""))
+        for c in data.get("categories", [])
+        if isinstance(c, dict) and _is_id(c.get("id"))
+    }
     images = {}
     for image in data["images"]:
         try:
@@ -57,7 +67,7 @@ def read_coco_json(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH
             for flat in segmentation:
                 if not isinstance(flat, list) or len(flat) < 6 or len(flat) % 2:
                     raise ClvitError(f"{at}: a polygon needs at least 3 points as [x1, y1, x2, y2, ...]")
-                shapes.append({"type": "polygon", "points": [flat[i:i + 2] for i in range(0, len(flat), 2)]})
+                shapes.append({"type": "polygon", "points": [flat[i : i + 2] for i in range(0, len(flat), 2)]})
         elif isinstance(segmentation, dict) and "counts" in segmentation and "size" in segmentation:
             shapes = [{"type": "rle", "size": segmentation["size"], "counts": segmentation["counts"]}]
         else:

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import os
 import xml.etree.ElementTree as ET
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 
@@ -19,15 +19,18 @@ from ...io import atomic_open, read_mask
 from .labels import ImageLabel, ImportReport, check_claimed_size
 from .shapes import DEFAULT_LINE_WIDTH_PX, mask_to_polygons, mask_to_rle_shape, validate_shapes
 
-
 SHAPE_TAGS = ("polyline", "polygon", "mask")
 EXPORT_KEY = "cvat_export"  # project config: frame name -> shapes `export_cvat` wrote for it
 
 
 # -------------------------------------------------------------------- in
-def read_cvat_xml(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH_PX,
-                  labels: set[str] | None = None, report: ImportReport | None = None,
-                  frame_size=None) -> list[ImageLabel]:
+def read_cvat_xml(
+    path: str | os.PathLike,
+    width_px: float = DEFAULT_LINE_WIDTH_PX,
+    labels: set[str] | None = None,
+    report: ImportReport | None = None,
+    frame_size=None,
+) -> list[ImageLabel]:
     """CVAT for images 1.1 XML: polylines (width: a numeric "width_px" or "width" attribute
     on the shape, else `width_px`), polygons, and masks. Each shape's `source` ("auto": made
     by a machine and not edited since; CVAT turns an edited one "semi-auto") is kept in
@@ -75,8 +78,17 @@ def read_cvat_xml(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH_
             sources.append(el.get("source", "manual"))
             report.keep(label)
         if shapes:
-            out.append(ImageLabel(name, width, height, validate_shapes(shapes, width, height, f"{path}: {name}"),
-                                  shape_labels, kinds, sources))
+            out.append(
+                ImageLabel(
+                    name,
+                    width,
+                    height,
+                    validate_shapes(shapes, width, height, f"{path}: {name}"),
+                    shape_labels,
+                    kinds,
+                    sources,
+                )
+            )
         else:
             report.empty_images.append(name)
     return out
@@ -98,7 +110,9 @@ def _cvat_width_attribute(el: ET.Element, default: float, at: str) -> float:
             try:
                 return float(attribute.text)
             except (TypeError, ValueError):
-                raise ClvitError(f"{at}: attribute {attribute.get('name')} = {attribute.text!r} is not a number") from None
+                raise ClvitError(
+                    f"{at}: attribute {attribute.get('name')} = {attribute.text!r} is not a number"
+                ) from None
     return default
 
 
@@ -116,13 +130,18 @@ def _cvat_mask_shape(el: ET.Element, width: int, height: int, at: str) -> dict:
         raise ClvitError(f"{at}: run lengths add up to {sum(runs)}, expected {box_w * box_h} (= {box_w}x{box_h})")
     values = np.repeat(np.arange(len(runs)) % 2, runs).astype(np.uint8)
     mask = np.zeros((height, width), np.uint8)
-    mask[top:top + box_h, left:left + box_w] = values.reshape(box_h, box_w)
+    mask[top : top + box_h, left : left + box_w] = values.reshape(box_h, box_w)
     return mask_to_rle_shape(mask)
 
 
 # -------------------------------------------------------------------- out
-def write_cvat_xml(path: str | os.PathLike, images: Iterable[tuple[str, np.ndarray]],
-                   label: str = "caveline", shape: str = "mask", task_name: str = "clvit predictions") -> list[int]:
+def write_cvat_xml(
+    path: str | os.PathLike,
+    images: Iterable[tuple[str, np.ndarray]],
+    label: str = "caveline",
+    shape: str = "mask",
+    task_name: str = "clvit predictions",
+) -> list[int]:
     """Write masks as a CVAT for images 1.1 XML file; returns the number of shapes written
     for each image.
 
@@ -156,9 +175,17 @@ def write_cvat_xml(path: str | os.PathLike, images: Iterable[tuple[str, np.ndarr
         elif mask.any():
             ys, xs = np.nonzero(mask)
             top, left, bottom, right = ys.min(), xs.min(), ys.max(), xs.max()
-            runs = _run_lengths(mask[top:bottom + 1, left:right + 1].ravel())
-            ET.SubElement(image, "mask", rle=", ".join(map(str, runs)), left=str(left), top=str(top),
-                          width=str(right - left + 1), height=str(bottom - top + 1), **common)
+            runs = _run_lengths(mask[top : bottom + 1, left : right + 1].ravel())
+            ET.SubElement(
+                image,
+                "mask",
+                rle=", ".join(map(str, runs)),
+                left=str(left),
+                top=str(top),
+                width=str(right - left + 1),
+                height=str(bottom - top + 1),
+                **common,
+            )
             written[-1] += 1
     size.text = str(len(written))
     ET.indent(root)
@@ -175,8 +202,13 @@ def _run_lengths(values: np.ndarray) -> list[int]:
     return runs if values[0] == 0 else [0] + runs
 
 
-def export_cvat(project, path: str | os.PathLike, statuses: Iterable[str] | None = None,
-                shape: str = "mask", label: str = "caveline") -> dict:
+def export_cvat(
+    project,
+    path: str | os.PathLike,
+    statuses: Iterable[str] | None = None,
+    shape: str = "mask",
+    label: str = "caveline",
+) -> dict:
     """Write the latest prediction of each frame (optionally only frames with `statuses`)
     as CVAT XML, for correction in CVAT; import the corrected file back with
     `clvit.weak.formats.import_hand_labels(..., fmt="cvat")`. Returns {"images", "shapes", "path"}."""
@@ -188,10 +220,9 @@ def export_cvat(project, path: str | os.PathLike, statuses: Iterable[str] | None
             pairs.append((frame, read_mask(mask_path)))
     if not pairs:
         raise ClvitError(f"{project.root}: no predicted frames to export (run 'clvit weak predict' first)")
-    written = write_cvat_xml(path, [(Path(frame.image).name, mask) for frame, mask in pairs], label=label,
-                             shape=shape)
+    written = write_cvat_xml(path, [(Path(frame.image).name, mask) for frame, mask in pairs], label=label, shape=shape)
     # Remembered so an import can tell a prediction the annotator deleted (an image with no
     # shape left) from one never exported.
-    exported = {**project.config.get(EXPORT_KEY, {}), **{f.name: n for (f, _), n in zip(pairs, written)}}
+    exported = {**project.config.get(EXPORT_KEY, {}), **{f.name: n for (f, _), n in zip(pairs, written, strict=True)}}
     project.set_config(**{EXPORT_KEY: exported})
     return {"images": len(pairs), "shapes": sum(written), "path": str(path)}

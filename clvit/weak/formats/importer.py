@@ -1,14 +1,14 @@
 """Annotation files into a project: read any of the formats, match images to frames, save.
 
-    import_hand_labels(project, "annotations.xml", "cvat", by="alice")   # what `clvit weak import` runs
+import_hand_labels(project, "annotations.xml", "cvat", by="alice")   # what `clvit weak import` runs
 """
 
 from __future__ import annotations
 
 import os
 from collections import Counter
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 from ...errors import ClvitError
 from ...io import image_size, read_image
@@ -21,9 +21,14 @@ from .shapes import DEFAULT_LINE_WIDTH_PX, MAX_LINE_WIDTH_PX
 FORMATS = ("cvat", "coco", "labelme")
 
 
-def read_labels(path: str | os.PathLike, fmt: str, width_px: float = DEFAULT_LINE_WIDTH_PX,
-                labels: Iterable[str] | None = None, report: ImportReport | None = None,
-                frame_size=None) -> list[ImageLabel]:
+def read_labels(
+    path: str | os.PathLike,
+    fmt: str,
+    width_px: float = DEFAULT_LINE_WIDTH_PX,
+    labels: Iterable[str] | None = None,
+    report: ImportReport | None = None,
+    frame_size=None,
+) -> list[ImageLabel]:
     """Read an annotation file (or, for LabelMe, a folder of them) in format `fmt`.
 
     `width_px` is the drawn width of polylines that do not carry their own; `labels` keeps
@@ -52,9 +57,15 @@ def read_labels(path: str | os.PathLike, fmt: str, width_px: float = DEFAULT_LIN
     return items
 
 
-def import_hand_labels(project, path: str | os.PathLike, fmt: str, by: str,
-                       width_px: float = DEFAULT_LINE_WIDTH_PX, labels: Iterable[str] | None = None,
-                       dry_run: bool = False) -> dict:
+def import_hand_labels(
+    project,
+    path: str | os.PathLike,
+    fmt: str,
+    by: str,
+    width_px: float = DEFAULT_LINE_WIDTH_PX,
+    labels: Iterable[str] | None = None,
+    dry_run: bool = False,
+) -> dict:
     """Read an annotation file and save each image's mask as the hand label of the project
     frame with the same name (matched by file name, then by stem; folders are ignored).
 
@@ -112,8 +123,7 @@ def import_hand_labels(project, path: str | os.PathLike, fmt: str, by: str,
             matched.append((frame, ImageLabel(name, None, None, [], [])))
             deleted.append(frame.name)
     _refuse_repeated_frames(path, matched)
-    untouched = [f.name for f, item in matched
-                 if item.machine_made and len(item.shapes) >= exported.get(f.name, 0)]
+    untouched = [f.name for f, item in matched if item.machine_made and len(item.shapes) >= exported.get(f.name, 0)]
     matched = [(f, item) for f, item in matched if f.name not in untouched]
     for k, (frame, item) in enumerate(matched):
         if item.width is None:  # sized ones were checked against their frame by the reader
@@ -123,11 +133,18 @@ def import_hand_labels(project, path: str | os.PathLike, fmt: str, by: str,
 
         for frame, item in tqdm(matched, desc=f"import {fmt}", unit="label", disable=len(matched) < 20):
             project.save_hand_label(frame.id, item.mask(), by=by, source=fmt, geometry=item.geometry(fmt))
-    return {"imported": 0 if dry_run else len(matched), "frames": [f.name for f, _ in matched],
-            "unmatched": unmatched, "labels": dict(Counter(label for _, i in matched for label in i.labels)),
-            "shapes": {"imported": dict(Counter(kind for _, i in matched for kind in i.kinds)),
-                       "skipped": dict(report.skipped)},
-            "untouched_predictions": untouched, "deleted_predictions": deleted}
+    return {
+        "imported": 0 if dry_run else len(matched),
+        "frames": [f.name for f, _ in matched],
+        "unmatched": unmatched,
+        "labels": dict(Counter(label for _, i in matched for label in i.labels)),
+        "shapes": {
+            "imported": dict(Counter(kind for _, i in matched for kind in i.kinds)),
+            "skipped": dict(report.skipped),
+        },
+        "untouched_predictions": untouched,
+        "deleted_predictions": deleted,
+    }
 
 
 def _refuse_repeated_frames(path, matched: list) -> None:
@@ -139,8 +156,10 @@ def _refuse_repeated_frames(path, matched: list) -> None:
     repeated = {frame: images for frame, images in names.items() if len(images) > 1}
     if repeated:
         shown = "; ".join(f"{frame} as {', '.join(images)}" for frame, images in list(repeated.items())[:5])
-        raise ClvitError(f"{path}: {len(repeated)} frame(s) named more than once in the file: {shown}"
-                         f"{' ...' if len(repeated) > 5 else ''}; import one task or subset at a time")
+        raise ClvitError(
+            f"{path}: {len(repeated)} frame(s) named more than once in the file: {shown}"
+            f"{' ...' if len(repeated) > 5 else ''}; import one task or subset at a time"
+        )
 
 
 def format_import(result: dict, path, dry_run: bool = False) -> str:

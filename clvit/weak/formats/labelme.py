@@ -15,9 +15,13 @@ _LABELME_AREAS = ("polygon", "rectangle")
 IGNORE_LABEL = "__ignore__"  # LabelMe's (and labelme2coco's) "leave this region out"
 
 
-def read_labelme_json(path: str | os.PathLike, width_px: float = DEFAULT_LINE_WIDTH_PX,
-                      labels: set[str] | None = None, report: ImportReport | None = None,
-                      frame_size=None) -> list[ImageLabel]:
+def read_labelme_json(
+    path: str | os.PathLike,
+    width_px: float = DEFAULT_LINE_WIDTH_PX,
+    labels: set[str] | None = None,
+    report: ImportReport | None = None,
+    frame_size=None,
+) -> list[ImageLabel]:
     """LabelMe JSON, one file per image (or a folder of them): linestrip and line shapes
     (drawn `width_px` wide), polygon and rectangle shapes (filled); other shape types
     (point, circle, mask, ...) and "__ignore__" regions are not cavelines and are skipped.

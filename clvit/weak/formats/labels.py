@@ -20,12 +20,12 @@ from .shapes import render_caveline_mask, validate_shapes
 class ImageLabel:
     """One image's hand label as read from an annotation file; the lists run over its shapes."""
 
-    name: str                 # the image name as the file writes it (may include folders)
-    width: int | None         # None: the file does not say (old LabelMe); `sized` sets it
+    name: str  # the image name as the file writes it (may include folders)
+    width: int | None  # None: the file does not say (old LabelMe); `sized` sets it
     height: int | None
-    shapes: list[dict]        # geometry, see clvit.weak.formats.shapes
-    labels: list[str]         # the annotation label of each shape (e.g. "caveline")
-    kinds: list[str] = dataclasses.field(default_factory=list)    # the shape type as the file names it
+    shapes: list[dict]  # geometry, see clvit.weak.formats.shapes
+    labels: list[str]  # the annotation label of each shape (e.g. "caveline")
+    kinds: list[str] = dataclasses.field(default_factory=list)  # the shape type as the file names it
     sources: list[str] = dataclasses.field(default_factory=list)  # CVAT: "auto" (machine-made), "manual", ...
 
     def mask(self) -> np.ndarray:
@@ -38,10 +38,11 @@ class ImageLabel:
         """What `Project.save_hand_label` stores, so the label can be redrawn or re-edited."""
         return {"source": source, "width": self.width, "height": self.height, "shapes": self.shapes}
 
-    def sized(self, width: int, height: int, where: str) -> "ImageLabel":
+    def sized(self, width: int, height: int, where: str) -> ImageLabel:
         """This label on an image of width x height, its shapes checked against that size."""
-        return dataclasses.replace(self, width=width, height=height,
-                                   shapes=validate_shapes(self.shapes, width, height, where))
+        return dataclasses.replace(
+            self, width=width, height=height, shapes=validate_shapes(self.shapes, width, height, where)
+        )
 
     @property
     def machine_made(self) -> bool:
@@ -75,8 +76,9 @@ def check_claimed_size(where: str, name: str, width: int, height: int, frame_siz
     check_image_size(width, height, f"{where}: image {name!r}")
     size = frame_size(name) if frame_size is not None else None
     if size is not None and tuple(size) != (width, height):
-        raise ClvitError(f"{where}: image {name!r} is {width}x{height} in the file "
-                         f"but the frame it matches is {size[0]}x{size[1]}")
+        raise ClvitError(
+            f"{where}: image {name!r} is {width}x{height} in the file but the frame it matches is {size[0]}x{size[1]}"
+        )
 
 
 def read_json(path: Path):

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import Iterable
+from collections.abc import Iterable
 
 import cv2
 import numpy as np
@@ -34,8 +34,7 @@ MAX_SHAPES = 5_000
 SHAPE_TYPES = ("polyline", "polygon", "rle")
 
 
-def render_caveline_mask(shapes: Iterable[dict], width: int, height: int,
-                         base: np.ndarray | None = None) -> np.ndarray:
+def render_caveline_mask(shapes: Iterable[dict], width: int, height: int, base: np.ndarray | None = None) -> np.ndarray:
     """Draw `shapes` (see the module docstring) into a uint8 {0, 1} mask of height x width.
 
     `base` (HxW, non-zero = caveline) is the starting mask, e.g. a prediction to correct
@@ -84,12 +83,12 @@ def polyline_pixels(points, width_px: float, width: int, height: int) -> np.ndar
     limit = radius * radius + 1e-9  # "within": a centre exactly at the radius is in
     pts = np.asarray(points, np.float64).reshape(-1, 2)
     out = np.zeros((height, width), bool)
-    for a, b in zip(pts, pts[1:]) if len(pts) > 1 else [(pts[0], pts[0])]:
+    for a, b in zip(pts, pts[1:], strict=False) if len(pts) > 1 else [(pts[0], pts[0])]:
         x0, x1 = max(0, math.floor(min(a[0], b[0]) - radius)), min(width, math.ceil(max(a[0], b[0]) + radius))
         y0, y1 = max(0, math.floor(min(a[1], b[1]) - radius)), min(height, math.ceil(max(a[1], b[1]) + radius))
         if x0 >= x1 or y0 >= y1:
             continue  # outside the image
-        px = np.arange(x0, x1) + 0.5 - a[0]             # pixel centres relative to a
+        px = np.arange(x0, x1) + 0.5 - a[0]  # pixel centres relative to a
         py = (np.arange(y0, y1) + 0.5 - a[1])[:, None]
         dx, dy = b - a
         length2 = dx * dx + dy * dy
@@ -232,9 +231,12 @@ def validate_shapes(shapes, width: int, height: int, where: str = "shapes") -> l
             raise ClvitError(f"{at}: points must be a list of {least} to {MAX_POINTS_PER_SHAPE} [x, y] pairs")
         clean = []
         for p in points:
-            if (not isinstance(p, (list, tuple)) or len(p) != 2
-                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p)
-                    or not all(-margin <= v <= margin for v in p)):  # NaN fails too; no float(huge int)
+            if (
+                not isinstance(p, (list, tuple))
+                or len(p) != 2
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p)
+                or not all(-margin <= v <= margin for v in p)
+            ):  # NaN fails too; no float(huge int)
                 raise ClvitError(f"{at}: bad point {repr(p)[:40]} (expected [x, y] numbers in pixels)")
             clean.append([float(p[0]), float(p[1])])
         item = {"type": kind, "points": clean, "erase": erase}

@@ -80,18 +80,26 @@ STATUS_VIEW = {
 }
 # The page's "Show" choices, in the order the f key steps through them.
 PAGE_FILTERS = {
-    "predicted": {"text": "To review",
-                  "empty": "Nothing left to review. Press f to see the rejected frames and draw their caveline."},
+    "predicted": {
+        "text": "To review",
+        "empty": "Nothing left to review. Press f to see the rejected frames and draw their caveline.",
+    },
     "rejected": {"text": "Rejected (to draw)", "empty": "No rejected frames."},
     "labelled": {"text": "Labelled", "empty": "No labelled frames yet."},
     "all": {"text": "All frames", "empty": "The project has no frames."},
 }
-_CSP = ("default-src 'self'; img-src 'self' data: blob:; style-src 'self'; script-src 'self'; "
-        "connect-src 'self'; frame-ancestors 'none'; base-uri 'none'; form-action 'none'")
+_CSP = (
+    "default-src 'self'; img-src 'self' data: blob:; style-src 'self'; script-src 'self'; "
+    "connect-src 'self'; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
+)
 
 
-def create_app(project_path: str | os.PathLike, by: str = "expert",
-               allowed_hosts: tuple[str, ...] = LOOPBACK_NAMES, token: str | None = None) -> Flask:
+def create_app(
+    project_path: str | os.PathLike,
+    by: str = "expert",
+    allowed_hosts: tuple[str, ...] = LOOPBACK_NAMES,
+    token: str | None = None,
+) -> Flask:
     """The Flask app for one project. `by` is the expert name recorded with each decision;
     `allowed_hosts`: host names the Host header may carry; `token`: when set, every request
     needs it, as the cookie that opening ``/?token=TOKEN`` once sets (for --host beyond the
@@ -111,8 +119,10 @@ def create_app(project_path: str | os.PathLike, by: str = "expert",
     @app.before_request
     def _guard():
         if _host_name(request.host) not in allowed_hosts:
-            return _error(403, f"host {request.host!r} refused: open the app at http://127.0.0.1, "
-                          "or name the host with --allow-host")
+            return _error(
+                403,
+                f"host {request.host!r} refused: open the app at http://127.0.0.1, or name the host with --allow-host",
+            )
         if token is not None and not _same(request.cookies.get(cookie_name), token):
             if request.method == "GET" and _same(request.args.get("token"), token):
                 response = redirect(request.path, code=303)  # the token leaves the address bar and history
@@ -152,8 +162,7 @@ def create_app(project_path: str | os.PathLike, by: str = "expert",
     # ---------------------------------------------------------------- pages and data
     @app.get("/")
     def index():
-        return render_template("review.html", site=project.config.get("site", ""), expert=expert,
-                               page=page_config())
+        return render_template("review.html", site=project.config.get("site", ""), expert=expert, page=page_config())
 
     @app.get("/api/summary")
     def summary():
@@ -161,8 +170,15 @@ def create_app(project_path: str | os.PathLike, by: str = "expert",
         width = height = None
         if frames:
             height, width = _image_size(project, frames[0])
-        return jsonify(project=project.root.name, site=project.config.get("site"), phase=project.current_phase,
-                       expert=expert, counts=project.status_counts(), width=width, height=height)
+        return jsonify(
+            project=project.root.name,
+            site=project.config.get("site"),
+            phase=project.current_phase,
+            expert=expert,
+            counts=project.status_counts(),
+            width=width,
+            height=height,
+        )
 
     @app.get("/api/frames")
     def frames():
@@ -218,10 +234,12 @@ def create_app(project_path: str | os.PathLike, by: str = "expert",
         mask = render_caveline_mask(shapes, width, height, base=base)
         geometry["shapes"] = shapes
         plain_lines = base is None and all(s["type"] == "polyline" and not s["erase"] for s in shapes)
-        f = project.save_hand_label(f.id, mask, by=expert, source="polyline" if plain_lines else "brush",
-                                    geometry=geometry)
-        return jsonify(frame=_frame_json(f, project.prediction(f)), counts=project.status_counts(),
-                       pixels=int(mask.sum()))
+        f = project.save_hand_label(
+            f.id, mask, by=expert, source="polyline" if plain_lines else "brush", geometry=geometry
+        )
+        return jsonify(
+            frame=_frame_json(f, project.prediction(f)), counts=project.status_counts(), pixels=int(mask.sum())
+        )
 
     @app.post("/api/undo")
     def undo():
@@ -263,8 +281,9 @@ def create_app(project_path: str | os.PathLike, by: str = "expert",
         path = _inside_project(project, rel)
         image_size(path, "mask image")
         mask = read_mask(path)
-        return app.response_class(_overlay_png(mask, OVERLAY_RGB[kind], request.args.get("w", type=int)),
-                                  mimetype="image/png")
+        return app.response_class(
+            _overlay_png(mask, OVERLAY_RGB[kind], request.args.get("w", type=int)), mimetype="image/png"
+        )
 
     return app
 
@@ -276,8 +295,10 @@ def page_config() -> dict:
     css = "rgb({}, {}, {})".format
     return {
         "statuses": {s: {"text": v["text"], "colour": css(*v["rgb"])} for s, v in STATUS_VIEW.items()},
-        "filters": [{"name": name, **view, "statuses": list(STATUS_FILTERS[name])}  # a list: the order matters
-                    for name, view in PAGE_FILTERS.items()],
+        "filters": [
+            {"name": name, **view, "statuses": list(STATUS_FILTERS[name])}  # a list: the order matters
+            for name, view in PAGE_FILTERS.items()
+        ],
         "counts": [[s, v["count"]] for s, v in STATUS_VIEW.items() if v["count"]] + [["total", "frames"]],
         "overlay": {kind: css(*rgb) for kind, rgb in OVERLAY_RGB.items()},
     }
@@ -349,8 +370,14 @@ def _frame_sized_mask(project: Project, frame, relpath: str) -> np.ndarray:
 
 def _frame_json(frame, prediction=None, geometry: bool = False) -> dict:
     out = {
-        "id": frame.id, "name": frame.name, "status": frame.status, "phase": frame.phase, "score": frame.score,
-        "decided_by": frame.decided_by, "decided_at": frame.decided_at, "label_source": frame.label_source,
+        "id": frame.id,
+        "name": frame.name,
+        "status": frame.status,
+        "phase": frame.phase,
+        "score": frame.score,
+        "decided_by": frame.decided_by,
+        "decided_at": frame.decided_at,
+        "label_source": frame.label_source,
         "has_prediction": prediction is not None,
         "prediction_phase": prediction.phase if prediction else None,
         "has_label": frame.status == "hand_labelled",
@@ -412,8 +439,13 @@ def accepted_host_names(host: str, allow_hosts: tuple[str, ...] = ()) -> tuple[s
     return tuple(dict.fromkeys(n for n in names + list(allow_hosts) if n))
 
 
-def make_server(project_path: str | os.PathLike, host: str = "127.0.0.1", port: int = 8765, by: str = "expert",
-                allow_hosts: tuple[str, ...] = ()):
+def make_server(
+    project_path: str | os.PathLike,
+    host: str = "127.0.0.1",
+    port: int = 8765,
+    by: str = "expert",
+    allow_hosts: tuple[str, ...] = (),
+):
     """A threaded WSGI server for the app, bound but not yet serving (`.serve_forever()`);
     port 0 picks a free port (`.server_port`). Beyond the loopback it asks a fresh token
     (`.clvit_token`), and accepts only the Host names of `accepted_host_names`."""
@@ -436,16 +468,24 @@ def make_server(project_path: str | os.PathLike, host: str = "127.0.0.1", port: 
     return server
 
 
-def serve(project_path: str | os.PathLike, host: str = "127.0.0.1", port: int = 8765,
-          open_browser: bool = False, by: str = "expert", allow_hosts: tuple[str, ...] = ()) -> None:
+def serve(
+    project_path: str | os.PathLike,
+    host: str = "127.0.0.1",
+    port: int = 8765,
+    open_browser: bool = False,
+    by: str = "expert",
+    allow_hosts: tuple[str, ...] = (),
+) -> None:
     """Serve the review app until Ctrl+C. Listens on the loopback unless `host` says otherwise;
     then the address printed (once) carries the token every request needs."""
     server = make_server(project_path, host, port, by=by, allow_hosts=allow_hosts)
     names = server.app.config.get("CLVIT_HOSTS", ())
     if server.clvit_token:
-        sys.stderr.write(f"warning: listening on {host}, not the loopback: whoever has the address below can see "
-                         f"and change the project; Host names accepted: {', '.join(names)} (add one with "
-                         "--allow-host)\n")
+        sys.stderr.write(
+            f"warning: listening on {host}, not the loopback: whoever has the address below can see "
+            f"and change the project; Host names accepted: {', '.join(names)} (add one with "
+            "--allow-host)\n"
+        )
     shown = socket.gethostname() if host in ("0.0.0.0", "::", "") else f"[{host}]" if ":" in host else host
     url = f"http://{shown}:{server.server_port}/"
     if server.clvit_token:
@@ -462,4 +502,13 @@ def serve(project_path: str | os.PathLike, host: str = "127.0.0.1", port: int = 
         server.app.extensions["clvit_project"].close()
 
 
-__all__ = ["create_app", "make_server", "serve", "is_loopback", "accepted_host_names", "page_config", "MAX_BODY_BYTES", "CSRF_HEADER"]
+__all__ = [
+    "create_app",
+    "make_server",
+    "serve",
+    "is_loopback",
+    "accepted_host_names",
+    "page_config",
+    "MAX_BODY_BYTES",
+    "CSRF_HEADER",
+]
