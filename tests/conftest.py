@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 
+import cv2
+import numpy as np
 import pytest
 import torch
 
@@ -37,3 +39,15 @@ def tiny_checkpoint(tmp_path_factory):
     model = create_model("clvit-light", **TINY_CLVIT)
     save_checkpoint(path, model, ModelMeta(model="clvit-light", width=128, height=72, model_kwargs=TINY_CLVIT))
     return path
+
+
+def make_site(root, site, n=2, size=(64, 48), mask_size=None):
+    """ROOT/<site>/images|masks with n dark frames and a 2 px line in each mask (masks may differ in size)."""
+    from clvit.io import write_image
+
+    for i in range(n):
+        image = np.full((size[1], size[0], 3), 40, np.uint8)
+        mask = np.zeros((mask_size or size)[::-1], np.uint8)
+        cv2.line(mask, (0, 5 + i), (mask.shape[1] - 1, 30), 255, 2)
+        write_image(root / site / "images" / f"f{i}.png", image)
+        write_image(root / site / "masks" / f"f{i}.png", mask)

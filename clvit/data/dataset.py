@@ -14,6 +14,7 @@ from torch.utils.data import Dataset
 from ..errors import ClvitError, quote_path
 from ..io import IMAGE_SUFFIXES, image_size, read_image, read_mask
 from .augment import training_augmentation
+from .synth.writer import INCOMPLETE_MARKER
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -44,6 +45,11 @@ def find_samples(root: str | Path, sites: list[str] | str, require_masks: bool =
         if not image_dir.is_dir():
             known = sorted(p.name for p in root.iterdir() if (p / "images").is_dir())
             raise ClvitError(f"{image_dir}: no such folder (sites in {root}: {', '.join(known) or 'none'})")
+        if (root / site / INCOMPLETE_MARKER).exists():
+            raise ClvitError(
+                f"{quote_path(root / site)}: an unfinished 'clvit synth' run (killed part-way?); "
+                "render it again with the same command"
+            )
         images = sorted(p for p in image_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         if not images:
             raise ClvitError(f"{image_dir}: no images (.png or .jpg) in this folder")

@@ -4,7 +4,7 @@ import subprocess
 import sys
 
 import pytest
-from test_dataset import make_site
+from conftest import make_site
 
 
 def clvit(*args):

@@ -2,19 +2,10 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from conftest import make_site
 
 from clvit.data.dataset import CavelineDataset, find_samples, resize_mask
 from clvit.errors import ClvitError
-from clvit.io import write_image
-
-
-def make_site(root, site, n=2, size=(64, 48), mask_size=None):
-    for i in range(n):
-        image = np.full((size[1], size[0], 3), 40, np.uint8)
-        mask = np.zeros((mask_size or size)[::-1], np.uint8)
-        cv2.line(mask, (0, 5 + i), (mask.shape[1] - 1, 30), 255, 2)
-        write_image(root / site / "images" / f"f{i}.png", image)
-        write_image(root / site / "masks" / f"f{i}.png", mask)
 
 
 def test_a_two_pixel_line_survives_downscaling():

@@ -218,3 +218,29 @@ def test_cli_json_summary(tmp_path, capsys):
     assert summary["counts"] == {"mexico": 2} and summary["size"] == [64, 48] and summary["seed"] == 4
     assert {"sites", "frames", "seconds", "frames_per_second", "preview"} <= summary.keys()
     assert len(list((tmp_path / "d/mexico/images").glob("*.jpg"))) == 2
+
+
+def test_a_synth_run_killed_part_way_is_refused_by_datasets_until_rendered_again(tmp_path, monkeypatch):
+    """A killed `clvit synth` left a site without lines.jsonl that training used without a word."""
+    import clvit.data.synth.writer as writer
+    from clvit.data.dataset import find_samples
+    from clvit.errors import ClvitError
+
+    real_render, calls = writer.render, []
+
+    def killed_after_two_frames(*args, **kwargs):
+        calls.append(1)
+        if len(calls) > 2:
+            raise KeyboardInterrupt
+        return real_render(*args, **kwargs)
+
+    monkeypatch.setattr(writer, "render", killed_after_two_frames)
+    with pytest.raises(KeyboardInterrupt):
+        writer.write_dataset(tmp_path, ["florida"], per_site=4, size=(64, 36), progress=False)
+    assert len(list((tmp_path / "florida" / "images").iterdir())) == 2  # two frames and their masks ...
+    with pytest.raises(ClvitError, match="unfinished 'clvit synth' run"):  # ... that no dataset reads
+        find_samples(tmp_path, ["florida"])
+    monkeypatch.setattr(writer, "render", real_render)
+    writer.write_dataset(tmp_path, ["florida"], per_site=4, size=(64, 36), progress=False)
+    assert len(find_samples(tmp_path, ["florida"])) == 4
+    assert not (tmp_path / "florida" / writer.INCOMPLETE_MARKER).exists()

@@ -39,6 +39,10 @@ def parse_sites(sites, extra=()) -> list[str]:
     return names
 
 
+# What a site folder holds while `clvit synth` renders it; removed once the site is complete.
+INCOMPLETE_MARKER = ".clvit-synth-incomplete"
+
+
 def write_dataset(
     out,
     sites=SITES,
@@ -61,7 +65,8 @@ def write_dataset(
     {"train": BroadSpace().without(FAMILIES["tannic"]), "tannic": BroadSpace().only(FAMILIES["tannic"])}.
     Returns a summary dict (the CLI's --json).
     Frames listed in an earlier lines.jsonl but not rendered now are removed, so images, masks and
-    lines.jsonl always agree.
+    lines.jsonl always agree. A site being rendered holds OUT/<site>/INCOMPLETE_MARKER until its
+    lines.jsonl is written, so a run killed part-way leaves a site that datasets refuse to read.
     """
     from ...progress import progress_bar
 
@@ -99,6 +104,8 @@ def write_dataset(
     with progress_bar(total=total, desc="synth", unit="frame", enabled=progress) as bar:
         for site, count in plan:
             site_dir = out / site
+            marker = site_dir / INCOMPLETE_MARKER
+            write_text(marker, json.dumps({"seed": seed, "per_site": count, "size": [w, h]}) + "\n")
             stale = set(_listed_names(site_dir / "lines.jsonl"))
             lines = []
             for index in range(count):
@@ -130,6 +137,7 @@ def write_dataset(
             for name in sorted(stale):  # frames of an earlier, larger run
                 for path in (site_dir / "images" / f"{name}.jpg", site_dir / "masks" / f"{name}.png"):
                     path.unlink(missing_ok=True)
+            marker.unlink()
     seconds = time.perf_counter() - started
     preview_path = None
     if preview:
