@@ -208,3 +208,27 @@ def test_weights_that_do_not_fit_say_how(tmp_path):
         load_weights(Two(), Two(n=4).state_dict() | {"b.bias": good["b.bias"]}, path)
     with pytest.raises(ClvitError, match=r"\(missing 'a.bias'; 2 missing, 1 unexpected, 0 mis-shaped"):
         load_weights(Two(), {"a.weight": good["a.weight"], "b.weight": good["b.weight"], "z": torch.ones(1)}, path)
+
+
+@pytest.mark.parametrize(
+    "damage,problem",
+    [
+        # "<field>: <pydantic's message> (got <the value, repr, cut at 40 characters>)"
+        (dict(width=0), "width: Input should be greater than or equal to 16 (got 0)"),
+        (dict(mean=[0.5, 0.4, 7.0]), "mean.2: Input should be less than or equal to 1 (got 7.0)"),
+        (dict(version="v" * 300), "version: String should have at most 200 characters (got '" + "v" * 36 + "...)"),
+        (dict(model_kwargs={"n_maps": {"x": 1}}), "model_kwargs.n_maps: Input should be a valid"),
+    ],
+)
+def test_the_damaged_field_is_named_with_its_value(tmp_path, damage, problem):
+    with pytest.raises(ClvitError) as caught:
+        read_meta(write(tmp_path, json.dumps(dict(GOOD, **damage))))
+    message = str(caught.value)
+    assert message.startswith(f"{tmp_path / 'w.safetensors'}: damaged clvit metadata ({problem}")
+    assert message.endswith(")") and "\n" not in message
+
+
+def test_a_header_whose_problem_has_no_field_says_so_without_a_value(tmp_path):
+    with pytest.raises(ClvitError) as caught:
+        read_meta(write(tmp_path, "[1, 2]"))
+    assert str(caught.value) == f"{tmp_path / 'w.safetensors'}: damaged clvit metadata (Input should be an object)"

@@ -43,7 +43,9 @@ TARGETS: dict[str, list[str]] = {
         "tests/test_lines.py",
         "tests/test_control.py",
     ],
-    "clvit/checkpoint.py": ["tests/test_checkpoint.py", "tests/test_checkpoint_meta.py"],
+    "clvit/checkpoint.py": ["tests/test_checkpoint.py", "tests/test_checkpoint_meta.py", "tests/test_hardening.py"],
+    "clvit/control.py": ["tests/test_control.py"],
+    "clvit/camera.py": ["tests/test_camera.py"],
     "clvit/io.py": [
         "tests/test_io.py",
         "tests/test_io_files.py",

@@ -465,6 +465,14 @@ def make_server(
         app.extensions["clvit_project"].close()
         raise ClvitError(f"{host}:{port}: cannot listen ({e.strerror or e}); try another --port, or --port 0") from None
     server.clvit_token = token
+    report_error = server.handle_error
+
+    def handle_error(request, client_address):
+        # a browser that hangs up, or a connection cut by Ctrl-C at shutdown, is no server error
+        if not isinstance(sys.exc_info()[1], OSError):
+            report_error(request, client_address)
+
+    server.handle_error = handle_error
     return server
 
 
