@@ -17,7 +17,8 @@ The pipeline, each step a plain function over arrays (OpenCV style):
 5. Each surviving line is refitted (weighted least squares) to its own band pixels.
 
 An empty mask, or one whose support is under `LineParams.min_votes_px`, gives no dominant
-line: `None`, never a guess.
+line: `None`, never a guess. For steering, `lines_to_steer_by` also takes a mask that covers more
+than `MAX_MASK_SHARE` of the frame as no line (what the simulator and `clvit follow` share).
 
 Conventions (image coordinates, x right, y down, pixels of the input mask):
 
@@ -410,3 +411,26 @@ def detect_lines(mask: np.ndarray, params: LineParams | None = None) -> LineResu
             )
         )
     return LineResult(width, height, lines[0] if lines else None, lines)
+
+
+# No caveline covers this much of a forward camera's view; a mask that does is the detector
+# failing (glare, silt), and fitting lines to it costs seconds per frame for noise.
+MAX_MASK_SHARE = 0.15
+
+
+def lines_to_steer_by(
+    mask: np.ndarray, params: LineParams | None = None, max_mask_share: float = MAX_MASK_SHARE
+) -> LineResult:
+    """`detect_lines`, except that a mask covering more than `max_mask_share` of the frame gives
+    no line at all. Share of a probability map: pixels above params.probability_threshold; of a
+    binary mask: non-zero pixels.
+
+        >>> flooded = np.ones((54, 96), np.uint8)
+        >>> lines_to_steer_by(flooded).dominant is None
+        True
+    """
+    params = params or LineParams()
+    caveline = mask > params.probability_threshold if mask.dtype.kind == "f" else mask > 0
+    if float(np.mean(caveline)) > max_mask_share:
+        return LineResult(mask.shape[1], mask.shape[0], None, [])
+    return detect_lines(mask, params)

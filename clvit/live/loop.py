@@ -47,9 +47,8 @@ import numpy as np
 
 from ..control import Command, ControlGains, ControllerState, control_step
 from ..errors import ClvitError
-from ..lines import Line, LineParams, LineResult, detect_lines
+from ..lines import Line, LineParams, LineResult, lines_to_steer_by
 from ..navigation import NavigationFilter, NavigationState
-from ..sim.run import MAX_MASK_SHARE
 from .sources import media_time_s
 
 NEUTRAL = Command(0.0, 0.0, 0.0, "stopped")
@@ -191,8 +190,8 @@ class LatestFrame:
 
 class Detector:
     """A frame -> mask, lines and the smoothed navigation signal (with a camera model, in metres).
-    As in the simulator, a mask covering more than clvit.sim.run.MAX_MASK_SHARE of the frame is no
-    line (no caveline covers that much of the view; such a mask is the model failing)."""
+    As in the simulator, a mask covering more than clvit.lines.MAX_MASK_SHARE of the frame is no
+    line (clvit.lines.lines_to_steer_by)."""
 
     def __init__(self, predictor, line_params: LineParams | None = None, navigation: NavigationFilter | None = None):
         self.predictor = predictor
@@ -205,10 +204,7 @@ class Detector:
         inferred = time.perf_counter()
         mask = (probability > self.line_params.probability_threshold).astype(np.uint8)
         h, w = probability.shape
-        if mask.mean() > MAX_MASK_SHARE:
-            lines = LineResult(w, h, None, [])
-        else:
-            lines = detect_lines(probability, self.line_params)
+        lines = lines_to_steer_by(probability, self.line_params)
         followed = self.navigation.select(lines.lines, w, h)  # at a junction: not the branch
         navigation = self.navigation.update(followed, w, h)
         done = time.perf_counter()

@@ -5,7 +5,7 @@ One run of a course (`run_course`), every physics step of `SimParams.physics_dt_
 1. the vehicle's true place against the course: progress along the main line, cross-track
    and heading error at the camera's foot point (the truth the metrics use);
 2. at the camera's rate: render the view, detect (the perception under test), find the
-   dominant line (clvit.lines; a mask over MAX_MASK_SHARE of the frame counts as none),
+   dominant line (clvit.lines.lines_to_steer_by: a flooded mask counts as none),
    filter it into the navigation signal with the camera model (clvit.navigation), run the
    controller (clvit.control) - the same code as on the vehicle;
 3. the command takes effect `latency` later (fixed, or the perception's measured time);
@@ -31,7 +31,7 @@ import numpy as np
 from ..camera import CameraModel
 from ..control import Command, ControlGains, ControllerState, control_step
 from ..errors import ClvitError
-from ..lines import LineResult, detect_lines
+from ..lines import lines_to_steer_by
 from ..navigation import NavigationFilter
 from ..progress import progress_bar
 from .course import Course, make_course
@@ -40,9 +40,6 @@ from .render import LOOK_NAMES, CourseRenderer, look_from_style
 from .vehicle import VehicleParams, VehicleState, step_vehicle
 
 BUILTIN_DETECTORS = ("oracle", "classic", "blind")
-# A perceived mask over this share of the frame is taken as no line: no caveline covers that much
-# of the view at these mounts, and fitting lines to such a mask (noise) takes seconds per frame.
-MAX_MASK_SHARE = 0.15
 LOOKS = ("florida", "mexico", "spain")  # the default: the synth site styles
 
 
@@ -150,10 +147,7 @@ def run_course(
             image, truth = renderer.render(camera_xy, state.yaw_rad, frame_index)
             start = time.perf_counter()
             perceived = detector.run(image, truth)
-            if float(np.mean(perceived > 0.5)) > MAX_MASK_SHARE:
-                lines = LineResult(camera.width, camera.height, None, [])
-            else:
-                lines = detect_lines(perceived)
+            lines = lines_to_steer_by(perceived)
             latency_ms = params.latency_ms if params.latency_ms is not None else (time.perf_counter() - start) * 1000
             followed = navigation.select(lines.lines, camera.width, camera.height)
             signal = navigation.update(followed, camera.width, camera.height)
