@@ -84,6 +84,7 @@ def mavlink_receiver(port: int, stop: threading.Event) -> threading.Thread:
 
 def foxglove_client(port: int, stop: threading.Event) -> threading.Thread:
     """A viewer subscribed to every channel, reading everything sent."""
+    from websockets.exceptions import ConnectionClosed
     from websockets.sync.client import connect
 
     def view():
@@ -102,7 +103,7 @@ def foxglove_client(port: int, stop: threading.Event) -> threading.Thread:
                     data = ws.recv(timeout=0.2)
                 except TimeoutError:
                     continue
-                except Exception:
+                except ConnectionClosed:  # the run ended and the server went away
                     return
                 if isinstance(data, str):
                     message = json.loads(data)

@@ -73,31 +73,24 @@ def export_onnx(
         with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()) as chatter:
             warnings.simplefilter("ignore")
             try:
+                common = dict(input_names=[INPUT_NAME], output_names=[OUTPUT_NAME], opset_version=opset)
                 if dynamic:
                     height_dim = torch.export.Dim("height", min=64, max=1920)
                     width_dim = torch.export.Dim("width", min=64, max=1920)
                     forward_arg = next(iter(_forward_parameters(model)))
+                    shapes = {forward_arg: {2: height_dim, 3: width_dim}}
                     torch.onnx.export(
                         model,
                         (example,),
                         str(tmp_path),
-                        input_names=[INPUT_NAME],
-                        output_names=[OUTPUT_NAME],
-                        opset_version=opset,
+                        **common,
                         dynamo=True,
                         external_data=False,
-                        dynamic_shapes={forward_arg: {2: height_dim, 3: width_dim}},
+                        dynamic_shapes=shapes,
                     )
                 else:
                     torch.onnx.export(
-                        model,
-                        (example,),
-                        str(tmp_path),
-                        input_names=[INPUT_NAME],
-                        output_names=[OUTPUT_NAME],
-                        opset_version=opset,
-                        dynamo=False,
-                        do_constant_folding=True,
+                        model, (example,), str(tmp_path), **common, dynamo=False, do_constant_folding=True
                     )
             except Exception as e:  # the exporters raise many kinds; the first line says what
                 sys.stderr.write(chatter.getvalue())
