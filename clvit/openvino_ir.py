@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import os
 import sys
 import tempfile
@@ -50,6 +51,7 @@ def _core():
     return ov, ov.Core()
 
 
+@functools.cache  # the CPU does not change while we run; OpenVINO's Core is not free to make
 def cpu_features() -> dict:
     """The CPU's matrix features that decide which precisions pay: from /proc/cpuinfo (Linux)
     and OpenVINO's own capability list where it is installed."""
