@@ -205,6 +205,17 @@ def config_from_args(args, cls, only=None, exclude=()) -> dict:
 
 
 # -------------------------------------------------------------------- post-processing parameters
+def add_weights_argument(p) -> None:
+    """--weights for the commands that run a model on footage; without it the shipped checkpoint
+    (clvit.shipped) is used, so a first run needs no training."""
+    p.add_argument(
+        "--weights",
+        default=None,
+        help="checkpoint (.safetensors), exported model (.onnx) or OpenVINO IR (.xml) (default: the shipped "
+        "clvit-light-lite0 trained on rendered caves only, docs/model-card.md)",
+    )
+
+
 def add_runtime_arguments(p, spin: bool = False) -> None:
     """--runtime and --precision, the same on every command that runs a model (Predictor)."""
     p.add_argument(

@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
-from ._common import add_line_param_flag, add_runtime_arguments, line_params_from_args, positive_int, report
+from ._common import (
+    add_line_param_flag,
+    add_runtime_arguments,
+    add_weights_argument,
+    line_params_from_args,
+    positive_int,
+    report,
+)
 
 
 def add_command(sub) -> None:
@@ -21,9 +28,7 @@ def add_command(sub) -> None:
         metavar="INPUT",
         help="image, folder of images, video file, camera index (e.g. 0), ROS 1 .bag or ROS 2 bag folder",
     )
-    d.add_argument(
-        "--weights", required=True, help="checkpoint (.safetensors), exported model (.onnx) or OpenVINO IR (.xml)"
-    )
+    add_weights_argument(d)
     d.add_argument("--out", required=True, metavar="DIR", help="output folder")
     add_runtime_arguments(d, spin=True)
     d.add_argument(
@@ -53,9 +58,14 @@ def add_command(sub) -> None:
 def run_detect(args) -> int:
     from ..detect import run_detection
     from ..inference import Predictor
+    from ..shipped import weights_or_shipped
 
     predictor = Predictor.from_weights(
-        args.weights, runtime=args.runtime, threads=args.threads, spin=not args.no_spin, precision=args.precision
+        weights_or_shipped(args.weights),
+        runtime=args.runtime,
+        threads=args.threads,
+        spin=not args.no_spin,
+        precision=args.precision,
     )
     summary = run_detection(
         args.input,

@@ -20,6 +20,8 @@ from ._common import (
 
 # The TrainConfig settings table1 passes to every phase's training.
 TRAIN_OPTIONS = ("epochs", "batch", "seed")
+# The TrainConfig settings generalise's training takes from the command line, beyond its own flags.
+GENERALISE_OPTIONS = ("augment", "lambda_thin", "lr")
 
 
 def add_command(sub) -> None:
@@ -133,6 +135,13 @@ def add_generalise(exp_sub) -> None:
         help="validation frames, from the training space: they pick the best epoch (default 30)",
     )
     p.add_argument("--test-frames", type=int, default=30, metavar="N", help="frames per held-out family")
+    p.add_argument(
+        "--presets",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also train on N frames of each site style (florida, mexico, spain) and score N fresh ones (default 0)",
+    )
     p.add_argument("--epochs", type=int, default=8, help="training epochs (default 8)")
     p.add_argument("--minutes", type=float, default=None, help="training time budget")
     p.add_argument("--max-steps", type=int, default=None, metavar="N", help="stop training after N optimiser steps")
@@ -144,6 +153,7 @@ def add_generalise(exp_sub) -> None:
     )
     p.add_argument("--batch", type=int, default=8, help="images per step (default 8)")
     p.add_argument("--seed", type=int, default=0, help="rendering and training seed (default 0)")
+    add_config_arguments(p, TrainConfig, only=GENERALISE_OPTIONS)
     p.add_argument("--weights", default=None, metavar="CKPT", help="score this checkpoint instead of training one")
     p.add_argument("--json", action="store_true", help="print generalise.json to stdout")
     p.set_defaults(handler=run_generalise)
@@ -166,8 +176,10 @@ def run_generalise(args) -> int:
         batch=args.batch,
         seed=args.seed,
         weights=args.weights,
+        presets=args.presets,
         train_options={
-            k: v for k, v in (("max_steps", args.max_steps), ("pretrained", args.pretrained)) if v is not None
+            **{k: v for k, v in (("max_steps", args.max_steps), ("pretrained", args.pretrained)) if v is not None},
+            **config_from_args(args, TrainConfig, only=GENERALISE_OPTIONS),
         },
         progress=not args.json,
     )

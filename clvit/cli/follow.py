@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from ._common import add_runtime_arguments, port_number, positive_int, positive_number
+from ._common import add_runtime_arguments, add_weights_argument, port_number, positive_int, positive_number
 
 
 def _target(text: str) -> tuple[int, int]:
@@ -46,9 +46,7 @@ def add_command(sub) -> None:
         help="camera index (0) or device (/dev/video0), stream URL (rtsp://..., or a GStreamer "
         "pipeline if OpenCV has GStreamer), video file, or ROS 1 .bag / ROS 2 bag folder",
     )
-    f.add_argument(
-        "--weights", required=True, help="checkpoint (.safetensors), exported model (.onnx) or OpenVINO IR (.xml)"
-    )
+    add_weights_argument(f)
     add_runtime_arguments(f, spin=True)
     f.add_argument("--threads", type=positive_int, help="CPU threads for the model")
     f.add_argument(
@@ -138,11 +136,16 @@ def run_follow(args) -> int:
     from ..live.loop import Detector, FollowLoop, LineFollower, LoopParams
     from ..live.sources import open_live_source
     from ..navigation import NavigationFilter
+    from ..shipped import weights_or_shipped
 
     camera = load_camera(args.camera) if args.camera else None
     gains = load_gains(args.control) if args.control else None
     predictor = Predictor.from_weights(
-        args.weights, runtime=args.runtime, threads=args.threads, spin=not args.no_spin, precision=args.precision
+        weights_or_shipped(args.weights),
+        runtime=args.runtime,
+        threads=args.threads,
+        spin=not args.no_spin,
+        precision=args.precision,
     )
     if camera is None:
         sys.stderr.write("warning: no --camera: the signal has no metres, so the commands stay neutral (watch only)\n")

@@ -63,9 +63,23 @@ def add_command(sub) -> None:
         help="seed sites in ROOT, e.g. florida,spain",
     )
     p.add_argument("--site", help="name of the new site in exports (default: the pool folder's name)")
-    p.add_argument("--model", default="clvit-light", help="detector to train (see 'clvit models')")
     p.add_argument(
-        "--size", type=size_arg, default="320x180", metavar="WxH", help="model input size in px (default 320x180)"
+        "--start",
+        metavar="CKPT|shipped|none",
+        default=None,
+        help="phase 1's model, so 'clvit weak predict' runs at once and phase 2 trains from it: a checkpoint, "
+        "'shipped' (clvit's own, trained on rendered caves only) or 'none' (phase 1 trains on --seed-data) "
+        "(default: none with --seed-data, else shipped)",
+    )
+    p.add_argument(
+        "--model", default=None, help="detector to train (see 'clvit models'; default: the start's, or clvit-light)"
+    )
+    p.add_argument(
+        "--size",
+        type=size_arg,
+        default=None,
+        metavar="WxH",
+        help="model input size in px (default: the start's, or 320x180)",
     )
     p.add_argument(
         "--weak-weight",
@@ -300,8 +314,10 @@ def _train_overrides(args) -> dict:
 
 # -------------------------------------------------------------------- handlers
 def _init(args) -> int:
+    from ..shipped import SHIPPED_WEIGHTS
     from ..weak.project import Project
 
+    start = args.start or ("none" if args.seed_data else "shipped")
     project = Project.create(
         args.project,
         args.pool,
@@ -312,6 +328,7 @@ def _init(args) -> int:
         size=args.size,
         site=args.site,
         weak_weight=args.weak_weight,
+        start_weights={"none": None, "shipped": SHIPPED_WEIGHTS}.get(start, start),
         progress=True,
     )
     counts = project.status_counts()
@@ -319,8 +336,8 @@ def _init(args) -> int:
     report(
         args,
         summary,
-        f"created {project.root}: {counts['total']} frames of site {summary['site']}; "
-        f"next: clvit weak train {args.project}",
+        f"created {project.root}: {counts['total']} frames of site {summary['site']}; next: clvit weak "
+        + (f"predict {args.project} (phase 1 is the start checkpoint)" if start != "none" else f"train {args.project}"),
     )
     return 0
 

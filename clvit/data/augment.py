@@ -22,10 +22,15 @@ Photometric transforms leave the mask as it is.
 
 from __future__ import annotations
 
+import os
 import warnings
 
 import cv2
 import numpy as np
+
+# albumentations asks PyPI for a newer version on import: a network round trip per training run
+# (and a stall where there is no network). We pin the version, so the question is moot.
+os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
 
 STRENGTHS = ("strong", "basic")
 

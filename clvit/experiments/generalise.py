@@ -95,6 +95,7 @@ def generalise(
     batch: int = 8,
     seed: int = 0,
     weights: str | Path | None = None,
+    presets: int = 0,
     model_kwargs: dict | None = None,
     train_options: dict | None = None,
     progress: bool = True,
@@ -103,8 +104,10 @@ def generalise(
 
     With `weights` an existing checkpoint is scored instead of training one (the report then
     cannot say which families trained it, unless it was trained by this protocol). `train_options`
-    are more TrainConfig fields (e.g. max_steps, augment, lambda_thin)."""
-    from ..data.synth import FAMILIES, BroadSpace, write_dataset
+    are more TrainConfig fields (e.g. max_steps, augment, lambda_thin). With `presets` N the three
+    site styles (florida, mexico, spain) are trained on too, N frames each, and scored on N fresh
+    frames each (another seed), so a broad model can be held against models of those styles."""
+    from ..data.synth import FAMILIES, SITES, BroadSpace, write_dataset
 
     out = Path(out)
     families = list(families)
@@ -119,6 +122,8 @@ def generalise(
     ):
         if value < 1:
             raise ClvitError(f"{what} {value}: must be at least 1")
+    if presets < 0:
+        raise ClvitError(f"preset frames {presets}: must be 0 or more")
     if weights is None and (out / "run" / "state.safetensors").exists():
         raise ClvitError(f"{out}: holds an earlier run; remove it or choose another --out")
     say = (lambda msg: print(msg, file=sys.stderr, flush=True)) if progress else (lambda msg: None)
@@ -137,19 +142,39 @@ def generalise(
         name: space.without(*(FAMILIES[o] for o in families if o != name)).only(FAMILIES[name]) for name in families
     }
     write_dataset(data, [], per_site=test_frames, size=size, seed=seed, progress=progress, spaces=tests)
+    preset_sites = list(SITES) if presets else []
+    if presets:
+        write_dataset(data, preset_sites, per_site=presets, size=size, seed=seed, progress=progress)
+        write_dataset(out / "preset-test", preset_sites, per_site=presets, size=size, seed=seed + 1, progress=progress)
     render_s = time.perf_counter() - t0
 
     train_record = None
     if weights is None:
         weights, train_record = _train(
-            out, data, model, size, epochs, minutes, batch, seed, model_kwargs or {}, train_options or {}, progress, say
+            out,
+            data,
+            [TRAIN_SITE, *preset_sites],
+            model,
+            size,
+            epochs,
+            minutes,
+            batch,
+            seed,
+            model_kwargs or {},
+            train_options or {},
+            progress,
+            say,
         )
     say(f"[3/3] scoring {weights} and the classic detector on each family")
     sites = {name: _score(data, name, weights) for name in families}
     sites[VAL_SITE] = _score(data, VAL_SITE, weights)
+    preset_scores = {name: _score(out / "preset-test", name, weights) for name in preset_sites}
     result = {
         "rendered": True,
-        "trained_on": None if train_record is None else f"broad space without {', '.join(families)}",
+        "trained_on": None
+        if train_record is None
+        else f"broad space without {', '.join(families)}"
+        + (f", and {presets} frames of each site style ({', '.join(preset_sites)})" if presets else ""),
         "weights": str(weights),
         "model": model,
         "size": list(size),
@@ -158,6 +183,7 @@ def generalise(
         "training": train_record,
         "families": {name: {"definition": _definition(FAMILIES[name]), **sites[name]} for name in families},
         "in_distribution": sites[VAL_SITE],
+        "presets": preset_scores,
         "render_seconds": round(render_s, 1),
         "seconds": round(time.perf_counter() - t0, 1),
     }
@@ -166,14 +192,14 @@ def generalise(
     return result
 
 
-def _train(out, data, model, size, epochs, minutes, batch, seed, model_kwargs, options, progress, say):
+def _train(out, data, train_sites, model, size, epochs, minutes, batch, seed, model_kwargs, options, progress, say):
     from ..train import TrainConfig, train
 
     say(f"[2/3] training {model} for {epochs} epochs" + (f" (at most {minutes:g} min)" if minutes else ""))
     cfg = TrainConfig(
         model=model,
         data=str(data),
-        train_sites=[TRAIN_SITE],
+        train_sites=train_sites,
         val_site=VAL_SITE,
         out=str(out / "run"),
         size=tuple(size),
@@ -238,6 +264,7 @@ def _fmt(value, digits=3) -> str:
 def generalise_markdown(result: dict) -> str:
     rows = [("held-out " + name, entry) for name, entry in result["families"].items()]
     rows.append(("in distribution (val)", result["in_distribution"]))
+    rows += [("site style " + name, entry) for name, entry in result.get("presets", {}).items()]
     trained = result["trained_on"] or "an existing checkpoint (" + result["weights"] + ")"
     lines = [
         "# Generalisation to held-out looks (rendered data)",

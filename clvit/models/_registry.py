@@ -9,7 +9,7 @@ from typing import Any
 import torch.nn as nn
 
 from ..errors import ClvitError
-from ._pretrained import Pretrained
+from ._pretrained import Pretrained, imagenet_weights
 
 _MODELS: dict[str, Callable[..., nn.Module]] = {}
 
@@ -32,8 +32,18 @@ def create_model(name: str, *, pretrained: Pretrained = None, **kwargs: Any) -> 
 
     Every model maps an RGB batch (B,3,H,W), normalised with ImageNet statistics, to caveline
     logits (B,1,H,W) of the same size. `pretrained` is a path to local backbone weights
-    (.safetensors), True to use timm's hub (where the machine has one), or None.
+    (.safetensors), "imagenet" (see `imagenet_weights`), True to use timm's hub (where the
+    machine has one), or None.
     """
     if name not in _MODELS:
         raise ClvitError(f"unknown model {name!r}; choose one of: {', '.join(list_models())}")
-    return _MODELS[name](pretrained=pretrained, **kwargs)
+    if pretrained == "imagenet":
+        pretrained = imagenet_weights(name)
+    if pretrained is not True:
+        return _MODELS[name](pretrained=pretrained, **kwargs)
+    try:
+        return _MODELS[name](pretrained=True, **kwargs)
+    except OSError as e:  # the hub's "not found / not cached" errors are OSErrors
+        raise ClvitError(
+            f"{name}: the hub's ImageNet weights could not be fetched ({str(e).splitlines()[0]})"
+        ) from None

@@ -70,7 +70,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ClvitError, quote_path
-from ..io import list_images, write_image
+from ..io import list_images, write_bytes, write_image
 
 DB_NAME = "project.db"
 SCHEMA_VERSION = 1
@@ -196,21 +196,26 @@ class Project:
         every: int = 1,
         seed_data: str | os.PathLike | None = None,
         seed_sites: Iterable[str] = (),
-        model: str = "clvit-light",
-        size: tuple[int, int] = (320, 180),
+        model: str | None = None,
+        size: tuple[int, int] | None = None,
         site: str | None = None,
         weak_weight: float = 0.5,
         model_kwargs: dict | None = None,
+        start_weights: str | os.PathLike | None = None,
         progress: bool = False,
     ) -> Project:
         """Create a project in folder `path` over `pool` (a folder of images or a video file).
 
         Frames are copied (or extracted from the video, every `every`-th frame) into
         PROJ/frames/. `seed_data`/`seed_sites` name the labelled dataset phase 1 trains on;
-        `model` and `size` (width, height in px) are the detector and its input size;
+        `model` and `size` (width, height in px) are the detector and its input size (default
+        clvit-light at 320x180, or the start checkpoint's);
         `site` names the new site in exports (default: the pool folder's name);
         `weak_weight` is the loss weight of accepted weak labels (hand labels weigh 1.0);
         `model_kwargs` go to create_model (e.g. a smaller decoder).
+        `start_weights` (a clvit checkpoint, e.g. clvit.shipped.SHIPPED_WEIGHTS) becomes phase 1's
+        model: it is copied into the project, `clvit weak predict` runs at once, and phase 2 trains
+        from it on the labels the expert gives.
         Re-running after a killed `create` carries on: copied frames are kept.
         """
         root = Path(path)
@@ -231,6 +236,16 @@ class Project:
                     raise ClvitError(f"{seed_data / s}: seed site has no images/ folder")
         if not pool.exists():
             raise ClvitError(f"{pool}: no such folder or video")
+        start = None
+        if start_weights is not None:
+            from ..checkpoint import read_meta
+
+            start, start_meta = Path(start_weights), read_meta(start_weights)
+            if model is not None and model != start_meta.model:
+                raise ClvitError(f"{start}: checkpoint is of model {start_meta.model!r}, not --model {model!r}")
+            model, model_kwargs = start_meta.model, dict(start_meta.model_kwargs)
+            size = size or (start_meta.width, start_meta.height)
+        model, size = model or "clvit-light", size or (320, 180)
         frames_dir = root / "frames"
         frames_dir.mkdir(parents=True, exist_ok=True)
         if pool.is_dir():
@@ -256,7 +271,12 @@ class Project:
             "height": int(size[1]),
             "weak_weight": float(weak_weight),
             "model_kwargs": dict(model_kwargs or {}),
+            "start_weights": str(start.resolve()) if start else None,
         }
+        phase1 = None
+        if start is not None:  # phase 1's model is the start checkpoint, copied in (atomically)
+            phase1 = root / "models" / "phase1" / "start.safetensors"
+            write_bytes(phase1, start.read_bytes())
         # The database appears under its final name only once complete: a killed create
         # leaves no half-made project, and a re-run finds the copied frames in place.
         tmp = root / f".{DB_NAME}.tmp"
@@ -273,6 +293,12 @@ class Project:
                 "INSERT INTO frames (name, image) VALUES (?, ?)",
                 [(p.stem, p.relative_to(root).as_posix()) for p in images],
             )
+            if phase1 is not None:
+                info = {"phase": 1, "start_weights": config["start_weights"], "samples": 0}
+                db.execute(
+                    "INSERT INTO phases (phase, checkpoint, trained_at, info) VALUES (1, ?, ?, ?)",
+                    (phase1.relative_to(root).as_posix(), config["created_at"], json.dumps(info)),
+                )
             db.execute("COMMIT")
         finally:
             db.close()

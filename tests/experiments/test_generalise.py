@@ -7,6 +7,7 @@ import json
 import cv2
 import numpy as np
 import pytest
+import yaml
 from conftest import TINY_CLVIT
 
 from clvit.cli import main
@@ -51,12 +52,29 @@ def test_tiny_run_end_to_end(tmp_path):
         test_frames=3,
         epochs=1,
         batch=4,
+        presets=1,
         model_kwargs=TINY_CLVIT,
         progress=False,
     )
     assert result == json.loads((out / "generalise.json").read_text())
     assert set(result["families"]) == {"tannic", "open_water"} and result["rendered"] is True
-    assert result["trained_on"] == "broad space without tannic, open_water"
+    assert result["trained_on"] == (
+        "broad space without tannic, open_water, and 1 frames of each site style (florida, mexico, spain)"
+    )
+    # The site styles were trained on (one frame each) and scored on fresh frames of another seed.
+    assert yaml.safe_load((out / "run" / "config.yaml").read_text())["train_sites"] == [
+        "train",
+        "florida",
+        "mexico",
+        "spain",
+    ]
+    assert {name: entry["frames"] for name, entry in result["presets"].items()} == {
+        "florida": 1,
+        "mexico": 1,
+        "spain": 1,
+    }
+    trained = (out / "data" / "florida" / "images" / "florida_00000.jpg").read_bytes()
+    assert (out / "preset-test" / "florida" / "images" / "florida_00000.jpg").read_bytes() != trained
     for entry in [*result["families"].values(), result["in_distribution"]]:
         for who in ("model", "classic"):
             assert 0.0 <= entry[who]["iou"] <= 1.0 and 0.0 <= entry[who]["tolerance_f1"] <= 1.0
@@ -70,7 +88,7 @@ def test_tiny_run_end_to_end(tmp_path):
     assert all(look["scene"] == "open_water" and look["water"] != "tannic" for look in looks("open_water"))
     assert all(look["water"] != "tannic" and look["scene"] != "open_water" for look in looks("train") + looks("val"))
     text = (out / "generalise.md").read_text()
-    assert "| held-out tannic | 3 |" in text and "rendered" in text
+    assert "| held-out tannic | 3 |" in text and "| site style mexico | 1 |" in text and "rendered" in text
 
 
 def test_cli_scores_given_weights_and_rejects_bad_families(tiny_checkpoint, tmp_path, capsys):
