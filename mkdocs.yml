@@ -16,12 +16,15 @@ nav:
   - Post-processing: postprocessing.md
   - Detection and export: detection.md
   - ROS: ros.md
+  - Closed loop (sim): sim.md
   - On the vehicle (follow): follow.md
   - Weak supervision: weak-supervision.md
   - Review app: review-app.md
   - Annotation formats: formats.md
   - Synthetic data: synthetic-data.md
+  - The shipped checkpoint: model-card.md
   - Development: development.md
+  - Mutation testing: mutation.md
 markdown_extensions:
   - tables
   - toc:

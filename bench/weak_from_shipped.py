@@ -1,0 +1,84 @@
+"""The labelling loop from the shipped checkpoint on looks it never saw: how many hand labels does a
+new "cave" (a held-out family of the broad renderer) need before every frame is labelled?
+
+For each family: render N frames of that family alone (a seed no training used), make a project
+whose phase 1 is the shipped checkpoint (`clvit weak init --start shipped`), and run the loop with
+the simulated expert for 3 phases (`clvit weak run --oracle`: accept at IoU 0.5 against the
+rendered truth, 8 % hand labels per phase, the last phase hand-labels every frame still rejected).
+Prints and writes OUT/summary.json: per family the hand share, the labels per phase, the seconds.
+
+    OMP_NUM_THREADS=1 .venv/bin/python bench/weak_from_shipped.py --out /tmp/wfs --frames 60 --epochs 4
+
+Rendered data only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+from clvit.checkpoint import read_meta  # noqa: E402
+from clvit.cli import main as clvit  # noqa: E402
+from clvit.data.synth import FAMILIES, BroadSpace, write_dataset  # noqa: E402
+from clvit.io import write_json  # noqa: E402
+from clvit.shipped import SHIPPED_WEIGHTS  # noqa: E402
+from clvit.weak.project import Project  # noqa: E402
+from clvit.weak.report import project_status  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--families", default="tannic,thin_white,open_water")
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--epochs", type=int, default=4, help="training epochs per phase (phases 2 and 3)")
+    ap.add_argument("--seed", type=int, default=777)
+    args = ap.parse_args()
+    out = Path(args.out)
+    meta = read_meta(SHIPPED_WEIGHTS)
+    summary = {"command": " ".join(os.sys.argv), "load_average_1min_start": round(os.getloadavg()[0], 2)}
+    space = BroadSpace()
+    for family in args.families.split(","):
+        t0 = time.perf_counter()
+        data = out / "data"
+        write_dataset(
+            data,
+            [],
+            per_site=args.frames,
+            size=(meta.width, meta.height),
+            seed=args.seed,
+            progress=False,
+            spaces={family: space.only(FAMILIES[family])},
+        )
+        proj = out / f"proj-{family}"
+        if not (proj / "project.db").exists():
+            assert clvit(["weak", "init", str(proj), "--pool", str(data / family / "images"), "--json"]) == 0
+        code = clvit(
+            ["weak", "run", str(proj), "--oracle", str(data / family), "--phases", "3", "--epochs", str(args.epochs)]
+            + ["--json"]
+        )
+        assert code == 0
+        with Project.open(proj) as project:
+            status = project_status(project)
+            phases = project.phase_summary()
+            evaluations = {k: v for k, v in project.config.items() if k.startswith("evaluation_phase")}
+        summary[family] = {
+            "frames": args.frames,
+            "phases": phases,
+            "status": status,
+            "evaluations": evaluations,
+            "seconds": round(time.perf_counter() - t0, 1),
+        }
+        last = phases[-1]
+        print(json.dumps({family: {"hand_share": round(last["hand_share"], 3), "labelled": last["labelled"]}}))
+    summary["load_average_1min_end"] = round(os.getloadavg()[0], 2)
+    write_json(out / "summary.json", summary)
+
+
+if __name__ == "__main__":
+    main()
