@@ -222,6 +222,24 @@ class OpenVinoRunner:
             ) from None
 
 
+def compile_cache_dir() -> Path | None:
+    """Where OpenVINO keeps compiled models, so that the next compile of the same model with the
+    same settings loads the result instead (OpenVINO's model cache, keyed by model, settings,
+    CPU and version): $CLVIT_OPENVINO_CACHE, else clvit/openvino under $XDG_CACHE_HOME
+    (~/.cache). An empty $CLVIT_OPENVINO_CACHE, or a folder that cannot be made or written,
+    means none."""
+    text = os.environ.get("CLVIT_OPENVINO_CACHE")
+    if text is None:
+        text = str(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "clvit" / "openvino")
+    if not text:
+        return None
+    try:
+        Path(text).mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    return Path(text) if os.access(text, os.W_OK) else None
+
+
 def compile_ir(
     ov_model, meta: ModelMeta, path: Path, precision: str = "auto", threads: int | None = None
 ) -> OpenVinoRunner:
@@ -232,6 +250,11 @@ def compile_ir(
     config = {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_PRECISION_HINT": hint}
     if threads:
         config["INFERENCE_NUM_THREADS"] = int(threads)
+    cache = compile_cache_dir()
+    if cache is not None:  # compiling is a large part of every start-up
+        # one folder per setting: OpenVINO's key leaves the precision hint out, and a bf16
+        # compile that found the f32 blob of the same model gave NaN
+        config["CACHE_DIR"] = str(cache / f"{hint}-{threads or 'auto'}-threads")
     try:
         compiled = core.compile_model(ov_model, "CPU", config)
     except Exception as e:
