@@ -9,13 +9,27 @@ signal out.
 Outputs in the folder, every picture at the frame's own resolution:
 
 - masks/<name>.png      the binary mask (255 = caveline)
-- overlays/<name>.jpg   the frame, mask tinted, dominant line drawn, heading and offset printed
+- overlays/<name>.jpg   the frame, mask tinted, the followed line drawn, heading and offset printed
 - lines.jsonl           one JSON object per frame, appended and flushed frame by frame so an
                         interrupted run keeps what it has done
 - overlay.mp4           for a video, camera or bag input
 - <bag>_clvit.bag / <bag>_clvit/   for a ROS 1 / ROS 2 bag input (see clvit.bags)
 
 <name> is the image's stem for images and folders, the zero-padded frame number otherwise.
+
+Each frame goes through three stages, each in its own thread, so decoding and writing overlap
+with the model (on two cores the model alone is under half of a frame's work):
+
+1. Read (`read_ahead`): the source decodes frames ahead of the model, at most `READ_AHEAD`.
+2. Infer (the calling thread): the model's probability map (`clvit.inference.Predictor`).
+3. Write (`InOrderWorker`, at most `WRITE_BEHIND` frames queued): the lines to steer by and the
+   followed line (`steer`, the definition `clvit follow` and `clvit sim` use), the navigation
+   filter, the overlay, masks/, overlays/, the video, the bag and lines.jsonl, frame after frame
+   in input order. The outputs are those of running the stages one after the other.
+
+An error in any stage stops the run with it (the CLI's one `error:` line) after the frames
+before it are written; so does Ctrl-C. What is written is whole: lines.jsonl line by line, the
+pictures and the video renamed into place.
 
 A folder that already holds these outputs (an earlier run) is refused unless `overwrite=True`
 (`--overwrite`), which first removes the earlier run's outputs: a re-run that fails part-way
@@ -25,11 +39,14 @@ folder are left alone.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
+import queue
 import sys
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -38,7 +55,7 @@ import numpy as np
 
 from .errors import ClvitError, quote_path
 from .io import IMAGE_SUFFIXES, MAX_IMAGE_PIXELS, check_image_size, list_images, make_folder, read_image, write_image
-from .lines import LineParams, LineResult, detect_lines
+from .lines import Line, LineParams, LineResult, lines_to_steer_by
 from .navigation import NavigationFilter, NavigationParams, NavigationState
 
 VIDEO_FOURCC = "mp4v"
@@ -205,10 +222,15 @@ OTHER_LINE_RGB = (255, 210, 0)
 
 
 def draw_overlay(
-    image_rgb: np.ndarray, mask: np.ndarray, result: LineResult, navigation: NavigationState | None = None
+    image_rgb: np.ndarray,
+    mask: np.ndarray,
+    result: LineResult,
+    navigation: NavigationState | None = None,
+    followed: Line | None = None,
 ) -> np.ndarray:
-    """The frame with the mask tinted, the other lines thin, the dominant line thick, and the
-    heading error / lateral offset (or 'line lost') printed top left. RGB uint8, same size."""
+    """The frame with the mask tinted, the other lines thin, the followed line (by default the
+    dominant one) thick, and the heading error / lateral offset (or 'line lost') printed top
+    left. RGB uint8, same size."""
     overlay = image_rgb.copy()
     if overlay.ndim == 2:
         overlay = cv2.cvtColor(overlay, cv2.COLOR_GRAY2RGB)
@@ -216,7 +238,10 @@ def draw_overlay(
     overlay[on] = (0.45 * np.array(MASK_TINT_RGB) + 0.55 * overlay[on]).astype(np.uint8)
     h, w = overlay.shape[:2]
     scale = max(0.35, min(w, h) / 540)  # line and text sizes follow the frame size
-    for line in result.lines[1:]:
+    thick = followed if followed is not None else result.dominant
+    for line in result.lines:
+        if line is thick:
+            continue
         cv2.line(
             overlay,
             (round(line.x1), round(line.y1)),
@@ -225,8 +250,8 @@ def draw_overlay(
             max(1, round(2 * scale)),
             cv2.LINE_AA,
         )
-    if result.dominant is not None:
-        d = result.dominant
+    if thick is not None:
+        d = thick
         cv2.line(
             overlay,
             (round(d.x1), round(d.y1)),
@@ -281,6 +306,141 @@ class OverlayVideo:
         return self.path
 
 
+# --- steering ----------------------------------------------------------------------------
+
+
+@dataclass
+class Steering:
+    """What a frame's probability map gives a vehicle to steer by."""
+
+    mask: np.ndarray  # uint8 {0, 1}, at the map's size
+    lines: LineResult  # clvit.lines.lines_to_steer_by: a flooded mask has no line
+    followed: Line | None  # the line the signal follows (NavigationFilter.select)
+    navigation: NavigationState
+
+
+def steer(probability: np.ndarray, line_params: LineParams, navigation: NavigationFilter) -> Steering:
+    """The mask, the lines to steer by, the one to follow (at a junction the continuation of the
+    line being followed, not the branch) and the navigation filter updated with it: one
+    definition for `clvit detect`, `clvit follow` and the simulator's rule."""
+    h, w = probability.shape
+    mask = (probability > line_params.probability_threshold).astype(np.uint8)
+    lines = lines_to_steer_by(probability, line_params)
+    followed = navigation.select(lines.lines, w, h)
+    return Steering(mask, lines, followed, navigation.update(followed, w, h))
+
+
+# --- stages in threads -----------------------------------------------------------------
+
+READ_AHEAD = 4  # frames decoded ahead of the model: enough to ride out a slow decode, little memory
+WRITE_BEHIND = 4  # frames waiting for their outputs
+
+_END = object()
+
+
+class _Failed:
+    def __init__(self, error: BaseException):
+        self.error = error
+
+
+def _put_unless(stop: threading.Event, into: queue.Queue, item) -> bool:
+    """Put `item`, waiting for room, unless `stop` is set first; True when it went in."""
+    while not stop.is_set():
+        try:
+            into.put(item, timeout=0.05)
+            return True
+        except queue.Full:
+            continue
+    return False
+
+
+def read_ahead(items: Iterable, depth: int = READ_AHEAD) -> Iterator:
+    """`items`, iterated in a thread of its own up to `depth` items ahead of the caller (the
+    next frames decode while the caller works on this one). An error while iterating is raised
+    in the caller after the items before it; closing the iterator (or leaving a loop over it)
+    stops the thread.
+
+        >>> list(read_ahead(range(5), depth=2))
+        [0, 1, 2, 3, 4]
+    """
+    ahead: queue.Queue = queue.Queue(depth)
+    stop = threading.Event()
+
+    def produce() -> None:
+        iterator = iter(items)
+        try:
+            for item in iterator:
+                if not _put_unless(stop, ahead, item):
+                    return
+            _put_unless(stop, ahead, _END)
+        except BaseException as e:  # raised in the caller
+            _put_unless(stop, ahead, _Failed(e))
+        finally:
+            close = getattr(iterator, "close", None)
+            if close is not None:
+                close()
+
+    thread = threading.Thread(target=produce, name="clvit-read", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item = ahead.get()
+            if item is _END:
+                return
+            if isinstance(item, _Failed):
+                raise item.error
+            yield item
+    finally:
+        stop.set()
+        thread.join()
+
+
+class InOrderWorker:
+    """`work(items)` in a thread of its own, `items` being what is `put`, in order, with at most
+    `depth` waiting (work that opens and closes its own resources, as a SQLite bag must in one
+    thread, does so around its loop). An error in `work` ends it and is raised by the next
+    `put`; `close()` lets it finish the items put so far and returns that error (None if none).
+
+        >>> done = []
+        >>> worker = InOrderWorker(lambda items: done.extend(items), depth=2)
+        >>> for i in range(5):
+        ...     worker.put(i)
+        >>> worker.close(), done
+        (None, [0, 1, 2, 3, 4])
+    """
+
+    def __init__(self, work: Callable[[Iterator], None], depth: int = WRITE_BEHIND, name: str = "clvit-write"):
+        self.error: BaseException | None = None
+        self._queue: queue.Queue = queue.Queue(depth)
+        self._ended = False
+        self._thread = threading.Thread(target=self._run, args=(work,), name=name, daemon=True)
+        self._thread.start()
+
+    def _items(self) -> Iterator:
+        while (item := self._queue.get()) is not _END:
+            yield item
+        self._ended = True
+
+    def _run(self, work: Callable[[Iterator], None]) -> None:
+        try:
+            work(self._items())
+        except BaseException as e:
+            self.error = e
+        finally:
+            while not self._ended:  # drop what comes after an error, so `put` never waits forever
+                self._ended = self._queue.get() is _END
+
+    def put(self, item) -> None:
+        if self.error is not None:
+            raise self.error
+        self._queue.put(item)
+
+    def close(self) -> BaseException | None:
+        self._queue.put(_END)
+        self._thread.join()
+        return self.error
+
+
 # --- the loop --------------------------------------------------------------------------
 
 
@@ -297,7 +457,9 @@ class DetectSummary:
     bag: str | None = None
     topic: str | None = None
     skipped_files: list = field(default_factory=list)  # unreadable files of a folder input
+    fps: float | None = None  # once running: first frame written to the last (start-up left out)
     latencies_ms: list = field(default_factory=list, repr=False)
+    written_s: list = field(default_factory=list, repr=False)  # perf_counter when each frame was written
 
     def to_dict(self) -> dict:
         return {
@@ -312,6 +474,7 @@ class DetectSummary:
             "bag": self.bag,
             "topic": self.topic,
             "skipped_files": self.skipped_files,
+            "fps": None if self.fps is None else round(self.fps, 2),
         }
 
 
@@ -360,7 +523,7 @@ def run_detection(
     summary = DetectSummary(
         str(input), source.kind, str(out), lines_jsonl=str(out / "lines.jsonl"), topic=getattr(source, "topic", None)
     )
-    video = bag_writer = None
+    video = open_bag = None
     if source.kind in ("video", "camera", "bag"):
         video = OverlayVideo(out / "overlay.mp4", (source.fps or 30.0) / every)
     if source.kind == "bag":
@@ -369,12 +532,14 @@ def run_detection(
 
         name = source.path.stem if source.path.is_file() else source.path.name
         bag_out = out / (f"{name}_clvit" + ("" if source.is_ros2 else ".bag"))
-        bag_writer = DetectionBagWriter(
-            bag_out,
-            ros2=source.is_ros2,
-            mcap=source.bag.is_mcap,
-            namespace=namespace or default_namespace(source.topic),
-        )
+
+        def open_bag():  # in the thread that writes it: SQLite keeps to the thread that opened it
+            return DetectionBagWriter(
+                bag_out,
+                ros2=source.is_ros2,
+                mcap=source.bag.is_mcap,
+                namespace=namespace or default_namespace(source.topic),
+            )
 
     total = source.total
     if total is not None:
@@ -384,31 +549,28 @@ def run_detection(
     bar = progress_bar(total=total, unit="frame", desc="detect", enabled=progress)
     try:
         with open(out / "lines.jsonl", "w") as jsonl:  # appended frame by frame, on purpose
-            for frame in source.frames(every):
-                record = _process_frame(frame, predictor, line_params, navigation, out, save_images, video, bag_writer)
-                if source.kind == "bag":
-                    record["topic"] = source.topic
-                jsonl.write(json.dumps(record) + "\n")
-                jsonl.flush()
-                summary.frames += 1
-                summary.frames_with_line += record["dominant"] is not None
-                summary.latencies_ms.append(record["latency_ms"])
-                bar.update(1)
-                if max_frames is not None and summary.frames >= max_frames:
-                    break
+            outputs = _FrameOutputs(out, line_params, navigation, save_images, video, open_bag, jsonl, summary, bar)
+            writer = InOrderWorker(outputs.run)
+            frames = read_ahead(itertools.islice(source.frames(every), max_frames))
+            try:
+                for frame in frames:
+                    probability = predictor.probability(frame.image)
+                    writer.put((frame, probability, predictor.last_latency_ms))
+            finally:
+                frames.close()  # stops the reader before the source closes
+                error = writer.close()  # the frames inferred so far are written, also on an error or Ctrl-C
+            if error is not None:
+                raise error
     finally:
         bar.close()
         source.close()
-        if video is not None:
-            video_path = video.close()
-            summary.overlay_video = str(video_path) if video_path else None
-        if bag_writer is not None:
-            summary.bag = str(bag_writer.close())
     summary.skipped_files = list(getattr(source, "skipped", []))
     if summary.skipped_files and not summary.frames:
         raise ClvitError(f"{quote_path(input)}: none of its {len(summary.skipped_files)} images could be read")
     if summary.latencies_ms:
         summary.mean_latency_ms = round(float(np.mean(summary.latencies_ms)), 2)
+    if len(summary.written_s) > 1:
+        summary.fps = (len(summary.written_s) - 1) / max(summary.written_s[-1] - summary.written_s[0], 1e-9)
     return summary
 
 
@@ -430,35 +592,53 @@ def _remove_output(path: Path) -> None:
         raise ClvitError(f"{quote_path(path)}: cannot remove the earlier run's output ({e.strerror})") from None
 
 
-def _process_frame(
-    frame: Frame,
-    predictor,
-    line_params: LineParams,
-    navigation: NavigationFilter,
-    out: Path,
-    save_images: bool,
-    video: OverlayVideo | None,
-    bag_writer,
-) -> dict:
-    probability = predictor.probability(frame.image)
-    latency_ms = predictor.last_latency_ms
-    start = time.perf_counter()
-    result = detect_lines(probability, line_params)
-    postprocess_ms = (time.perf_counter() - start) * 1000
-    h, w = probability.shape
-    state = navigation.update(result.dominant, w, h)
-    mask = (probability > line_params.probability_threshold).astype(np.uint8)
-    overlay = draw_overlay(frame.image, mask, result, state)
-    record = {"source": frame.source, "frame": frame.index, "timestamp": frame.timestamp_s}
-    record.update(result.to_dict())
-    record.update(latency_ms=round(latency_ms, 2), postprocess_ms=round(postprocess_ms, 2))
-    record.update(state.to_dict())
-    if save_images:
-        write_image(out / "masks" / f"{frame.name}.png", mask * 255)
-        write_image(out / "overlays" / f"{frame.name}.jpg", overlay)
-        record.update(mask=f"masks/{frame.name}.png", overlay=f"overlays/{frame.name}.jpg")
-    if video is not None:
-        video.write(overlay)
-    if bag_writer is not None:
-        bag_writer.write(frame.bag_frame, mask, overlay, result.dominant, state.to_dict())
-    return record
+class _FrameOutputs:
+    """Stage 3: each frame's probability map -> steering, overlay and every output, in order."""
+
+    def __init__(self, out, line_params, navigation, save_images, video, open_bag, jsonl, summary, bar):
+        self.out, self.line_params, self.navigation, self.save_images = out, line_params, navigation, save_images
+        self.video, self.open_bag, self.jsonl, self.summary, self.bar = video, open_bag, jsonl, summary, bar
+        self.bag_writer = None
+
+    def run(self, items: Iterator[tuple[Frame, np.ndarray, float]]) -> None:
+        try:
+            if self.open_bag is not None:
+                self.bag_writer = self.open_bag()
+            for item in items:
+                self.write(item)
+        finally:  # also after an error: the frames so far form a playable video and an indexed bag
+            if self.video is not None:
+                video_path = self.video.close()
+                self.summary.overlay_video = str(video_path) if video_path else None
+            if self.bag_writer is not None:
+                self.summary.bag = str(self.bag_writer.close())
+
+    def write(self, item: tuple[Frame, np.ndarray, float]) -> None:
+        frame, probability, latency_ms = item
+        start = time.perf_counter()
+        steering = steer(probability, self.line_params, self.navigation)
+        postprocess_ms = (time.perf_counter() - start) * 1000
+        state = steering.navigation
+        overlay = draw_overlay(frame.image, steering.mask, steering.lines, state, steering.followed)
+        record = {"source": frame.source, "frame": frame.index, "timestamp": frame.timestamp_s}
+        record.update(steering.lines.to_dict())
+        record["followed"] = steering.followed.to_dict() if steering.followed is not None else None
+        record.update(latency_ms=round(latency_ms, 2), postprocess_ms=round(postprocess_ms, 2))
+        record.update(state.to_dict())
+        if self.save_images:
+            write_image(self.out / "masks" / f"{frame.name}.png", steering.mask * 255)
+            write_image(self.out / "overlays" / f"{frame.name}.jpg", overlay)
+            record.update(mask=f"masks/{frame.name}.png", overlay=f"overlays/{frame.name}.jpg")
+        if self.video is not None:
+            self.video.write(overlay)
+        if self.bag_writer is not None:
+            self.bag_writer.write(frame.bag_frame, steering.mask, overlay, steering.followed, state.to_dict())
+            record["topic"] = self.summary.topic
+        self.jsonl.write(json.dumps(record) + "\n")
+        self.jsonl.flush()
+        summary = self.summary
+        summary.frames += 1
+        summary.frames_with_line += record["dominant"] is not None
+        summary.latencies_ms.append(record["latency_ms"])
+        summary.written_s.append(time.perf_counter())
+        self.bar.update(1)

@@ -46,8 +46,9 @@ from typing import Any, Protocol
 import numpy as np
 
 from ..control import Command, ControlGains, ControllerState, control_step
+from ..detect import steer
 from ..errors import ClvitError
-from ..lines import Line, LineParams, LineResult, lines_to_steer_by
+from ..lines import Line, LineParams, LineResult
 from ..navigation import NavigationFilter, NavigationState
 from .sources import media_time_s
 
@@ -191,7 +192,7 @@ class LatestFrame:
 class Detector:
     """A frame -> mask, lines and the smoothed navigation signal (with a camera model, in metres).
     As in the simulator, a mask covering more than clvit.lines.MAX_MASK_SHARE of the frame is no
-    line (clvit.lines.lines_to_steer_by)."""
+    line (clvit.lines.lines_to_steer_by; the whole step is clvit.detect.steer, as in `clvit detect`)."""
 
     def __init__(self, predictor, line_params: LineParams | None = None, navigation: NavigationFilter | None = None):
         self.predictor = predictor
@@ -202,14 +203,17 @@ class Detector:
         start = time.perf_counter()
         probability = self.predictor.probability(frame.image)
         inferred = time.perf_counter()
-        mask = (probability > self.line_params.probability_threshold).astype(np.uint8)
-        h, w = probability.shape
-        lines = lines_to_steer_by(probability, self.line_params)
-        followed = self.navigation.select(lines.lines, w, h)  # at a junction: not the branch
-        navigation = self.navigation.update(followed, w, h)
+        steering = steer(probability, self.line_params, self.navigation)  # at a junction: not the branch
         done = time.perf_counter()
         return Detection(
-            frame, mask, lines, followed, navigation, taken_s, (inferred - start) * 1000, (done - inferred) * 1000
+            frame,
+            steering.mask,
+            steering.lines,
+            steering.followed,
+            steering.navigation,
+            taken_s,
+            (inferred - start) * 1000,
+            (done - inferred) * 1000,
         )
 
 
