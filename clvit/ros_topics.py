@@ -56,7 +56,7 @@ LINE = Topic(
     "visualization_msgs/msg/ImageMarker",
     "px",
     "image",
-    "the line the signal follows (detect: the dominant one; follow: clvit.navigation's choice) as a "
+    "the line the signal follows (clvit.navigation's choice, in detect and follow alike) as a "
     "LINE_STRIP of two image points (z = 0); action REMOVE when there is none",
 )
 HEADING = Topic(
