@@ -17,8 +17,8 @@ Outputs in the folder, every picture at the frame's own resolution:
 
 <name> is the image's stem for images and folders, the zero-padded frame number otherwise.
 
-Each frame goes through three stages, each in its own thread, so decoding and writing overlap
-with the model (on two cores the model alone is under half of a frame's work):
+Each frame goes through three stages, each in its own thread, so that decoding and writing
+overlap with the model instead of waiting for it:
 
 1. Read (`read_ahead`): the source decodes frames ahead of the model, at most `READ_AHEAD`.
 2. Infer (the calling thread): the model's probability map (`clvit.inference.Predictor`).

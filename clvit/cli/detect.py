@@ -67,6 +67,12 @@ def run_detect(args) -> int:
         spin=not args.no_spin,
         precision=args.precision,
     )
+    if predictor.runtime != "torch":
+        import torch
+
+        # torch only resizes and normalises each frame here, element-wise work that its extra
+        # threads do no faster while their spinning takes the cores the model's runtime needs
+        torch.set_num_threads(1)
     summary = run_detection(
         args.input,
         predictor,
