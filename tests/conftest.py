@@ -12,6 +12,8 @@ import torch
 # Two cores shared by the whole suite: one thread per test process keeps timings predictable.
 torch.set_num_threads(1)
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# The suite compiles throwaway OpenVINO models: none of them goes to the user's model cache.
+os.environ.setdefault("CLVIT_OPENVINO_CACHE", "")
 
 # A CL-ViT small enough to train in seconds, with the full architecture (encoder, decoder,
 # ViT refiner); tests that check the real sizes build the registered defaults.
