@@ -21,7 +21,8 @@ Each frame goes through three stages, each in its own thread, so that decoding a
 overlap with the model instead of waiting for it:
 
 1. Read (`read_ahead`): the source decodes frames ahead of the model, at most `READ_AHEAD`.
-2. Infer (the calling thread): the model's probability map (`clvit.inference.Predictor`).
+2. Infer (the calling thread): the model's probability map (`clvit.inference.Predictor`), with
+   as many frames in the model at once as the predictor has streams.
 3. Write (`InOrderWorker`, at most `WRITE_BEHIND` frames queued): the lines to steer by and the
    followed line (`steer`, the definition `clvit follow` and `clvit sim` use), the navigation
    filter, the overlay, masks/, overlays/, the video, the bag and lines.jsonl, frame after frame
@@ -552,11 +553,12 @@ def run_detection(
             outputs = _FrameOutputs(out, line_params, navigation, save_images, video, open_bag, jsonl, summary, bar)
             writer = InOrderWorker(outputs.run)
             frames = read_ahead(itertools.islice(source.frames(every), max_frames))
+            inferred = predictor.probabilities_stream(frames, lambda frame: frame.image)
             try:
-                for frame in frames:
-                    probability = predictor.probability(frame.image)
+                for frame, probability in inferred:
                     writer.put((frame, probability, predictor.last_latency_ms))
             finally:
+                inferred.close()  # waits for the frames still in the model
                 frames.close()  # stops the reader before the source closes
                 error = writer.close()  # the frames inferred so far are written, also on an error or Ctrl-C
             if error is not None:

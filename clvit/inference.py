@@ -6,6 +6,14 @@
 
 The model runs at the size it was trained at (from the checkpoint's metadata); frames of any size
 are resized to it and the logits resized back before the sigmoid.
+
+A stream of frames keeps several in the model at once where the runtime can (OpenVINO compiled
+with `streams=N`: N requests, the threads shared out among them), and yields each frame's map
+in input order, the same maps as one frame at a time:
+
+    >>> predictor = Predictor.from_weights("light.xml", threads=2, streams=2)   # doctest: +SKIP
+    >>> for frame, probability in predictor.probabilities_stream(frames):       # doctest: +SKIP
+    ...     ...
 """
 
 from __future__ import annotations
@@ -13,7 +21,8 @@ from __future__ import annotations
 import contextlib
 import tempfile
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +47,13 @@ def _exported_onnx(checkpoint: Path) -> Iterator[Path]:
         yield export_onnx(model, Path(tmp) / "model.onnx", (meta.width, meta.height), meta=meta)
 
 
+def default_streams(runtime: str, threads: int | None) -> int:
+    """Frames in the model at once when the user does not say: two 1-thread OpenVINO requests
+    on two cores keep both busy without the barriers a 2-thread request waits at (see
+    BENCHMARKS.md); torch and ONNX Runtime run one frame at a time."""
+    return 1 if runtime != "openvino" or threads == 1 else 2
+
+
 def runtime_for(path: str | Path) -> str:
     """The runtime a weights file is for, by its suffix: .onnx -> onnx, .xml -> openvino, else torch."""
     return {".onnx": "onnx", ".xml": "openvino"}.get(Path(path).suffix.lower(), "torch")
@@ -50,6 +66,8 @@ class Predictor:
         self.runtime = runtime
         self.last_latency_ms = 0.0  # model time of the last call, without pre/post-processing
         self.precision = "fp32"  # what the model computes in (OpenVINO may run bf16 or int8)
+        self.streams = 1  # frames `probabilities_stream` keeps in the model at once
+        self._openvino = None  # the OpenVinoRunner, whose compiled model can take several requests
 
     @classmethod
     def from_model(cls, model: torch.nn.Module, meta: ModelMeta) -> Predictor:
@@ -75,22 +93,28 @@ class Predictor:
         device: str = "cpu",
         spin: bool = True,
         precision: str = "auto",
+        streams: int = 1,
     ) -> Predictor:
         """A .safetensors checkpoint, an exported .onnx file or an OpenVINO .xml IR.
 
         `runtime`: torch, onnx (ONNX Runtime; `spin`: see clvit.export.session_options) or
-        openvino (`precision`: see clvit.openvino_ir); by default the one the file is for. A
-        checkpoint given to onnx or openvino is exported in memory first."""
+        openvino (`precision`: see clvit.openvino_ir; `streams`: frames in the model at once in
+        `probabilities_stream`, the `threads` shared out among them); by default the one the
+        file is for. A checkpoint given to onnx or openvino is exported in memory first."""
         path = Path(path)
         runtime = runtime or runtime_for(path)
         if runtime not in RUNTIMES:
             raise ClvitError(f"runtime {runtime!r}: choose one of {', '.join(RUNTIMES)}")
         if threads is not None and threads < 0:  # torch and ONNX Runtime refuse it with a traceback
             raise ClvitError(f"threads {threads}: must be 1 or more (0 or none: the default)")
+        if streams < 1:
+            raise ClvitError(f"streams {streams}: must be 1 or more")
+        if streams > 1 and runtime != "openvino":
+            raise ClvitError(f"streams {streams}: several frames in the model at once need --runtime openvino")
         if runtime != "openvino" and path.suffix == ".xml":
             raise ClvitError(f"{path}: an OpenVINO IR runs with --runtime openvino")
         if runtime == "openvino":
-            return cls._openvino(path, precision, threads)
+            return cls._openvino(path, precision, threads, streams)
         if runtime == "onnx":
             from .export import load_onnx  # ONNX Runtime session with the checkpoint's metadata
 
@@ -106,23 +130,23 @@ class Predictor:
         return cls.from_model(model, meta)
 
     @classmethod
-    def _openvino(cls, path: Path, precision: str, threads: int | None) -> Predictor:
+    def _openvino(cls, path: Path, precision: str, threads: int | None, streams: int) -> Predictor:
         from . import openvino_ir
 
         if path.suffix == ".xml":
-            runner = openvino_ir.load_openvino(path, precision=precision, threads=threads)
+            runner = openvino_ir.load_openvino(path, precision, threads, streams)
         elif path.suffix == ".onnx":
             from .export import read_onnx_meta
 
             runner = openvino_ir.compile_ir(
-                openvino_ir.onnx_to_openvino(path), read_onnx_meta(path), path, precision, threads
+                openvino_ir.onnx_to_openvino(path), read_onnx_meta(path), path, precision, threads, streams
             )
         else:
             with _exported_onnx(path) as onnx_path:
                 ov_model = openvino_ir.onnx_to_openvino(onnx_path)
-            runner = openvino_ir.compile_ir(ov_model, read_meta(path), path, precision, threads)
+            runner = openvino_ir.compile_ir(ov_model, read_meta(path), path, precision, threads, streams)
         predictor = cls(lambda batch: torch.from_numpy(runner.run(batch.numpy())), runner.meta, "openvino")
-        predictor.precision = runner.precision
+        predictor.precision, predictor.streams, predictor._openvino = runner.precision, streams, runner
         return predictor
 
     def preprocess(self, frame: np.ndarray) -> torch.Tensor:
@@ -138,11 +162,56 @@ class Predictor:
         start = time.perf_counter()
         logits = self._run_logits(batch)
         self.last_latency_ms = (time.perf_counter() - start) * 1000 / len(frames)
-        out = []
-        for frame, logit in zip(frames, logits, strict=True):
-            full = F.interpolate(logit[None], size=frame.shape[:2], mode="bilinear", align_corners=False)
-            out.append(torch.sigmoid(full)[0, 0].numpy())
-        return out
+        return [_probability_at(logit, frame.shape[:2]) for frame, logit in zip(frames, logits, strict=True)]
+
+    def probabilities_stream(self, items: Iterable, image_of: Callable = lambda item: item) -> Iterator[tuple]:
+        """(item, probability map of `image_of(item)`) for each of `items`, in their order, with
+        up to `streams` frames in the model at once and the next one prepared meanwhile; each
+        map is the one `probability` gives.
+        `last_latency_ms` is, at each yield, that frame's request from start to done.
+
+        Frame k runs on request k mod N, so collecting request k mod N before starting frame k
+        hands the maps back in order; leaving the loop early waits for the requests in flight.
+        Without OpenVINO streams (torch, ONNX Runtime) it is `probability` frame by frame."""
+        if self.streams == 1:
+            for item in items:
+                yield item, self.probability(image_of(item))
+            return
+        compiled, n = self._openvino.compiled, self.streams
+        requests = [compiled.create_infer_request() for _ in range(n)]
+        done_s = [0.0] * n
+        for slot, request in enumerate(requests):
+            request.set_callback(lambda slot: done_s.__setitem__(slot, time.perf_counter()), slot)
+        in_flight: deque = deque()  # (item, frame size, slot, start) in input order
+        try:
+            for k, item in enumerate(items):
+                image = image_of(item)
+                batch = self.preprocess(image)[None].numpy()  # while the requests in flight run
+                done = self._logits_of(requests, done_s, *in_flight.popleft()) if len(in_flight) == n else None
+                slot = k % n  # free now: frame k - n ran on it
+                in_flight.append((item, image.shape[:2], slot, time.perf_counter()))
+                requests[slot].start_async({0: batch})
+                if done is not None:  # resized while the model runs frame k
+                    yield done[0], _probability_at(*done[1:])
+            while in_flight:
+                done = self._logits_of(requests, done_s, *in_flight.popleft())
+                yield done[0], _probability_at(*done[1:])
+        finally:  # a request must not outlive its inputs and outputs
+            for request in requests:
+                with contextlib.suppress(Exception):  # its error, if any, was raised in `_logits_of`
+                    request.wait()
+
+    def _logits_of(self, requests, done_s, item, size, slot, start_s) -> tuple:
+        """(item, logits, frame size) of the frame on request `slot`, once it is done."""
+        request = requests[slot]
+        try:
+            request.wait()
+        except Exception as e:
+            raise ClvitError(
+                f"{self._openvino.path}: OpenVINO could not run this input ({str(e).splitlines()[0]})"
+            ) from None
+        self.last_latency_ms = (done_s[slot] - start_s) * 1000
+        return item, torch.from_numpy(request.get_output_tensor(0).data.copy())[0], size
 
     def probability(self, frame: np.ndarray) -> np.ndarray:
         return self.probabilities([frame])[0]
@@ -150,3 +219,9 @@ class Predictor:
     def mask(self, frame: np.ndarray) -> np.ndarray:
         """Binary caveline mask (uint8 {0, 1}) at the frame's resolution."""
         return (self.probability(frame) > self.meta.threshold).astype(np.uint8)
+
+
+def _probability_at(logit: torch.Tensor, size: tuple[int, int]) -> np.ndarray:
+    """A (1, h, w) logit map -> the caveline probability (float32) at `size` = (height, width)."""
+    full = F.interpolate(logit[None], size=size, mode="bilinear", align_corners=False)
+    return torch.sigmoid(full)[0, 0].numpy()

@@ -241,20 +241,24 @@ def compile_cache_dir() -> Path | None:
 
 
 def compile_ir(
-    ov_model, meta: ModelMeta, path: Path, precision: str = "auto", threads: int | None = None
+    ov_model, meta: ModelMeta, path: Path, precision: str = "auto", threads: int | None = None, streams: int = 1
 ) -> OpenVinoRunner:
+    """`streams` > 1: that many requests can run at once, the threads shared out among them
+    (no latency hint), for callers that keep several frames in flight (clvit.inference)."""
     _, core = _core()
     precision = resolve_precision(precision, is_quantised(meta))
     # int8 IRs keep their quantised layers in int8; the rest runs in bf16 where the CPU has it
     hint = _HINT.get(precision) or ("bf16" if cpu_features().get("bf16") else "f32")
-    config = {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_PRECISION_HINT": hint}
+    config = {"INFERENCE_PRECISION_HINT": hint}
+    config.update({"NUM_STREAMS": int(streams)} if streams > 1 else {"PERFORMANCE_HINT": "LATENCY"})
     if threads:
         config["INFERENCE_NUM_THREADS"] = int(threads)
     cache = compile_cache_dir()
     if cache is not None:  # compiling is a large part of every start-up
         # one folder per setting: OpenVINO's key leaves the precision hint out, and a bf16
         # compile that found the f32 blob of the same model gave NaN
-        config["CACHE_DIR"] = str(cache / f"{hint}-{threads or 'auto'}-threads")
+        setting = f"{hint}-{threads or 'auto'}-threads" + (f"-{streams}-streams" if streams > 1 else "")
+        config["CACHE_DIR"] = str(cache / setting)
     try:
         compiled = core.compile_model(ov_model, "CPU", config)
     except Exception as e:
@@ -262,11 +266,13 @@ def compile_ir(
     return OpenVinoRunner(compiled, meta, path, precision)
 
 
-def load_openvino(path: str | os.PathLike, precision: str = "auto", threads: int | None = None) -> OpenVinoRunner:
+def load_openvino(
+    path: str | os.PathLike, precision: str = "auto", threads: int | None = None, streams: int = 1
+) -> OpenVinoRunner:
     """A runner for an IR written by `export_openvino` (.xml with its .bin beside it)."""
     path = Path(path)
     ov_model, meta = _read_ir(path)
-    return compile_ir(ov_model, meta, path, precision, threads)
+    return compile_ir(ov_model, meta, path, precision, threads, streams)
 
 
 # --- the checked int8 export behind `clvit export --format openvino --int8` ----------------

@@ -41,6 +41,13 @@ def add_command(sub) -> None:
     )
     d.add_argument("--threads", type=positive_int, help="CPU threads for the model")
     d.add_argument(
+        "--streams",
+        type=positive_int,
+        metavar="N",
+        help="frames in the model at once, the threads shared out among them (openvino only; default: "
+        "2 for openvino unless --threads 1, else 1)",
+    )
+    d.add_argument(
         "--no-frame-images",
         action="store_true",
         help="skip masks/ and overlays/ (lines.jsonl, the video and the bag are still written)",
@@ -57,15 +64,18 @@ def add_command(sub) -> None:
 
 def run_detect(args) -> int:
     from ..detect import run_detection
-    from ..inference import Predictor
+    from ..inference import Predictor, default_streams, runtime_for
     from ..shipped import weights_or_shipped
 
+    weights = weights_or_shipped(args.weights)
+    runtime = args.runtime or runtime_for(weights)
     predictor = Predictor.from_weights(
-        weights_or_shipped(args.weights),
-        runtime=args.runtime,
+        weights,
+        runtime=runtime,
         threads=args.threads,
         spin=not args.no_spin,
         precision=args.precision,
+        streams=args.streams or default_streams(runtime, args.threads),
     )
     if predictor.runtime != "torch":
         import torch
