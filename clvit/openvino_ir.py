@@ -14,8 +14,10 @@ Precision, `fp32 | bf16 | int8 | auto`:
    matrix work runs in bf16 where the CPU has it (AMX, AVX512-BF16) and falls back to fp32
    with a message where it does not.
 2. `int8` needs an IR quantised by NNCF (`clvit export --format openvino --int8 --calibrate
-   DIR`): post-training quantisation calibrated on the user's own frames. The quantised IR
-   records it in its metadata; layers left unquantised run in bf16 where available.
+   DIR`): post-training quantisation calibrated on the user's own frames, or with `--qat`
+   quantisation-aware fine-tuning on them (clvit.train.qat) where PTQ costs accuracy. Either
+   is kept only if it passes the same accuracy check against fp32. The quantised IR records
+   it in its metadata; layers left unquantised run in bf16 where available.
 3. `auto`: int8 for a quantised IR (its accuracy was checked when it was made), else bf16
    where the CPU supports it, else fp32.
 
@@ -31,13 +33,18 @@ import functools
 import os
 import sys
 import tempfile
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .checkpoint import META_KEY, ModelMeta, meta_from_header
 from .errors import ClvitError
+
+if TYPE_CHECKING:
+    from .train.qat import QatParams
 
 PRECISIONS = ("auto", "fp32", "bf16", "int8")
 _HINT = {"fp32": "f32", "bf16": "bf16"}
@@ -108,10 +115,9 @@ def onnx_to_openvino(onnx_path: str | os.PathLike):
 
 def quantise_int8(ov_model, calibration: Sequence[np.ndarray]):
     """Post-training int8 quantisation (NNCF) calibrated on normalised (1,3,H,W) float32 frames."""
-    try:
-        import nncf
-    except ImportError:
-        raise ClvitError("int8 quantisation needs the nncf package (pip install 'clvit[int8]')") from None
+    from .train.qat import nncf_module
+
+    nncf = nncf_module()
     if not len(calibration):
         raise ClvitError("int8 quantisation needs calibration frames (none given)")
     dataset = nncf.Dataset(list(calibration))
@@ -169,6 +175,24 @@ def export_openvino(
         ov_model, precision = quantise_int8(ov_model, calibration), "int8"
     meta = dataclasses.replace(meta, extra={**meta.extra, "openvino": {"precision": precision}})
     return save_ir(ov_model, path, meta)
+
+
+def export_quantised_torch(qmodel, path: str | os.PathLike, size: tuple[int, int], meta: ModelMeta) -> Path:
+    """Write an NNCF fake-quantised PyTorch model (clvit.train.qat) as an int8 IR at `size` =
+    (width, height): OpenVINO traces it, and each fake-quantise op becomes a FakeQuantize node."""
+    import torch
+
+    ov, _ = _core()
+    example = torch.zeros(1, 3, size[1], size[0])
+    with warnings.catch_warnings(), contextlib.redirect_stdout(sys.stderr):
+        warnings.simplefilter("ignore")  # tracer warnings about shapes read as constants: the size is fixed
+        try:
+            # a fixed shape, like the ONNX export's: batch 1 at `size`
+            ov_model = ov.convert_model(qmodel, example_input=example, input=[tuple(example.shape)])
+        except Exception as e:
+            raise ClvitError(f"{path}: OpenVINO could not convert the quantised model ({str(e).splitlines()[0]})") from None
+    extra = {**meta.extra, "openvino": {"precision": "int8"}}
+    return save_ir(ov_model, path, dataclasses.replace(meta, width=size[0], height=size[1], extra=extra))
 
 
 # --- run ---------------------------------------------------------------------------------
@@ -282,30 +306,48 @@ def export_int8_checked(
     frames: int = 100,
     max_iou_drop: float = 0.01,
     threads: int | None = None,
+    qat: QatParams | None = None,
+    log=None,
 ) -> dict:
     """Quantise a checkpoint to an int8 IR and keep it only if, on the check sites, its IoU is
     at most `max_iou_drop` below the fp32 model's; otherwise nothing is written and the error
-    says by how much it fell. Without check data the accuracy is reported as unchecked."""
+    says by how much it fell. Without check data the accuracy is reported as unchecked.
+
+    Post-training quantisation calibrates at the export size; with `qat`, the model is
+    fine-tuned quantisation-aware (clvit.train.qat) on the calibration frames at the size the
+    checkpoint was trained at, then exported at `size`. `log(step, loss)` follows the fine-tune."""
     from .checkpoint import load_model
     from .data.dataset import find_samples
     from .evaluate import evaluate_predictor
     from .inference import Predictor
 
+    weights = Path(weights)
+    if weights.suffix.lower() != ".safetensors":
+        raise ClvitError(f"{weights}: int8 quantises a clvit checkpoint (.safetensors), not an exported model")
     model, meta = load_model(weights)
     size = size or (meta.width, meta.height)
-    calibration = calibration_frames(calibrate, meta, size, frames)
+    train_size = (meta.width, meta.height)
+    calibration = calibration_frames(calibrate, meta, train_size if qat else size, frames)
     out = Path(out)
     if not out.parent.is_dir():
         raise ClvitError(f"{out.parent}: output folder does not exist")
     samples = find_samples(check_data, check_sites) if check_data else []
     result = {
+        "quantisation": "qat" if qat else "ptq",
         "calibration_frames": len(calibration),
         "check_sites": check_sites or [],
         "fp32_iou": None,
         "int8_iou": None,
     }
     with tempfile.TemporaryDirectory(prefix=f".{out.stem}.", dir=out.parent) as tmp:
-        candidate = export_openvino(model, Path(tmp) / out.name, size, meta, calibration=calibration)
+        if qat is None:
+            candidate = export_openvino(model, Path(tmp) / out.name, size, meta, calibration=calibration)
+        else:
+            from .train.qat import fine_tune_quantised
+
+            result.update(qat_steps=qat.steps, qat_lr=qat.lr)
+            quantised = fine_tune_quantised(model, calibration, qat, log=log)
+            candidate = export_quantised_torch(quantised, Path(tmp) / out.name, size, meta)
         if samples:
             fp32 = Predictor.from_model(model, dataclasses.replace(meta, width=size[0], height=size[1]))
             int8 = Predictor.from_weights(candidate, runtime="openvino", precision="int8", threads=threads)
@@ -313,10 +355,14 @@ def export_int8_checked(
             result["int8_iou"] = round(evaluate_predictor(int8, samples)["iou"], 4)
             drop = result["fp32_iou"] - result["int8_iou"]
             if drop > max_iou_drop:
+                remedy = (
+                    "fine-tune longer (--qat-steps) on more of your own frames, or use bf16"
+                    if qat
+                    else "fine-tune quantisation-aware (--qat), calibrate on more of your own frames, or use bf16"
+                )
                 raise ClvitError(
-                    f"{out}: int8 falls {100 * drop:.1f} IoU points below fp32 on "
-                    f"{','.join(check_sites or [])} (allowed {100 * max_iou_drop:.1f}); "
-                    "nothing written: calibrate on more of your own frames, or use bf16"
+                    f"{out}: int8 ({result['quantisation']}) falls {100 * drop:.1f} IoU points below fp32 on "
+                    f"{','.join(check_sites or [])} (allowed {100 * max_iou_drop:.1f}); nothing written: {remedy}"
                 )
         os.replace(candidate.with_suffix(".bin"), out.with_suffix(".bin"))
         os.replace(candidate, out)

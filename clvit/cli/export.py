@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ._common import comma_list, positive_int, report, size_arg
+from ._common import comma_list, positive_int, positive_number, report, size_arg
 
 
 def add_command(sub) -> None:
@@ -36,6 +36,22 @@ def add_command(sub) -> None:
         "--int8",
         action="store_true",
         help="openvino: quantise to int8 (NNCF post-training quantisation) calibrated on --calibrate",
+    )
+    e.add_argument(
+        "--qat",
+        action="store_true",
+        help="with --int8: fine-tune quantisation-aware (NNCF) on the --calibrate frames before the export, "
+        "the fp32 model as teacher (no labels needed): where post-training quantisation costs accuracy",
+    )
+    e.add_argument(
+        "--qat-steps",
+        type=positive_int,
+        default=300,
+        metavar="N",
+        help="with --qat: optimiser steps of 8 frames at the checkpoint's training size (default %(default)s)",
+    )
+    e.add_argument(
+        "--qat-lr", type=positive_number, default=1e-5, metavar="LR", help="with --qat: learning rate (default %(default)s)"
     )
     e.add_argument("--calibrate", metavar="DIR", help="with --int8: your own frames (a folder, or ROOT/<site>/images)")
     e.add_argument(
@@ -76,6 +92,8 @@ def run_export(args) -> int:
         return _run_export_openvino(args)
     if args.int8:
         raise ClvitError("--int8 is for --format openvino")
+    if args.qat:
+        raise ClvitError("--qat is for --int8 (an OpenVINO IR)")
     if Path(args.out).suffix != ".onnx":  # --weights, detect and eval tell an ONNX model by its suffix
         raise ClvitError(f"{args.out}: an ONNX model is written as NAME.onnx (an OpenVINO IR as NAME.xml)")
     model, meta = load_model(args.weights)
@@ -110,12 +128,15 @@ def _run_export_openvino(args) -> int:
     from ..errors import ClvitError
     from ..export import parity_max_abs_diff
     from ..openvino_ir import export_int8_checked, export_openvino, load_openvino
+    from ..train.qat import QatParams
 
     out = Path(args.out)
     if out.suffix != ".xml":
         raise ClvitError(f"{out}: an OpenVINO IR is written as NAME.xml (+ NAME.bin beside it)")
     if args.dynamic:
         raise ClvitError("--dynamic is for --format onnx")
+    if args.qat and not args.int8:
+        raise ClvitError("--qat fine-tunes for int8: give --int8 too")
     size = args.size
     result = {"openvino": str(out), "precision": "int8" if args.int8 else "fp32"}
     if args.int8:
@@ -134,6 +155,8 @@ def _run_export_openvino(args) -> int:
                 sites,
                 frames=args.calibration_frames,
                 max_iou_drop=args.max_iou_drop / 100,
+                qat=QatParams(steps=args.qat_steps, lr=args.qat_lr) if args.qat else None,
+                log=_log_qat_step,
             )
         )
         model, meta = load_model(args.weights)
@@ -161,6 +184,13 @@ def _run_export_openvino(args) -> int:
         args,
         result,
         f"wrote {out} + {out.with_suffix('.bin').name} ({result['size_mb']} MB, {meta.model} "
-        f"{result['precision']} at {result['width']}x{result['height']}){checked}{diff}{unchecked}",
+        f"{result['precision']}{' (qat)' if args.qat else ''} at {result['width']}x{result['height']})"
+        f"{checked}{diff}{unchecked}",
     )
     return 0
+
+
+def _log_qat_step(step: int, loss: float) -> None:
+    import sys
+
+    print(f"qat step {step}: distillation loss {loss:.4f}", file=sys.stderr)

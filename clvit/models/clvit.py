@@ -230,7 +230,9 @@ class FastViTRefiner(ViTRefiner):
         bias = mix @ self.conv3x3.bias + head.bias  # B
         taps = torch.matmul(kernel, x.reshape(batch, channels, height * width)).reshape(batch, 9, height, width)
         taps = F.pad(taps, (1, 1, 1, 1))  # the 3x3 conv's zero padding
-        out = sum(taps[:, 3 * dy + dx, dy : dy + height, dx : dx + width] for dy in range(3) for dx in range(3))
+        # narrow, not taps[..., dy : dy + height]: traced, the sizes are tensors, and that `+`
+        # would be one more add than NNCF counted when it placed its quantisers (clvit.train.qat)
+        out = sum(taps[:, 3 * dy + dx].narrow(1, dy, height).narrow(2, dx, width) for dy in range(3) for dx in range(3))
         return (out + bias.view(batch, 1, 1)).unsqueeze(1)
 
 
