@@ -62,7 +62,10 @@ def main() -> None:
         return
     print(header)
     for row in rows:
-        print(f"{row['ir']:40s} {row['median_ms']:7.1f} ms median, {row['min_ms']:7.1f} fastest, {row['x_first']:.2f}x the first")
+        print(
+            f"{row['ir']:40s} {row['median_ms']:7.1f} ms median, {row['min_ms']:7.1f} fastest, "
+            f"{row['x_first']:.2f}x the first"
+        )
 
 
 if __name__ == "__main__":

@@ -190,7 +190,8 @@ def export_quantised_torch(qmodel, path: str | os.PathLike, size: tuple[int, int
             # a fixed shape, like the ONNX export's: batch 1 at `size`
             ov_model = ov.convert_model(qmodel, example_input=example, input=[tuple(example.shape)])
         except Exception as e:
-            raise ClvitError(f"{path}: OpenVINO could not convert the quantised model ({str(e).splitlines()[0]})") from None
+            first_line = str(e).splitlines()[0]
+            raise ClvitError(f"{path}: OpenVINO could not convert the quantised model ({first_line})") from None
     extra = {**meta.extra, "openvino": {"precision": "int8"}}
     return save_ir(ov_model, path, dataclasses.replace(meta, width=size[0], height=size[1], extra=extra))
 

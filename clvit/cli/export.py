@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ..train.qat import QatParams
 from ._common import comma_list, positive_int, positive_number, report, size_arg
 
 
@@ -46,12 +47,17 @@ def add_command(sub) -> None:
     e.add_argument(
         "--qat-steps",
         type=positive_int,
-        default=300,
+        default=QatParams.steps,
         metavar="N",
-        help="with --qat: optimiser steps of 8 frames at the checkpoint's training size (default %(default)s)",
+        help=f"with --qat: optimiser steps of {QatParams.batch} frames at the checkpoint's training size "
+        "(default %(default)s)",
     )
     e.add_argument(
-        "--qat-lr", type=positive_number, default=1e-5, metavar="LR", help="with --qat: learning rate (default %(default)s)"
+        "--qat-lr",
+        type=positive_number,
+        default=QatParams.lr,
+        metavar="LR",
+        help="with --qat: learning rate (default %(default)s)",
     )
     e.add_argument("--calibrate", metavar="DIR", help="with --int8: your own frames (a folder, or ROOT/<site>/images)")
     e.add_argument(
@@ -128,7 +134,6 @@ def _run_export_openvino(args) -> int:
     from ..errors import ClvitError
     from ..export import parity_max_abs_diff
     from ..openvino_ir import export_int8_checked, export_openvino, load_openvino
-    from ..train.qat import QatParams
 
     out = Path(args.out)
     if out.suffix != ".xml":

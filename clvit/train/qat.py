@@ -26,16 +26,18 @@ gradient; 0 when they agree). Hand-worked: teacher probability 0.5, student 0.75
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
-
-import numpy as np
-import torch
-import torch.nn.functional as F
+from typing import TYPE_CHECKING
 
 from ..errors import ClvitError
+
+if TYPE_CHECKING:  # torch is imported where it is used, so `clvit export` builds its flags from QatParams at once
+    import numpy as np
+    import torch
 
 # NNCF compiles a small C++ extension for its fake-quantise ops on first use; on a 2-core machine
 # that takes over a minute, and its default 60 s limit, when hit, leaves a lock file behind that
@@ -52,10 +54,14 @@ class QatParams:
 
 
 def nncf_module():
+    """nncf, its log sent to stderr: NNCF logs to stdout, where `--json` writes its document."""
     try:
         import nncf
     except ImportError:
         raise ClvitError("int8 quantisation needs the nncf package (pip install 'clvit[int8]')") from None
+    for handler in logging.getLogger("nncf").handlers:
+        if isinstance(handler, logging.StreamHandler) and handler.stream in (sys.stdout, sys.__stdout__):
+            handler.setStream(sys.stderr)
     return nncf
 
 
@@ -81,6 +87,9 @@ def quantise_torch(model: torch.nn.Module, calibration: Sequence[torch.Tensor]) 
 
 def distillation_loss(student_logits: torch.Tensor, teacher_logits: torch.Tensor) -> torch.Tensor:
     """Mean per-pixel KL divergence of the student's caveline probability from the teacher's."""
+    import torch
+    import torch.nn.functional as F
+
     teacher = torch.sigmoid(teacher_logits)
     entropy = F.binary_cross_entropy_with_logits(teacher_logits, teacher)
     return F.binary_cross_entropy_with_logits(student_logits, teacher) - entropy
@@ -92,6 +101,9 @@ def fine_tune_quantised(
     """Steps 1-2: the fake-quantised copy of `model` after `params.steps` steps of distillation
     on `frames` (normalised (1,3,H,W) float32 at the size to train at). `log(step, loss)` is
     called every 25 steps and at the last."""
+    import numpy as np
+    import torch
+
     teacher = getattr(model, "module", model).cpu().eval()
     student = quantise_torch(teacher, [torch.from_numpy(f) for f in frames])
     student.eval()  # batch norm and dropout frozen (see the module docstring)

@@ -63,7 +63,7 @@ def test_qat_ir_loads_as_weights_and_gives_the_fp32_mask(tiny_checkpoint, synthe
     args += ["--check-data", str(synthetic_root), "--check-sites", "mexico", "--max-iou-drop", "100", "--json"]
     assert main(args) == 0
     captured = capsys.readouterr()
-    result = json.loads(captured.out)
+    result = json.loads(captured.out)  # one JSON document: NNCF's log went to stderr
     assert result["quantisation"] == "qat" and result["qat_steps"] == 2 and result["precision"] == "int8"
     assert 0 <= result["int8_iou"] <= 1 and 0 <= result["fp32_iou"] <= 1
     assert "qat step 1: distillation loss" in captured.err
@@ -121,3 +121,14 @@ def test_bad_inputs_give_one_error_line(tiny_checkpoint, synthetic_root, tmp_pat
     assert main(export_args(stranger, out, synthetic_root)) == 2
     assert "not a clvit checkpoint" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_nncf_logs_to_stderr_not_to_the_json_on_stdout():
+    import logging
+    import sys
+
+    from clvit.train.qat import nncf_module
+
+    nncf_module()
+    streams = [h.stream for h in logging.getLogger("nncf").handlers if isinstance(h, logging.StreamHandler)]
+    assert streams and all(s not in (sys.stdout, sys.__stdout__) for s in streams)
