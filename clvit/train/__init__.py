@@ -7,6 +7,7 @@
     trainer.py   Trainer (setup, step, end of epoch, save state, run) and train()
     state.py     the resume state (LoopPosition, state.safetensors)
     loss.py      caveline_loss;  sampler.py  EpochSampler;  schedule.py  optimiser + learning rate
+    qat.py       quantisation-aware fine-tuning for int8 IRs (`clvit export --int8 --qat`)
 
 The configuration needs no torch, so the command line can build its flags from it at once; the
 loop's names are imported on first use.
