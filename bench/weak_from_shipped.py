@@ -38,6 +38,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--epochs", type=int, default=4, help="training epochs per phase (phases 2 and 3)")
     ap.add_argument("--seed", type=int, default=777)
+    ap.add_argument("--lr", default=None, help="learning rate of phases 2 and 3 (default: the recipe's)")
+    ap.add_argument("--accept-iou", default="0.5", help="the simulated expert accepts at this IoU (default 0.5)")
     args = ap.parse_args()
     out = Path(args.out)
     meta = read_meta(SHIPPED_WEIGHTS)
@@ -60,7 +62,8 @@ def main() -> None:
             assert clvit(["weak", "init", str(proj), "--pool", str(data / family / "images"), "--json"]) == 0
         code = clvit(
             ["weak", "run", str(proj), "--oracle", str(data / family), "--phases", "3", "--epochs", str(args.epochs)]
-            + ["--json"]
+            + ["--accept-iou", args.accept_iou, "--json"]
+            + (["--lr", args.lr] if args.lr else [])
         )
         assert code == 0
         with Project.open(proj) as project:
