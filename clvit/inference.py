@@ -59,6 +59,15 @@ def runtime_for(path: str | Path) -> str:
     return {".onnx": "onnx", ".xml": "openvino"}.get(Path(path).suffix.lower(), "torch")
 
 
+def leave_cores_to_runtime(predictor: Predictor) -> None:
+    """With ONNX Runtime or OpenVINO running the model, torch only resizes and normalises frames:
+    element-wise work its extra threads do no faster, while their spinning takes the cores the
+    model's runtime needs. So torch gets one thread (a process-wide setting: for commands that
+    run one model on footage, such as detect and follow)."""
+    if predictor.runtime != "torch":
+        torch.set_num_threads(1)
+
+
 class Predictor:
     def __init__(self, run_logits: Callable[[torch.Tensor], torch.Tensor], meta: ModelMeta, runtime: str = "torch"):
         self._run_logits = run_logits

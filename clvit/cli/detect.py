@@ -64,7 +64,7 @@ def add_command(sub) -> None:
 
 def run_detect(args) -> int:
     from ..detect import run_detection
-    from ..inference import Predictor, default_streams, runtime_for
+    from ..inference import Predictor, default_streams, leave_cores_to_runtime, runtime_for
     from ..shipped import weights_or_shipped
 
     weights = weights_or_shipped(args.weights)
@@ -77,12 +77,7 @@ def run_detect(args) -> int:
         precision=args.precision,
         streams=args.streams or default_streams(runtime, args.threads),
     )
-    if predictor.runtime != "torch":
-        import torch
-
-        # torch only resizes and normalises each frame here, element-wise work that its extra
-        # threads do no faster while their spinning takes the cores the model's runtime needs
-        torch.set_num_threads(1)
+    leave_cores_to_runtime(predictor)
     summary = run_detection(
         args.input,
         predictor,

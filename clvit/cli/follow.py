@@ -132,7 +132,7 @@ def run_follow(args) -> int:
     from ..camera import load_camera
     from ..control import load_gains
     from ..errors import ClvitError
-    from ..inference import Predictor
+    from ..inference import Predictor, leave_cores_to_runtime
     from ..live.loop import Detector, FollowLoop, LineFollower, LoopParams
     from ..live.sources import open_live_source
     from ..navigation import NavigationFilter
@@ -147,6 +147,7 @@ def run_follow(args) -> int:
         spin=not args.no_spin,
         precision=args.precision,
     )
+    leave_cores_to_runtime(predictor)
     if camera is None:
         sys.stderr.write("warning: no --camera: the signal has no metres, so the commands stay neutral (watch only)\n")
     outputs = []
