@@ -16,7 +16,8 @@ smoothed state is ignored, unless such jumps persist for `confirm_frames` frames
 line really moved, e.g. a turn at a junction), then the filter restarts from it. Frames without
 a line hold the last state; after `lost_after_frames` of them in a row the line is lost and the
 fields are None until the line is seen again. Given all of a frame's lines, `select` picks the
-one that continues the line being followed (at a junction: not the branch).
+one that continues the line being followed (at a junction: not the branch), and refuses a new
+line that runs across the direction of travel (see `select`).
 
 With a camera model (`NavigationFilter(camera=...)`, see clvit.camera) the state also carries
 the smoothed line on the floor in the vehicle's units: `heading_error_rad` and
@@ -41,6 +42,7 @@ class NavigationParams:
     max_offset_jump_px: float = 120.0  # at 960x540; scaled with the image diagonal
     confirm_frames: int = 3
     lost_after_frames: int = 5
+    max_new_line_lean_deg: float = 65.0  # `select` refuses a new line leaning further from the image's up axis
 
 
 @dataclass
@@ -120,22 +122,42 @@ class NavigationFilter:
         return state
 
     def select(self, lines: list[Line], width: int, height: int) -> Line | None:
-        """The line to follow among a frame's lines (clvit.lines' survivors, dominant first):
-        the one nearest the line being followed, in units of the outlier gate, so at a
-        junction the follower keeps its line even when the branch is the stronger; the
-        dominant one when nothing is being followed yet."""
-        if not lines:
-            return None
-        if self._heading_deg is None:
-            return lines[0]
+        """The line to follow among a frame's lines (clvit.lines' survivors, dominant first).
+
+        1. A line leaning more than `max_new_line_lean_deg` from the image's up axis runs across
+           the direction of travel: a line on the floor ahead at 45 deg to the vehicle's heading
+           already leans 61-69 deg in the simulator's bow camera (0.8 m up, pitched 35 deg,
+           line 1.2-2 m ahead), a line across the passage lies near horizontal. Such a line is
+           taken only as the continuation of the line being followed (inside the outlier gate,
+           e.g. in a tight bend), never as a new line: a detector's false line along the
+           frame's bottom edge would otherwise pass the gate after `confirm_frames` frames and
+           turn the vehicle across the passage.
+        2. Of the rest, the one nearest the line being followed, in units of the outlier gate,
+           so at a junction the follower keeps its line even when the branch is the stronger;
+           the dominant one when nothing is being followed yet.
+
+        Leans (pixels): (100, 200) -> (300, 100) leans atan(200 / 100) = 63.4 deg, taken as a
+        new line; (100, 200) -> (300, 110) leans atan(200 / 90) = 65.8 deg, taken only as the
+        continuation; a bottom-edge line (0, 265) -> (479, 262) leans atan(479 / 3) = 89.6 deg."""
         p = self.params
+        if self._heading_deg is None:
+            return next((line for line in lines if abs(heading_error_deg(line)) <= p.max_new_line_lean_deg), None)
         scale = math.hypot(width, height) / math.hypot(*REFERENCE_SIZE)
 
         def distance(line: Line) -> float:
             heading_jump, offset_jump = self._jumps(line)
             return abs(heading_jump) / p.max_heading_jump_deg + abs(offset_jump) / (p.max_offset_jump_px * scale)
 
-        return min(lines, key=distance)
+        def acceptable(line: Line) -> bool:
+            return abs(heading_error_deg(line)) <= p.max_new_line_lean_deg or self._inside_gate(line, scale)
+
+        return min(filter(acceptable, lines), key=distance, default=None)
+
+    def _inside_gate(self, line: Line, scale: float) -> bool:
+        """`line` continues the smoothed state: it would pass the outlier gate."""
+        heading_jump, offset_jump = self._jumps(line)
+        p = self.params
+        return abs(heading_jump) <= p.max_heading_jump_deg and abs(offset_jump) <= p.max_offset_jump_px * scale
 
     def _jumps(self, line: Line) -> tuple[float, float]:
         """(heading, offset) change from the smoothed state to `line`, as the same line."""
@@ -166,7 +188,7 @@ class NavigationFilter:
 
         heading_jump, offset_jump = self._jumps(line)
         scale = math.hypot(width, height) / math.hypot(*REFERENCE_SIZE)
-        if abs(heading_jump) > p.max_heading_jump_deg or abs(offset_jump) > p.max_offset_jump_px * scale:
+        if not self._inside_gate(line, scale):
             self._outliers_in_a_row += 1
             if self._outliers_in_a_row < p.confirm_frames:
                 return NavigationState(self._heading_deg, self._offset_px, False, outlier=True)

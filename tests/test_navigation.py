@@ -130,3 +130,54 @@ def test_select_keeps_the_followed_line_at_a_junction():
     assert nav.select([branch, ahead], width, height) is ahead
     assert NavigationFilter().select([branch, ahead], width, height) is branch  # nothing followed yet
     assert nav.select([], width, height) is None
+
+
+def segment(x1: float, y1: float, x2: float, y2: float, width: int, height: int) -> Line:
+    angle = line_angle_deg(x1, y1, x2, y2)
+    return Line(x1, y1, x2, y2, angle, line_offset_px(x1, y1, angle, width, height), 1000.0)
+
+
+def test_a_bottom_edge_line_is_not_taken_for_the_line():
+    """Fixed bug: following a vertical line, the line fades and the detector draws one along the
+    frame's bottom edge instead; the gate used to accept it after `confirm_frames` frames (heading
+    error ~ -90 deg: steer across the passage). Now it is refused: the filter holds the line it
+    had, then reports the line lost."""
+    width, height = 480, 270
+    nav = NavigationFilter()
+    followed = line_through(250, 0.0, width, height)
+    for _ in range(3):
+        nav.update(nav.select([followed], width, height), width, height)
+    bottom = segment(0, 265, 479, 262, width, height)  # leans atan(479 / 3) = 89.6 deg
+    states = [nav.update(nav.select([bottom], width, height), width, height) for _ in range(8)]
+    for state in states:
+        assert state.heading_error_deg is None or abs(state.heading_error_deg) < 1.0
+    assert states[-1].line_lost
+    assert NavigationFilter().select([bottom], width, height) is None  # nor as the first line
+
+
+@pytest.mark.parametrize(
+    "end,taken_as_new",
+    [((300, 100), True), ((300, 110), False), ((100 - 200, 100), True), ((100 - 200, 110), False)],
+)
+def test_lean_bound_for_a_new_line(end, taken_as_new):
+    """From (100, 200) to `end`: 200 px across and 100 px up leans atan(2) = 63.4 deg, 90 px up
+    atan(200 / 90) = 65.8 deg, to either side; the bound is 65 deg."""
+    width, height = 480, 270
+    line = segment(100, 200, *end, width, height)
+    assert (NavigationFilter().select([line], width, height) is line) == taken_as_new
+    upright = line_through(240, 5.0, width, height)
+    assert NavigationFilter().select([line, upright], width, height) is (line if taken_as_new else upright)
+
+
+def test_a_line_turning_across_stays_followed_when_continuous():
+    """A tight bend: the followed line turns 5 deg a frame from upright to 85 deg; every frame it
+    is inside the gate, so it stays the line (the signal follows it past the 65 deg bound), while
+    the same 85 deg line seen fresh would be refused."""
+    width, height = 480, 270
+    nav = NavigationFilter(NavigationParams(smoothing=1.0))
+    for lean in range(0, 90, 5):
+        line = line_through(240, float(lean), width, height)
+        assert nav.select([line], width, height) is line
+        state = nav.update(line, width, height)
+        assert state.heading_error_deg == pytest.approx(lean, abs=1e-6)
+    assert NavigationFilter().select([line_through(240, 85.0, width, height)], width, height) is None

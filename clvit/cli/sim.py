@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+from ._common import add_runtime_arguments, positive_int
+
 
 def add_command(sub) -> None:
     p = sub.add_parser(
@@ -56,6 +58,8 @@ def add_command(sub) -> None:
         default=None,
         help="keep DIR/results.json, a top-down plot (.png) and a camera video (.mp4) per run",
     )
+    add_runtime_arguments(p)
+    p.add_argument("--threads", type=positive_int, help="CPU threads for a model detector")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of the table")
     p.set_defaults(handler=run_sim_command)
 
@@ -92,6 +96,9 @@ def run_sim_command(args) -> int:
         gains=gains,
         params=SimParams(fps=args.fps, latency_ms=args.latency_ms),
         progress=True,
+        runtime=args.runtime,
+        precision=args.precision,
+        threads=args.threads,
     )
     if args.out:
         write_json(Path(args.out) / "results.json", results)

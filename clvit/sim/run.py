@@ -66,10 +66,14 @@ class Detector:
 
     name: str
     run: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    runs_on: str | None = None  # a model's runtime and precision, e.g. "openvino bf16"
 
 
-def make_detector(spec: str) -> Detector:
-    """`oracle`, `classic`, `blind`, or a path to a .safetensors / .onnx model."""
+def make_detector(
+    spec: str, runtime: str | None = None, precision: str = "auto", threads: int | None = None
+) -> Detector:
+    """`oracle`, `classic`, `blind`, or a path to a .safetensors / .onnx model, run by
+    `runtime` / `precision` / `threads` (clvit.inference.Predictor.from_weights)."""
     if spec == "oracle":
         return Detector(spec, lambda image, truth: truth)
     if spec == "classic":
@@ -85,8 +89,10 @@ def make_detector(spec: str) -> Detector:
         )
     from ..inference import Predictor
 
-    predictor = Predictor.from_weights(path)
-    return Detector(path.stem, lambda image, truth: predictor.probability(image))
+    predictor = Predictor.from_weights(path, runtime=runtime, threads=threads, precision=precision)
+    return Detector(
+        path.stem, lambda image, truth: predictor.probability(image), f"{predictor.runtime} {predictor.precision}"
+    )
 
 
 @dataclass
@@ -196,6 +202,9 @@ def run_suite(
     gains: ControlGains | None = None,
     params: SimParams | None = None,
     progress: bool = False,
+    runtime: str | None = None,
+    precision: str = "auto",
+    threads: int | None = None,
 ) -> dict:
     """Every detector on the same courses. With `out`, each run keeps a top-down plot and an MP4
     of the camera view. Ctrl-C stops after the run in progress is dropped; what finished is
@@ -209,7 +218,8 @@ def run_suite(
     for look in looks:
         if look not in LOOK_NAMES:
             raise ClvitError(f"look {look!r}: choose from {', '.join(LOOK_NAMES)}")
-    made = [make_detector(spec) for spec in detectors]  # fail on a bad name before any work
+    # fail on a bad name before any work
+    made = [make_detector(spec, runtime, precision, threads) for spec in detectors]
     camera, params = camera or default_camera(), params or SimParams()
     out = Path(out) if out is not None else None
     per_course: dict[str, list[dict]] = {d.name: [] for d in made}
@@ -272,7 +282,11 @@ def run_suite(
         "fps": params.fps,
         "interrupted": interrupted,
         "detectors": {
-            name: {"summary": summarise(results), "courses": [public(r) for r in results]}
-            for name, results in per_course.items()
+            d.name: {
+                "summary": summarise(per_course[d.name]),
+                "courses": [public(r) for r in per_course[d.name]],
+                **({"runs_on": d.runs_on} if d.runs_on else {}),
+            }
+            for d in made
         },
     }
