@@ -40,11 +40,30 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=777)
     ap.add_argument("--lr", default=None, help="learning rate of phases 2 and 3 (default: the recipe's)")
     ap.add_argument("--accept-iou", default="0.5", help="the simulated expert accepts at this IoU (default 0.5)")
+    ap.add_argument(
+        "--seed-frames",
+        type=int,
+        default=0,
+        help="also keep N frames of the start's own training space (broad, without the families) as seed data",
+    )
     args = ap.parse_args()
     out = Path(args.out)
     meta = read_meta(SHIPPED_WEIGHTS)
     summary = {"command": " ".join(os.sys.argv), "load_average_1min_start": round(os.getloadavg()[0], 2)}
     space = BroadSpace()
+    seed_args = []
+    if args.seed_frames:
+        seen = space.without(*(FAMILIES[f] for f in ("tannic", "thin_white", "open_water")))
+        write_dataset(
+            out / "seed",
+            [],
+            per_site=args.seed_frames,
+            size=(meta.width, meta.height),
+            seed=args.seed + 1,
+            progress=False,
+            spaces={"broad_seen": seen},
+        )
+        seed_args = ["--seed-data", str(out / "seed"), "--seed-sites", "broad_seen", "--start", "shipped"]
     for family in args.families.split(","):
         t0 = time.perf_counter()
         data = out / "data"
@@ -59,7 +78,9 @@ def main() -> None:
         )
         proj = out / f"proj-{family}"
         if not (proj / "project.db").exists():
-            assert clvit(["weak", "init", str(proj), "--pool", str(data / family / "images"), "--json"]) == 0
+            assert (
+                clvit(["weak", "init", str(proj), "--pool", str(data / family / "images"), *seed_args, "--json"]) == 0
+            )
         code = clvit(
             ["weak", "run", str(proj), "--oracle", str(data / family), "--phases", "3", "--epochs", str(args.epochs)]
             + ["--accept-iou", args.accept_iou, "--json"]
