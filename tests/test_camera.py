@@ -157,3 +157,180 @@ def test_bad_camera_files_name_the_file_and_the_problem(tmp_path, text, problem)
     with pytest.raises(ClvitError) as e:
         load_camera(path)
     assert str(e.value).startswith(str(path)) and problem in str(e.value)
+
+
+# --- independent references: the module docstring's ray formula, applied point by point ------
+
+
+def floor_point(cam: CameraModel, u: float, v: float) -> np.ndarray:
+    """The floor point pixel (u, v) sees: X = h (cos p - b sin p) / (sin p + b cos p), Y = -h a / (...)."""
+    a, b = (u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy
+    s, c = math.sin(cam.pitch_rad), math.cos(cam.pitch_rad)
+    return np.array([cam.height_m * (c - b * s), -cam.height_m * a]) / (s + b * c)
+
+
+def line_through(p: np.ndarray, q: np.ndarray) -> tuple[float, float]:
+    """(heading in [-pi/2, pi/2), signed distance of the line from the origin, left positive)."""
+    d = (q - p) / np.linalg.norm(q - p)
+    if d[0] < 0 or (d[0] == 0 and d[1] > 0):
+        d = -d
+    return math.atan2(d[1], d[0]), float(p @ np.array([-d[1], d[0]]))
+
+
+@pytest.mark.parametrize(
+    "pitch_deg,ends",
+    [
+        (90.0, (100, 500, 900, 40)),
+        (60.0, (50, 530, 700, 200)),
+        (35.0, (900, 520, 300, 300)),  # given right to left: the heading still points forward
+        (10.0, (680, 270, 900, 490)),
+        (60.0, (0, 400, 959, 400)),  # straight across: heading -pi/2 exactly, never +pi/2
+    ],
+)
+def test_floor_line_agrees_with_the_ray_formula_point_by_point(pitch_deg, ends):
+    cam = camera(pitch_deg)
+    x1, y1, x2, y2 = ends
+    heading, cross = line_through(floor_point(cam, x1, y1), floor_point(cam, x2, y2))
+    line = floor_line(cam, *ends)
+    assert line.heading_error_rad == pytest.approx(heading, abs=1e-9)
+    assert line.cross_track_m == pytest.approx(cross, abs=1e-9)
+    assert -math.pi / 2 <= line.heading_error_rad < math.pi / 2
+
+
+def test_a_line_straight_across_heads_right_whichever_way_it_is_given():
+    cam = camera(90.0)  # v = 200 is 0.7 m ahead; straight across, pointing right (-y)
+    for ends in [(0, 200, 960, 200), (960, 200, 0, 200)]:
+        line = floor_line(cam, *ends)
+        assert line.heading_error_rad == pytest.approx(-math.pi / 2)
+        assert line.cross_track_m == pytest.approx(0.7)  # the left normal of "right" is forward
+
+
+def test_coincident_points_and_a_line_wholly_above_the_horizon_give_none():
+    cam = camera(90.0)
+    assert floor_line(cam, 300, 200, 300, 200) is None
+    assert floor_line(camera(10.0), 100, 0, 900, 240) is None  # both ends above v = 252.4
+
+
+@pytest.mark.parametrize(
+    "heading_deg,ends",
+    [
+        (-45.0, (680, 270, 900, 490)),  # leaning right, down the image; the foot (580, 170) is above the horizon
+        (30.0, (480, 270, 480 - 100 * math.tan(math.radians(30)), 370)),
+        (0.0, (400, 100, 400, 500)),
+    ],
+)
+def test_signal_to_floor_line_equals_the_image_line_it_describes(heading_deg, ends):
+    """The pixel signal of an image line (clvit.navigation: angle a = heading + 90 deg, offset
+    = n . (centre - p), n = (-sin a, cos a)) gives the floor line of the image line itself,
+    also at pitch 10 deg where the signal's reference point lies above the horizon."""
+    x1, y1, x2, y2 = ends
+    a = math.radians(heading_deg + 90.0)
+    offset_px = -math.sin(a) * (480 - x1) + math.cos(a) * (270 - y1)
+    cam = camera(10.0)
+    want = line_through(floor_point(cam, x1, y1), floor_point(cam, x2, y2))
+    line = floor_line_from_signal(cam, heading_deg, offset_px, 960, 540)
+    assert (line.heading_error_rad, line.cross_track_m) == pytest.approx(want, abs=1e-9)
+
+
+@pytest.mark.parametrize(
+    "ends,inside",
+    [
+        ((100, 100, 800, 400), (100, 100, 800, 400)),  # inside: unchanged
+        ((-100, 100, 1100, 100), (0, 100, 959, 100)),  # horizontal, both sides
+        ((-100, 0, 1100, 0), (0, 0, 959, 0)),  # along the top row
+        ((480, -1000, 480, 2000), (480, 0, 480, 539)),  # vertical, both ends
+        ((100, 100, 100, 1000), (100, 100, 100, 539)),  # one end inside
+        ((900, 100, 1000, 100), (900, 100, 959, 100)),  # clipped on the right only
+        ((-10, -20, 30, 60), (0, 0, 30, 60)),  # (-10, -20) + t (40, 80): x = 0 at t 1/4, y = 0 at 1/4
+        ((958.8, 100, 959.3, 100), (958.8, 100, 959, 100)),  # a fraction of a pixel over the edge
+        ((1000, 600, 1100, 700), (1000, 600, 1100, 700)),  # wholly outside: the segment itself
+        ((-100, -100, -50, -50), (-100, -100, -50, -50)),
+        ((0, -5, 10, -5), (0, -5, 10, -5)),  # a row above the image
+    ],
+)
+def test_clip_to_image_keeps_the_part_inside_the_pixel_grid(ends, inside):
+    from clvit.camera import _clip_to_image
+
+    clipped = _clip_to_image(np.array(ends, np.float64).reshape(2, 2), 960, 540)
+    assert clipped.ravel().tolist() == pytest.approx(list(inside), abs=1e-9)
+
+
+def test_smallest_camera_and_focal_lengths_below_one_pixel_are_accepted():
+    cam = CameraModel(1, 1, 0.5, 0.5, 0.0, 0.0, height_m=1.0, pitch_rad=math.pi / 2)
+    assert (cam.width, cam.height, cam.fx, cam.fy) == (1, 1, 0.5, 0.5)
+
+
+@pytest.mark.parametrize(
+    "change,message",
+    [
+        (dict(width=0), "image size 0x540 must be positive"),
+        (dict(height=0), "image size 960x0 must be positive"),
+        (dict(cx=math.nan), "cx must be a finite number"),
+        (dict(fx=0.0), "focal lengths fx=0, fy=100 must be positive"),
+        (dict(fy=0.0), "focal lengths fx=100, fy=0 must be positive"),
+        (dict(height_m=-1.0), "impossible mount: height_m -1 must be above the line's plane (> 0)"),
+        (
+            dict(pitch_rad=math.radians(-30)),
+            "impossible mount: pitch -30 deg looks at or above the horizon; it must be in (0, 90] deg down",
+        ),
+        (dict(distortion=(0.1, 0.2, 0.3)), "3 distortion coefficients; expected one of 4, 5, 8, 12, 14"),
+    ],
+)
+def test_impossible_cameras_give_the_exact_message(change, message):
+    values = dict(width=960, height=540, fx=100.0, fy=100.0, cx=480.0, cy=270.0, height_m=1.0, pitch_rad=1.0)
+    with pytest.raises(ClvitError) as e:
+        CameraModel(**{**values, **change})
+    assert str(e.value) == message
+
+
+def test_flat_layout_reads_its_distortion(tmp_path):
+    path = tmp_path / "cam.yaml"
+    path.write_text(FLAT_YAML.replace("mount:", "distortion: [0.1, -0.02, 0, 0]\nmount:"))
+    assert load_camera(path).distortion == (0.1, -0.02, 0.0, 0.0)
+
+
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        (FLAT_YAML.replace("fx: 350", "fx: '350'"), "fx '350': expected a number"),
+        (FLAT_YAML.replace("mount:", "distortion: 3\nmount:"), "distortion: expected a list of numbers"),
+        (FLAT_YAML.replace("mount:", "distortion: [0, 0, x, 0]\nmount:"), "distortion 'x': expected a number"),
+        (FLAT_YAML.replace("mount: {height_m: 1.2, pitch_rad: 0.5}", "mount: 3"),
+         "mount: expected a mapping with height_m and pitch_deg (or pitch_rad)"),
+        (FLAT_YAML.replace("height_m: 1.2", "height_m: high"), "mount.height_m 'high': expected a number"),
+        (FLAT_YAML.replace("pitch_rad: 0.5", "pitch_deg: steep"), "mount.pitch_deg 'steep': expected a number"),
+        (FLAT_YAML.replace("pitch_rad: 0.5", "pitch_rad: steep"), "mount.pitch_rad 'steep': expected a number"),
+        (FLAT_YAML.replace(", pitch_rad: 0.5", ""), "missing 'pitch_deg (or pitch_rad)'"),
+        (FLAT_YAML.replace("width: 480", "width: 480.5"), "image size 480.5x270: expected whole numbers of pixels"),
+        (FLAT_YAML.replace("height: 270", "height: true"), "image size 480xTrue: expected whole numbers of pixels"),
+        (ROS_YAML.replace("0.0, 0.0, 1.0]", "0.0]"), "camera_matrix.data: expected 9 numbers, got 7"),
+        (ROS_YAML.replace("702.0", "tall"), "camera_matrix.data 'tall': expected a number"),
+        (ROS_YAML.replace("  data: [-0.1", "  data: [z"), "distortion 'z': expected a number"),
+        (ROS_YAML.replace("camera_matrix:\n", "camera_matrix: 3\nold:\n"),
+         "malformed camera file (expected the ROS camera_info or the flat layout)"),
+    ],
+)
+def test_bad_camera_files_give_the_exact_message(tmp_path, text, message):
+    path = tmp_path / "cam.yaml"
+    path.write_text(text)
+    with pytest.raises(ClvitError) as e:
+        load_camera(path)
+    assert str(e.value) == f"{path}: {message}"
+
+
+def test_unreadable_and_unparsable_camera_files(tmp_path):
+    import yaml
+
+    with pytest.raises(ClvitError, match=r": cannot read camera file \("):
+        load_camera(tmp_path)  # a folder
+    path = tmp_path / "cam.yaml"
+    path.write_bytes(b"width: \xff\n")
+    with pytest.raises(ClvitError, match=r"cam\.yaml: cannot read camera file \(.*codec"):
+        load_camera(path)
+    bad = "width: [1, 2\n"
+    with pytest.raises(yaml.YAMLError) as reference:
+        yaml.safe_load(bad)
+    path.write_text(bad)
+    with pytest.raises(ClvitError) as e:
+        load_camera(path)
+    assert str(e.value) == f"{path}: not valid YAML ({str(reference.value).splitlines()[0]})"

@@ -134,3 +134,74 @@ def test_navigation_with_a_camera_carries_the_floor_line():
 def test_navigation_without_a_camera_is_the_pixel_signal():
     state = NavigationFilter().update(Line(580, 0, 580, 540, 90.0, 100.0, 500), 960, 540)
     assert state.to_dict() == {"heading_error_deg": 0.0, "lateral_offset_px": 100.0, "line_lost": False}
+
+
+@pytest.mark.parametrize(
+    "signal",
+    [
+        NavigationState(0.0, 0.0, False, heading_error_rad=None, cross_track_m=0.3, metric=True),  # no metric heading
+        NavigationState(0.0, 0.0, False, heading_error_rad=0.3, cross_track_m=None, metric=True),  # no metric offset
+        NavigationState(0.0, 0.0, True, heading_error_rad=0.3, cross_track_m=0.3, metric=True),  # filter says lost
+    ],
+)
+def test_a_signal_missing_either_metric_value_or_flagged_lost_is_a_lost_line(signal):
+    command, state = control_step(signal, CRUISING, dt_s=0.1)
+    assert command.mode == "hold" and state.lost_s == pytest.approx(0.1)
+    assert command.yaw_rate_rad_s == 0.0 and command.surge_m_s == pytest.approx(0.5)
+
+
+def test_hold_lasts_exactly_hold_heading_s_then_stops():
+    gains = ControlGains(hold_heading_s=1.0)
+    # lost for 1e-9 s, then one 1 s step: exactly the hold time plus its rounding allowance
+    command, _ = control_step(LOST, ControllerState(CRUISING.command, lost_s=1e-9), 1.0, gains)
+    assert command.mode == "hold"
+    command, _ = control_step(LOST, ControllerState(CRUISING.command, lost_s=2e-9), 1.0, gains)
+    assert command.mode == "stopped"
+
+
+def test_sway_is_proportional_to_the_cross_track_clipped_and_zero_when_lost():
+    gains = ControlGains(sway_gain_per_s=0.5)  # max_sway_m_s 0.2
+    for cross_m, sway_m_s in [(0.2, 0.1), (-0.3, -0.15), (1.0, 0.2), (-1.0, -0.2)]:
+        command, state = control_step(seen(0.0, cross_m), CRUISING, dt_s=0.1, gains=gains)
+        assert command.sway_m_s == pytest.approx(sway_m_s) and state.command.sway_m_s == command.sway_m_s
+    command, _ = control_step(LOST, state, dt_s=0.1, gains=gains)
+    assert command.sway_m_s == 0.0
+
+
+def test_command_to_dict_rounds_to_millimetres_and_tenths_of_a_milliradian():
+    command = Command(surge_m_s=0.12345, sway_m_s=-0.06789, yaw_rate_rad_s=0.123456, mode="hold")
+    assert command.to_dict() == {"surge_m_s": 0.123, "sway_m_s": -0.068, "yaw_rate_rad_s": 0.1235, "mode": "hold"}
+
+
+def test_gains_file_accepts_zero_gains_and_positive_limits(tmp_path):
+    path = tmp_path / "gains.yaml"
+    path.write_text("sway_gain_per_s: 0\nintegral_gain_per_s: 0.0\nmax_yaw_rate_rad_s: 0.3\n")
+    gains = load_gains(path)
+    assert (gains.sway_gain_per_s, gains.integral_gain_per_s, gains.max_yaw_rate_rad_s) == (0.0, 0.0, 0.3)
+
+
+def test_gains_file_messages_say_what_is_wrong(tmp_path):
+    import yaml
+
+    path = tmp_path / "gains.yaml"
+    path.write_text("surge_m_s: -0.1\n")
+    with pytest.raises(ClvitError, match=r"surge_m_s -0\.1: must be 0 or more$"):
+        load_gains(path)
+    path.write_text("max_sway_m_s: -1\n")
+    with pytest.raises(ClvitError, match=r"max_sway_m_s -1: must be positive$"):
+        load_gains(path)
+    path.write_text("speed: 1\n")
+    with pytest.raises(ClvitError, match=r"\(known: surge_m_s, heading_gain_per_s, cross_track_gain, "):
+        load_gains(path)
+    bad_yaml = "surge_m_s: [1, 2\n"
+    with pytest.raises(yaml.YAMLError) as reference:
+        yaml.safe_load(bad_yaml)
+    path.write_text(bad_yaml)
+    with pytest.raises(ClvitError) as e:
+        load_gains(path)
+    assert str(e.value) == f"{path}: not valid YAML ({str(reference.value).splitlines()[0]})"
+    path.write_bytes(b"surge_m_s: \xff\xfe\n")  # not UTF-8
+    with pytest.raises(ClvitError, match=r"gains\.yaml: cannot read control gains file \(.*codec"):
+        load_gains(path)
+    with pytest.raises(ClvitError, match=r": cannot read control gains file \("):
+        load_gains(tmp_path)  # a folder

@@ -52,8 +52,11 @@ TARGETS: dict[str, list[str]] = {
         "tests/weak/test_weak_hardening.py",
         "tests/weak/test_formats.py",
     ],
-    # next: "clvit/control.py", "clvit/camera.py", "clvit/weak/formats/coco.py", ... with their tests
 }
+# the annotation formats: their own tests and the fuzzing of bad files
+for _format in ("cvat", "coco", "labelme", "shapes", "labels", "importer"):
+    TARGETS[f"clvit/weak/formats/{_format}.py"] = ["tests/weak/test_formats.py", "tests/weak/test_weak_hardening.py"]
+
 
 MUTMUT_TABLE = """
 [tool.mutmut]
