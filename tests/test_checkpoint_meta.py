@@ -232,3 +232,102 @@ def test_a_header_whose_problem_has_no_field_says_so_without_a_value(tmp_path):
     with pytest.raises(ClvitError) as caught:
         read_meta(write(tmp_path, "[1, 2]"))
     assert str(caught.value) == f"{tmp_path / 'w.safetensors'}: damaged clvit metadata (Input should be an object)"
+
+
+# --- check_model, with a registered toy whose parameter count is known by hand ----------------
+
+
+@pytest.fixture()
+def toy(monkeypatch):
+    """'toy': Conv2d(3, 1, k) + its bias = 3 k^2 + 1 parameters; runs on inputs of at least k x k."""
+    from clvit.models import _registry
+
+    def make(pretrained=None, k=2):
+        return nn.Conv2d(3, 1, k)
+
+    monkeypatch.setitem(_registry._MODELS, "toy", make)
+    return "toy"
+
+
+def test_check_model_counts_parameters_on_the_meta_device(toy):
+    from clvit.checkpoint import check_model
+
+    assert check_model(toy, {}, (16, 16), "x") == 3 * 2 * 2 + 1
+    assert check_model(toy, {"k": 5}, (5, 5), "x") == 3 * 5 * 5 + 1  # exactly the smallest input
+
+
+def test_check_model_refuses_a_model_over_the_parameter_limit(toy, monkeypatch):
+    import clvit.checkpoint as checkpoint
+
+    monkeypatch.setattr(checkpoint, "MAX_MODEL_PARAMETERS", 76)  # k = 5: 76, allowed; k = 6: 109
+    assert checkpoint.check_model(toy, {"k": 5}, (16, 16), "w.safetensors") == 76
+    with pytest.raises(ClvitError) as e:
+        checkpoint.check_model(toy, {"k": 6}, (16, 16), "w.safetensors")
+    assert str(e.value) == 'w.safetensors: model_kwargs {"k": 6} make toy 109 parameters (at most 76)'
+    monkeypatch.setattr(checkpoint, "MAX_MODEL_PARAMETERS", 1000)
+    with pytest.raises(ClvitError, match=r"make toy 1,201 parameters \(at most 1,000\)$"):
+        checkpoint.check_model(toy, {"k": 20}, (32, 32), "w")  # 3 * 400 + 1
+
+
+def test_check_model_names_what_cannot_be_built_or_run(toy):
+    from clvit.checkpoint import check_model
+
+    with pytest.raises(ClvitError) as e:
+        check_model(toy, {"k": 4}, (3, 20), "w.safetensors")  # 3 px wide, a 4 px kernel
+    message = str(e.value)
+    assert message.startswith(
+        "w.safetensors: model 'toy' with model_kwargs {\"k\": 4} cannot be built or run at 3x20 (RuntimeError: "
+    )
+    assert message.endswith(")") and "\n" not in message
+    with pytest.raises(ClvitError) as e:
+        check_model(toy, {"size": 1}, (16, 16), "w")
+    assert str(e.value).startswith("w: model 'toy' with model_kwargs {\"size\": 1} cannot be built or run at 16x16 (TypeError: ")
+    assert "unexpected keyword argument 'size'" in str(e.value)
+    with pytest.raises(ClvitError) as e:
+        check_model("no-such-model", {}, (16, 16), "w")
+    assert str(e.value).startswith("w: unknown model 'no-such-model'; choose one of: ")
+
+
+def test_check_model_allocates_nothing_and_detail_is_cut_to_one_line(toy, monkeypatch):
+    from clvit.checkpoint import check_model
+    from clvit.models import _registry
+
+    made = []
+
+    def loud(pretrained=None):
+        made.append(nn.Linear(2, 2))
+        raise ValueError("first line " + "x" * 300 + "\nsecond line")
+
+    monkeypatch.setitem(_registry._MODELS, "loud", loud)
+    with pytest.raises(ClvitError) as e:
+        check_model("loud", {}, (16, 16), "w")
+    detail = str(e.value).split("(ValueError: ", 1)[1]
+    assert detail == ("first line " + "x" * 300)[:200] + ")"
+    assert made[0].weight.device.type == "meta"  # built under torch.device("meta")
+
+    def silent(pretrained=None):
+        raise ValueError()
+
+    monkeypatch.setitem(_registry._MODELS, "silent", silent)
+    with pytest.raises(ClvitError, match=r"at 16x16 \(ValueError: ValueError\)$"):
+        check_model("silent", {}, (16, 16), "w")
+
+
+def test_check_model_runs_the_model_once_in_eval_mode_without_warnings(toy, monkeypatch, recwarn):
+    from clvit.checkpoint import check_model
+    from clvit.models import _registry
+
+    seen = []
+
+    class Probe(nn.Module):
+        def forward(self, x):
+            seen.append((self.training, tuple(x.shape)))
+            import warnings
+
+            warnings.warn("noise from the model")
+            return x
+
+    monkeypatch.setitem(_registry._MODELS, "probe", lambda pretrained=None: Probe())
+    assert check_model("probe", {}, (40, 24), "w") == 0
+    assert seen == [(False, (1, 3, 24, 40))]  # (batch, RGB, height, width)
+    assert not [w for w in recwarn if "noise" in str(w.message)]

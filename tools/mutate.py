@@ -55,7 +55,11 @@ TARGETS: dict[str, list[str]] = {
 }
 # the annotation formats: their own tests and the fuzzing of bad files
 for _format in ("cvat", "coco", "labelme", "shapes", "labels", "importer"):
-    TARGETS[f"clvit/weak/formats/{_format}.py"] = ["tests/weak/test_formats.py", "tests/weak/test_weak_hardening.py"]
+    TARGETS[f"clvit/weak/formats/{_format}.py"] = [
+        "tests/weak/test_formats.py",
+        "tests/weak/test_formats_readers.py",
+        "tests/weak/test_weak_hardening.py",
+    ]
 
 
 MUTMUT_TABLE = """

@@ -126,7 +126,9 @@ def _cvat_mask_shape(el: ET.Element, width: int, height: int, at: str) -> dict:
         raise ClvitError(f"{at}: needs integer rle, left, top, width, height") from None
     if box_w < 1 or box_h < 1 or left < 0 or top < 0 or left + box_w > width or top + box_h > height:
         raise ClvitError(f"{at}: box {box_w}x{box_h}+{left}+{top} does not fit the {width}x{height} image")
-    if any(r < 0 for r in runs) or sum(runs) != box_w * box_h:
+    if any(r < 0 for r in runs):
+        raise ClvitError(f"{at}: a run length is negative")
+    if sum(runs) != box_w * box_h:
         raise ClvitError(f"{at}: run lengths add up to {sum(runs)}, expected {box_w * box_h} (= {box_w}x{box_h})")
     values = np.repeat(np.arange(len(runs)) % 2, runs).astype(np.uint8)
     mask = np.zeros((height, width), np.uint8)
