@@ -80,8 +80,9 @@ class MetaSchema(BaseModel):
 def _schema_problem(e: ValidationError) -> str:
     """'width: Input should be greater than or equal to 16 (got 0)' for the first problem."""
     first = e.errors()[0]
-    names = [str(part) for part in first["loc"] if part not in ("int", "float", "str", "bool", "list[...]")]
-    where = ".".join(names[:2])
+    # a field, or a field and its key or index; a model_kwargs value's loc goes on with the
+    # union member that refused it ("bool", its first), which says nothing to the user
+    where = ".".join(str(part) for part in first["loc"][:2])
     got = repr(first.get("input"))
     got = got if len(got) <= 40 else got[:37] + "..."
     return f"{where + ': ' if where else ''}{first['msg']}" + (f" (got {got})" if where else "")

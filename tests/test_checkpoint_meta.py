@@ -331,3 +331,45 @@ def test_check_model_runs_the_model_once_in_eval_mode_without_warnings(toy, monk
     assert check_model("probe", {}, (40, 24), "w") == 0
     assert seen == [(False, (1, 3, 24, 40))]  # (batch, RGB, height, width)
     assert not [w for w in recwarn if "noise" in str(w.message)]
+
+
+@pytest.mark.parametrize(
+    "width,shown",
+    [
+        ("x" * 38, "'" + "x" * 38 + "'"),  # its repr is 40 characters: shown whole
+        ("x" * 39, "'" + "x" * 36 + "..."),  # 41: cut to 37 and "..."
+    ],
+)
+def test_the_value_in_a_damage_message_is_cut_after_40_characters(tmp_path, width, shown):
+    path = write(tmp_path, json.dumps(dict(GOOD, width=width)))
+    with pytest.raises(ClvitError) as caught:
+        read_meta(path)
+    assert str(caught.value) == f"{path}: damaged clvit metadata (width: Input should be a valid integer (got {shown}))"
+
+
+def test_a_model_kwargs_value_of_no_json_scalar_kind_names_field_and_key_only(tmp_path):
+    path = write(tmp_path, json.dumps(dict(GOOD, model_kwargs={"n_maps": [1, {"deep": 2}]})))
+    with pytest.raises(ClvitError) as caught:
+        read_meta(path)
+    assert str(caught.value).startswith(f"{path}: damaged clvit metadata (model_kwargs.n_maps: Input should be ")
+
+
+def test_errors_about_the_file_name_it(tmp_path):
+    path = write(tmp_path, None, "plain.safetensors")
+    with pytest.raises(ClvitError) as caught:
+        read_meta(path)
+    assert str(caught.value) == f"{path}: not a clvit checkpoint (no 'clvit' metadata)"
+    path = save_checkpoint(tmp_path / "two.safetensors", Two(), ModelMeta(model="clvit-light"))
+    with pytest.raises(ClvitError) as caught:
+        load_model(path, expect_model="clvit-base")
+    assert str(caught.value) == f"{path}: checkpoint is of model 'clvit-light', not 'clvit-base'"
+
+
+def test_load_model_puts_the_model_on_the_device_asked_for(tmp_path, toy):
+    model = nn.Conv2d(3, 1, 2)
+    path = save_checkpoint(tmp_path / "toy.safetensors", model, ModelMeta(model=toy, width=16, height=16))
+    loaded, meta = load_model(path, device="meta")  # no GPU needed to see that the device is used
+    assert meta.model == "toy" and {p.device.type for p in loaded.parameters()} == {"meta"}
+    assert not loaded.training
+    loaded, _ = load_model(path)
+    assert torch.equal(loaded.weight, model.weight) and loaded.weight.device.type == "cpu"
