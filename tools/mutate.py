@@ -58,6 +58,7 @@ for _format in ("cvat", "coco", "labelme", "shapes", "labels", "importer"):
     TARGETS[f"clvit/weak/formats/{_format}.py"] = [
         "tests/weak/test_formats.py",
         "tests/weak/test_formats_readers.py",
+        "tests/weak/test_formats_shapes.py",
         "tests/weak/test_weak_hardening.py",
     ]
 
