@@ -60,6 +60,7 @@ for _format in ("cvat", "coco", "labelme", "shapes", "labels", "importer"):
         "tests/weak/test_formats_readers.py",
         "tests/weak/test_formats_shapes.py",
         "tests/weak/test_formats_importer.py",
+        "tests/weak/test_formats_cvat_export.py",
         "tests/weak/test_weak_hardening.py",
     ]
 
