@@ -87,6 +87,7 @@ def test_render_draws_in_order_erases_and_starts_from_a_base():
     base[3, 0] = 255
     mask = render_caveline_mask([erase], 6, 4, base=base)
     assert mask.tolist() == [[0] * 6, [0] * 6, [0] * 6, [1, 0, 0, 0, 0, 0]]  # 255 is caveline, stored as 1
+    assert mask.dtype == np.uint8
     assert message(render_caveline_mask, [], 6, 4, base=np.zeros((6, 4))) == "base mask is 4x6, expected 6x4"
     default = render_caveline_mask([{"type": "polyline", "points": [[0, 5.5], [10, 5.5]]}], 10, 10)
     assert default[:, 4].nonzero()[0].tolist() == [3, 4, 5, 6, 7]  # 5 px, the default width
@@ -139,6 +140,27 @@ def test_rle_counts_damage_is_named(counts, problem):
     assert message(rle_runs, counts, 2, 2, "at") == f"at: {problem}"
 
 
+def test_run_lists_at_their_bounds():
+    assert rle_runs([4], 2, 2).tolist() == [4]  # one run: the whole image
+    assert rle_runs([0, 4], 2, 2).tolist() == [0, 4]  # starts with caveline
+    assert message(rle_runs, [1], 2, 2) == "RLE: run lengths add up to 1, expected 4 (= 2x2)"
+    assert message(validate_shapes, 3, 4, 4) == "shapes: expected a list of at most 5000 shapes"
+
+
+def test_rle_numbers_at_the_overflow_guard():
+    # 12 groups hold at most 2^59 - 1 ("o" * 11 + "?") and at least -2^59 ("P" * 11 + "@": low bits
+    # 0, continued; then 0x10, the sign). With 16 numbers the guard is (2^63 - 1) // 16 = 2^59 - 1:
+    # the first passes it (and is then a run longer than the image), the second does not.
+    assert message(rle_runs, "o" * 11 + "?" + "0" * 15, 2, 2) == "RLE: a run length is negative or longer than the image"
+    assert message(rle_runs, "P" * 11 + "@" + "0" * 15, 2, 2) == "RLE: compressed counts hold a number too large for any image"
+
+
+def test_a_segment_shorter_than_a_pixel_is_a_segment_not_a_dot():
+    # from (1.0, 1.5) to (1.5, 1.5), 0.5 px wide: its end is the centre of pixel (1, 1), 0.5 px
+    # from its start
+    assert polyline_pixels([[1.0, 1.5], [1.5, 1.5]], 0.5, 3, 3).nonzero() == (np.array([1]), np.array([1]))
+
+
 def test_rle_strings_at_the_edges_of_the_alphabet_and_group_limit():
     # "o" (111) is 63: low bits 31, continued; then "0": 31
     assert rle_runs("o0", 31, 1).tolist() == [31]
@@ -152,16 +174,18 @@ def test_validate_shapes_normalises_what_it_keeps():
     shapes = validate_shapes(
         [
             {"type": "polyline", "points": [[1, 2]], "width_px": 3},
+            {"type": "rle", "size": [2, 2], "counts": [1, 3], "erase": True},
             {"type": "polygon", "points": [(0, 0), [4, 0], [0, 4.5]], "erase": True, "colour": "red"},
-            {"type": "rle", "size": [2, 2], "counts": [1, 3]},
+            {"type": "polyline", "points": [[1, 1]]},
         ],
         2,
         2,
     )
     assert shapes == [
         {"type": "polyline", "points": [[1.0, 2.0]], "erase": False, "width_px": 3.0},
+        {"type": "rle", "size": [2, 2], "counts": "13", "erase": True},
         {"type": "polygon", "points": [[0.0, 0.0], [4.0, 0.0], [0.0, 4.5]], "erase": True},
-        {"type": "rle", "size": [2, 2], "counts": "13", "erase": False},
+        {"type": "polyline", "points": [[1.0, 1.0]], "erase": False, "width_px": 5.0},  # the default width
     ]
     assert isinstance(shapes[0]["width_px"], float) and isinstance(shapes[0]["points"][0][0], float)
     edge = validate_shapes([{"type": "polyline", "points": [[-40, 40]], "width_px": 0.5}], 10, 4)  # margin 4 * 10
@@ -187,6 +211,8 @@ def test_validate_shapes_normalises_what_it_keeps():
         ([{"type": "polyline", "points": [[0, 0]] * (MAX_POINTS_PER_SHAPE + 1)}],
          "s[0]: points must be a list of 1 to 20000 [x, y] pairs"),
         ([{"type": "polyline", "points": [[0, 0, 0]]}], "s[0]: bad point [0, 0, 0] (expected [x, y] numbers in pixels)"),
+        ([{"type": "polyline", "points": [[0] * 14]}],  # its repr is 42 characters: the first 40 shown
+         "s[0]: bad point " + "[" + "0, " * 13 + " (expected [x, y] numbers in pixels)"),
         ([{"type": "polyline", "points": [[True, 0]]}], "s[0]: bad point [True, 0] (expected [x, y] numbers in pixels)"),
         ([{"type": "polyline", "points": ["ab"]}], "s[0]: bad point 'ab' (expected [x, y] numbers in pixels)"),
         ([{"type": "polyline", "points": [[0, "1"]]}], "s[0]: bad point [0, '1'] (expected [x, y] numbers in pixels)"),
