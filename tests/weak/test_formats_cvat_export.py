@@ -114,3 +114,14 @@ def test_export_cvat_writes_predicted_frames_and_remembers_the_shapes(project, t
     assert only == {"images": 1, "shapes": 1, "path": str(tmp_path / "s.xml")}  # c alone, one brush mask
     assert [i.get("name") for i in ET.parse(tmp_path / "s.xml").getroot().iter("image")] == ["c.png"]
     assert project.config[EXPORT_KEY] == {"old": 3, "a": 0, "c": 1}
+
+
+def test_default_label_and_task_name(tmp_path, project):
+    out = tmp_path / "d.xml"
+    write_cvat_xml(out, [("a.png", np.ones((2, 2)))])
+    root = ET.parse(out).getroot()
+    assert root.findtext("meta/task/name") == "clvit predictions"
+    assert root.findtext("meta/task/labels/label/name") == "caveline" and root.find("image/mask").get("label") == "caveline"
+    project.record_prediction(project.frame("b").id, phase=1, model="m", mask=np.ones((H, W), np.uint8), score=0.5)
+    formats.export_cvat(project, out)
+    assert ET.parse(out).getroot().find("image/mask").get("label") == "caveline"

@@ -332,3 +332,41 @@ def test_cvat_width_attribute_named_width_is_read_too(tmp_path):
     [item] = read_cvat_xml(path, width_px=1)
     assert item.shapes[0]["width_px"] == 4.0
     assert item.mask()[:, 4].nonzero()[0].tolist() == [1, 2, 3, 4]  # centres 0.5 and 1.5 px from y = 3
+
+
+def test_cvat_shapes_without_label_or_points_and_boxes_at_the_image_edges(tmp_path):
+    path = write(
+        tmp_path / "e.xml",
+        cvat(f'<image name="a.png" width="{W}" height="{H}"><polygon points="0,0;8,0;8,6"/>'
+             # a 1x1 box in the top-left corner and a 2x2 box in the bottom-right corner, both filled
+             '<mask label="c" rle="0, 1" left="0" top="0" width="1" height="1"/>'
+             f'<mask label="c" rle="0, 4" left="{W - 2}" top="{H - 2}" width="2" height="2"/></image>'),
+    )
+    report = ImportReport()
+    [item] = read_cvat_xml(path, report=report)
+    assert item.labels == ["", "c", "c"] and report.labels_seen == {"": 1, "c": 2}
+    mask = formats.render_caveline_mask(item.shapes[1:], W, H)
+    assert mask.sum() == 5 and mask[0, 0] == 1 and mask[H - 2 :, W - 2 :].all()
+    no_points = write(tmp_path / "p.xml", cvat(f'<image name="a.png" width="{W}" height="{H}"><polygon label="c"/></image>'))
+    assert message(read_cvat_xml, no_points) == f"{no_points}: a.png[0]: points must be a list of 3 to 20000 [x, y] pairs"
+    no_rle = write(tmp_path / "r.xml", cvat(f'<image name="a.png" width="{W}" height="{H}"><mask label="c" left="0" top="0" width="1" height="1"/></image>'))
+    assert message(read_cvat_xml, no_rle) == (
+        f"{no_rle}: image 'a.png', <mask label='c'>: run lengths add up to 0, expected 1 (= 1x1)"
+    )
+    long = "1,1;" * 5 + "x,2"
+    bad = write(tmp_path / "l.xml", cvat(f'<image name="a.png" width="{W}" height="{H}"><polygon label="c" points="{long}"/></image>'))
+    assert message(read_cvat_xml, bad) == (
+        f"{bad}: image 'a.png', <polygon label='c'>: points {long[:40]!r} are not 'x,y;x,y;...' numbers"
+    )
+    pairs = "1,1;" * 10 + "2"
+    bad = write(tmp_path / "q.xml", cvat(f'<image name="a.png" width="{W}" height="{H}"><polygon label="c" points="{pairs}"/></image>'))
+    assert message(read_cvat_xml, bad).endswith(f"points {pairs[:40]!r} are not 'x,y;x,y;...' pairs")
+
+
+def test_cvat_files_without_images_and_with_tracks_beside_images(tmp_path):
+    assert read_cvat_xml(write(tmp_path / "n.xml", cvat(""))) == []
+    both = write(
+        tmp_path / "b.xml",
+        cvat(f'<track id="0" label="c"/><image name="a.png" width="{W}" height="{H}"><polygon label="c" points="0,0;8,0;8,6"/></image>'),
+    )
+    assert [i.name for i in read_cvat_xml(both)] == ["a.png"]
