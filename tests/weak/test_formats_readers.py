@@ -370,3 +370,12 @@ def test_cvat_files_without_images_and_with_tracks_beside_images(tmp_path):
         cvat(f'<track id="0" label="c"/><image name="a.png" width="{W}" height="{H}"><polygon label="c" points="0,0;8,0;8,6"/></image>'),
     )
     assert [i.name for i in read_cvat_xml(both)] == ["a.png"]
+
+
+def test_coco_category_without_name_and_the_frame_size_check(tmp_path):
+    doc = coco([{"id": 1, "image_id": 1, "category_id": 9, "segmentation": [SQUARE]}], categories=[{"id": 9}])
+    path = write(tmp_path / "c.json", doc)
+    assert read_coco_json(path)[0].labels == [""]
+    assert message(read_coco_json, path, frame_size=lambda name: (W, H + 1)) == (
+        f"{path}: image 'a.png' is {W}x{H} in the file but the frame it matches is {W}x{H + 1}"
+    )
