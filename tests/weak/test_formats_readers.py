@@ -208,6 +208,7 @@ def test_labelme_label_filter_and_a_file_with_nothing_kept(tmp_path):
         ({"imagePath": "a.png", "shapes": {}}, "not LabelMe JSON (expected an object with a 'shapes' list)"),
         ({"shapes": []}, "needs imagePath, and integer imageWidth and imageHeight (or neither)"),
         (labelme([], imageWidth=None), "needs imagePath, and integer imageWidth and imageHeight (or neither)"),
+        (labelme([], imageHeight=None), "needs imagePath, and integer imageWidth and imageHeight (or neither)"),
         (labelme([], imageHeight="tall"), "needs imagePath, and integer imageWidth and imageHeight (or neither)"),
         (labelme([3]), "shapes[0] is not an object"),
         (labelme([{"shape_type": "rectangle", "points": [[1, 1]]}]), "shapes[0]: a rectangle needs 2 corner points"),
