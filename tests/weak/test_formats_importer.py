@@ -164,3 +164,28 @@ def test_untouched_needs_every_exported_shape_still_there(project, tmp_path):
     result = formats.import_hand_labels(project, out, "cvat", by="t")
     assert result["untouched_predictions"] == ["a"] and result["frames"] == ["b"]
     assert result["deleted_predictions"] == [] and result["imported"] == 1
+
+
+def test_exactly_five_unmatched_or_repeated_names_are_listed_without_dots(project, tmp_path):
+    folder = labelme_folder(tmp_path / "u", [f"x{k}.png" for k in range(5)])
+    assert message(formats.import_hand_labels, project, folder, "labelme", by="t").endswith("x3.png, x4.png")
+    folder = labelme_folder(tmp_path / "r", [f"{p}/{n}.png" for n in "abcde" for p in ("x", "y")])
+    assert message(formats.import_hand_labels, project, folder, "labelme", by="t").endswith(
+        "e as x/e.png, y/e.png; import one task or subset at a time"
+    )
+
+
+@pytest.mark.parametrize("n,shown", [(19, False), (20, True)])
+def test_a_progress_bar_from_twenty_labels_on(tmp_path, capsys, n, shown):
+    pool = tmp_path / "pool"
+    for k in range(n):
+        write_image(pool / f"f{k:02d}.png", np.full((H, W, 3), 90, np.uint8))
+    with Project.create(tmp_path / "proj", pool) as proj:
+        folder = labelme_folder(tmp_path, [f"f{k:02d}.png" for k in range(n)])
+        capsys.readouterr()
+        assert formats.import_hand_labels(proj, folder, "labelme", by="t")["imported"] == n
+    err = capsys.readouterr().err
+    if shown:
+        assert "import labelme: 100%" in err and f"{n}/{n}" in err and "label/s" in err
+    else:
+        assert err == ""
