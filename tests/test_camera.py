@@ -334,3 +334,39 @@ def test_unreadable_and_unparsable_camera_files(tmp_path):
     with pytest.raises(ClvitError) as e:
         load_camera(path)
     assert str(e.value) == f"{path}: not valid YAML ({str(reference.value).splitlines()[0]})"
+
+
+def test_body_from_optical_columns_are_the_image_axes_in_the_vehicle_frame():
+    p = math.radians(30.0)
+    rotation = camera(30.0).body_from_optical()
+    right, down, axis = rotation.T
+    assert right == pytest.approx([0.0, -1.0, 0.0])  # image right is the vehicle's right (-y)
+    assert down == pytest.approx([-math.sin(p), 0.0, -math.cos(p)])
+    assert axis == pytest.approx([math.cos(p), 0.0, -math.sin(p)])  # forward, pitched down
+    assert rotation @ rotation.T == pytest.approx(np.eye(3)) and np.linalg.det(rotation) == pytest.approx(1.0)
+
+
+def test_scaled_to_keeps_pixel_centres_on_pixel_centres():
+    cam = CameraModel(960, 540, 700.0, 702.0, 481.0, 269.0, height_m=0.8, pitch_rad=0.6, distortion=(0.1, 0, 0, 0))
+    assert cam.scaled_to(960, 540) is cam
+    small = cam.scaled_to(480, 180)  # x by 1/2, y by 1/3: x' + 0.5 = (x + 0.5) s
+    assert (small.width, small.height) == (480, 180)
+    assert (small.fx, small.fy) == pytest.approx((350.0, 234.0))
+    assert (small.cx, small.cy) == pytest.approx((481.5 / 2 - 0.5, 269.5 / 3 - 0.5))
+    assert (small.height_m, small.pitch_rad, small.distortion) == (0.8, 0.6, (0.1, 0, 0, 0))
+
+
+def test_a_pixel_exactly_on_the_horizon_sees_no_floor_and_warns_nothing():
+    # pitch atan(1/8): the ray through b = -1/8 (v = 270 - 12.5) is horizontal, w = cos p b + sin p = 0
+    cam = camera(math.degrees(math.atan(0.125)))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        points = cam.image_to_floor([[480.0, 257.5], [480.0, 200.0], [480.0, 400.0]])
+    assert np.isnan(points[:2]).all() and points[2] == pytest.approx(floor_point(cam, 480.0, 400.0))
+
+
+def test_integer_pixels_work_with_distortion_too():
+    cam = camera(60.0, distortion=(-0.2, 0.0, 0.0, 0.0, 0.0))
+    assert cam.image_to_floor([[520, 300]]) == pytest.approx(cam.image_to_floor([[520.0, 300.0]]))
