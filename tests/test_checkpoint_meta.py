@@ -324,7 +324,7 @@ def test_check_model_runs_the_model_once_in_eval_mode_without_warnings(toy, monk
             seen.append((self.training, tuple(x.shape)))
             import warnings
 
-            warnings.warn("noise from the model")
+            warnings.warn("noise from the model", stacklevel=2)
             return x
 
     monkeypatch.setitem(_registry._MODELS, "probe", lambda pretrained=None: Probe())
