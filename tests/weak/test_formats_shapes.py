@@ -4,7 +4,6 @@ kind of bad shape."""
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 
