@@ -354,7 +354,7 @@ def test_cvat_shapes_without_label_or_points_and_boxes_at_the_image_edges(tmp_pa
     assert message(read_cvat_xml, no_rle) == (
         f"{no_rle}: image 'a.png', <mask label='c'>: run lengths add up to 0, expected 1 (= 1x1)"
     )
-    long = "1,1;" * 5 + "x,2"
+    long = "1,1;" * 10 + "x,2"  # 43 characters: the message shows 40
     bad = write(tmp_path / "l.xml", cvat(f'<image name="a.png" width="{W}" height="{H}"><polygon label="c" points="{long}"/></image>'))
     assert message(read_cvat_xml, bad) == (
         f"{bad}: image 'a.png', <polygon label='c'>: points {long[:40]!r} are not 'x,y;x,y;...' numbers"
