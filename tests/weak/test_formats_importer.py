@@ -50,8 +50,10 @@ def test_names_match_by_file_name_then_by_stem_ignoring_folders(project, tmp_pat
     result = formats.import_hand_labels(project, folder, "labelme", by="bo")
     assert sorted(result["frames"]) == ["a", "b", "h"] and result["imported"] == 3
     assert result["labels"] == {"caveline": 3} and result["shapes"] == {"imported": {"polygon": 3}, "skipped": {}}
+    assert result["unmatched"] == [] and result["untouched_predictions"] == [] and result["deleted_predictions"] == []
     frame = project.frame("h")
     assert frame.status == "hand_labelled" and frame.label_source == "labelme" and frame.decided_by == "bo"
+    assert frame.label_geometry["source"] == "labelme" and frame.label_geometry["shapes"][0]["type"] == "polygon"
     from clvit.io import read_mask
 
     want = np.zeros((H, W), np.uint8)
