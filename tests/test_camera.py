@@ -295,8 +295,10 @@ def test_flat_layout_reads_its_distortion(tmp_path):
         (FLAT_YAML.replace("fx: 350", "fx: '350'"), "fx '350': expected a number"),
         (FLAT_YAML.replace("mount:", "distortion: 3\nmount:"), "distortion: expected a list of numbers"),
         (FLAT_YAML.replace("mount:", "distortion: [0, 0, x, 0]\nmount:"), "distortion 'x': expected a number"),
-        (FLAT_YAML.replace("mount: {height_m: 1.2, pitch_rad: 0.5}", "mount: 3"),
-         "mount: expected a mapping with height_m and pitch_deg (or pitch_rad)"),
+        (
+            FLAT_YAML.replace("mount: {height_m: 1.2, pitch_rad: 0.5}", "mount: 3"),
+            "mount: expected a mapping with height_m and pitch_deg (or pitch_rad)",
+        ),
         (FLAT_YAML.replace("height_m: 1.2", "height_m: high"), "mount.height_m 'high': expected a number"),
         (FLAT_YAML.replace("pitch_rad: 0.5", "pitch_deg: steep"), "mount.pitch_deg 'steep': expected a number"),
         (FLAT_YAML.replace("pitch_rad: 0.5", "pitch_rad: steep"), "mount.pitch_rad 'steep': expected a number"),
@@ -306,8 +308,10 @@ def test_flat_layout_reads_its_distortion(tmp_path):
         (ROS_YAML.replace("0.0, 0.0, 1.0]", "0.0]"), "camera_matrix.data: expected 9 numbers, got 7"),
         (ROS_YAML.replace("702.0", "tall"), "camera_matrix.data 'tall': expected a number"),
         (ROS_YAML.replace("  data: [-0.1", "  data: [z"), "distortion 'z': expected a number"),
-        (ROS_YAML.replace("camera_matrix:\n", "camera_matrix: 3\nold:\n"),
-         "malformed camera file (expected the ROS camera_info or the flat layout)"),
+        (
+            ROS_YAML.replace("camera_matrix:\n", "camera_matrix: 3\nold:\n"),
+            "malformed camera file (expected the ROS camera_info or the flat layout)",
+        ),
     ],
 )
 def test_bad_camera_files_give_the_exact_message(tmp_path, text, message):

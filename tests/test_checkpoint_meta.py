@@ -281,7 +281,9 @@ def test_check_model_names_what_cannot_be_built_or_run(toy):
     assert message.endswith(")") and "\n" not in message
     with pytest.raises(ClvitError) as e:
         check_model(toy, {"size": 1}, (16, 16), "w")
-    assert str(e.value).startswith("w: model 'toy' with model_kwargs {\"size\": 1} cannot be built or run at 16x16 (TypeError: ")
+    assert str(e.value).startswith(
+        "w: model 'toy' with model_kwargs {\"size\": 1} cannot be built or run at 16x16 (TypeError: "
+    )
     assert "unexpected keyword argument 'size'" in str(e.value)
     with pytest.raises(ClvitError) as e:
         check_model("no-such-model", {}, (16, 16), "w")

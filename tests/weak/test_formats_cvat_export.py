@@ -121,7 +121,10 @@ def test_default_label_and_task_name(tmp_path, project):
     write_cvat_xml(out, [("a.png", np.ones((2, 2)))])
     root = ET.parse(out).getroot()
     assert root.findtext("meta/task/name") == "clvit predictions"
-    assert root.findtext("meta/task/labels/label/name") == "caveline" and root.find("image/mask").get("label") == "caveline"
+    assert (
+        root.findtext("meta/task/labels/label/name") == "caveline"
+        and root.find("image/mask").get("label") == "caveline"
+    )
     project.record_prediction(project.frame("b").id, phase=1, model="m", mask=np.ones((H, W), np.uint8), score=0.5)
     formats.export_cvat(project, out)
     assert ET.parse(out).getroot().find("image/mask").get("label") == "caveline"

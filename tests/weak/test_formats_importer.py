@@ -33,8 +33,13 @@ def labelme_folder(tmp_path, names, shape_type="polygon", points=POLY, **extra):
     folder = tmp_path / "lm"
     folder.mkdir(parents=True, exist_ok=True)
     for k, name in enumerate(names):
-        doc = {"imagePath": name, "imageWidth": W, "imageHeight": H, **extra,
-               "shapes": [{"label": "caveline", "shape_type": shape_type, "points": points}]}
+        doc = {
+            "imagePath": name,
+            "imageWidth": W,
+            "imageHeight": H,
+            **extra,
+            "shapes": [{"label": "caveline", "shape_type": shape_type, "points": points}],
+        }
         (folder / f"{k:02d}.json").write_text(json.dumps(doc))
     return folder
 
@@ -92,14 +97,20 @@ def test_repeated_frames_are_listed_with_the_names_that_repeat_them(project, tmp
 def test_old_labelme_files_take_the_frame_size(project, tmp_path):
     folder = tmp_path / "old"
     folder.mkdir()
-    (folder / "a.json").write_text(json.dumps({"imagePath": "a.png", "shapes": [{"shape_type": "polygon", "points": POLY}]}))
+    (folder / "a.json").write_text(
+        json.dumps({"imagePath": "a.png", "shapes": [{"shape_type": "polygon", "points": POLY}]})
+    )
     result = formats.import_hand_labels(project, folder, "labelme", by="t")
     assert result["frames"] == ["a"]
     assert project.frame("a").label_geometry["width"] == W and project.frame("a").label_geometry["height"] == H
     far = tmp_path / "far"
     far.mkdir()
-    (far / "a.json").write_text(json.dumps({"imagePath": "a.png", "shapes": [{"shape_type": "polygon", "points": [[0, 0], [100, 0], [0, 5]]}]}))
-    assert message(formats.import_hand_labels, project, far, "labelme", by="t").startswith(f"{far}: a.png[0]: bad point [100, 0]")
+    (far / "a.json").write_text(
+        json.dumps({"imagePath": "a.png", "shapes": [{"shape_type": "polygon", "points": [[0, 0], [100, 0], [0, 5]]}]})
+    )
+    assert message(formats.import_hand_labels, project, far, "labelme", by="t").startswith(
+        f"{far}: a.png[0]: bad point [100, 0]"
+    )
 
 
 def test_read_labels_refuses_bad_arguments(tmp_path):
@@ -118,7 +129,10 @@ def test_read_labels_refuses_bad_arguments(tmp_path):
     )
     empty = tmp_path / "c.json"
     empty.write_text(json.dumps({"images": [], "annotations": []}))
-    assert message(read_labels, empty, "coco", labels=["x"]) == f"{empty}: --label 'x' matches no caveline shape (labels in the file: none)"
+    assert (
+        message(read_labels, empty, "coco", labels=["x"])
+        == f"{empty}: --label 'x' matches no caveline shape (labels in the file: none)"
+    )
 
 
 def test_read_labels_passes_width_labels_and_report_to_the_reader(tmp_path):
@@ -142,8 +156,13 @@ def test_format_import_line():
         "imported 2 hand labels from f.xml (1 (no label), 3 caveline); skipped 3 shapes (1 box, 2 point); "
         "1 untouched predictions left as they are; 2 deleted predictions saved as 'no caveline'"
     )
-    quiet = dict(result, labels={"caveline": 2}, shapes={"imported": {}, "skipped": {}},
-                 untouched_predictions=[], deleted_predictions=[])
+    quiet = dict(
+        result,
+        labels={"caveline": 2},
+        shapes={"imported": {}, "skipped": {}},
+        untouched_predictions=[],
+        deleted_predictions=[],
+    )
     assert format_import(quiet, "f.xml", dry_run=True) == "would import 2 hand labels from f.xml (2 caveline)"
 
 

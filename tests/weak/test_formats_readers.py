@@ -114,8 +114,10 @@ def test_coco_ids_may_be_strings_but_not_booleans(tmp_path):
     )
     [item] = read_coco_json(write(tmp_path / "s.json", doc))
     assert item.name == "s.png" and item.labels == ["caveline"]
-    doc = coco([{"id": 1, "image_id": 1, "category_id": True, "segmentation": [SQUARE]}],
-               categories=[{"id": 1, "name": "caveline"}])
+    doc = coco(
+        [{"id": 1, "image_id": 1, "category_id": True, "segmentation": [SQUARE]}],
+        categories=[{"id": 1, "name": "caveline"}],
+    )
     [item] = read_coco_json(write(tmp_path / "b.json", doc))
     assert item.labels == [""]  # True is no category id (though True == 1)
 
@@ -127,28 +129,55 @@ def test_coco_ids_may_be_strings_but_not_booleans(tmp_path):
         ({"images": [], "annotations": {}}, "not COCO JSON (expected an object with 'images' and 'annotations' lists)"),
         ({"images": {}, "annotations": []}, "not COCO JSON (expected an object with 'images' and 'annotations' lists)"),
         ({"images": [], "annotations": [], "categories": {}}, "'categories' must be a list"),
-        (coco([], images=[{"id": 1, "file_name": "a.png", "width": W}]), "every image needs id, file_name, width and height"),
-        (coco([], images=[{"id": 1, "file_name": "a.png", "width": "w", "height": H}]),
-         "every image needs id, file_name, width and height"),
-        (coco([], images=[{"id": 1.5, "file_name": "a.png", "width": W, "height": H}]),
-         "image id 1.5 is not a number or a string"),
-        (coco([], images=[{"id": 1, "file_name": "a.png", "width": W, "height": H}] * 2),
-         "image id 1 appears more than once"),
-        (coco([{"id": 5, "image_id": 2, "segmentation": [SQUARE]}]), "annotation 5: image_id does not name an image of the file"),
-        (coco([{"id": 5, "image_id": True, "segmentation": [SQUARE]}]), "annotation 5: image_id does not name an image of the file"),
+        (
+            coco([], images=[{"id": 1, "file_name": "a.png", "width": W}]),
+            "every image needs id, file_name, width and height",
+        ),
+        (
+            coco([], images=[{"id": 1, "file_name": "a.png", "width": "w", "height": H}]),
+            "every image needs id, file_name, width and height",
+        ),
+        (
+            coco([], images=[{"id": 1.5, "file_name": "a.png", "width": W, "height": H}]),
+            "image id 1.5 is not a number or a string",
+        ),
+        (
+            coco([], images=[{"id": 1, "file_name": "a.png", "width": W, "height": H}] * 2),
+            "image id 1 appears more than once",
+        ),
+        (
+            coco([{"id": 5, "image_id": 2, "segmentation": [SQUARE]}]),
+            "annotation 5: image_id does not name an image of the file",
+        ),
+        (
+            coco([{"id": 5, "image_id": True, "segmentation": [SQUARE]}]),
+            "annotation 5: image_id does not name an image of the file",
+        ),
         (coco([7]), "annotation: image_id does not name an image of the file"),
-        (coco([{"id": 5, "image_id": 1, "segmentation": [[1, 1, 4, 1]]}]),
-         "annotation 5: a polygon needs at least 3 points as [x1, y1, x2, y2, ...]"),
-        (coco([{"id": 5, "image_id": 1, "segmentation": [SQUARE + [2]]}]),
-         "annotation 5: a polygon needs at least 3 points as [x1, y1, x2, y2, ...]"),
-        (coco([{"id": 5, "image_id": 1, "segmentation": ["1,1"]}]),
-         "annotation 5: a polygon needs at least 3 points as [x1, y1, x2, y2, ...]"),
-        (coco([{"id": 5, "image_id": 1, "segmentation": {"counts": [48]}}]),
-         "annotation 5: segmentation must be a list of polygons or an RLE object"),
-        (coco([{"id": 5, "image_id": 1, "segmentation": {"size": [H, W]}}]),
-         "annotation 5: segmentation must be a list of polygons or an RLE object"),
-        (coco([{"id": 5, "image_id": 1, "segmentation": {"size": [W, H], "counts": [48]}}]),
-         f"annotation 5[0]: size must be [{H}, {W}]"),
+        (
+            coco([{"id": 5, "image_id": 1, "segmentation": [[1, 1, 4, 1]]}]),
+            "annotation 5: a polygon needs at least 3 points as [x1, y1, x2, y2, ...]",
+        ),
+        (
+            coco([{"id": 5, "image_id": 1, "segmentation": [SQUARE + [2]]}]),
+            "annotation 5: a polygon needs at least 3 points as [x1, y1, x2, y2, ...]",
+        ),
+        (
+            coco([{"id": 5, "image_id": 1, "segmentation": ["1,1"]}]),
+            "annotation 5: a polygon needs at least 3 points as [x1, y1, x2, y2, ...]",
+        ),
+        (
+            coco([{"id": 5, "image_id": 1, "segmentation": {"counts": [48]}}]),
+            "annotation 5: segmentation must be a list of polygons or an RLE object",
+        ),
+        (
+            coco([{"id": 5, "image_id": 1, "segmentation": {"size": [H, W]}}]),
+            "annotation 5: segmentation must be a list of polygons or an RLE object",
+        ),
+        (
+            coco([{"id": 5, "image_id": 1, "segmentation": {"size": [W, H], "counts": [48]}}]),
+            f"annotation 5[0]: size must be [{H}, {W}]",
+        ),
     ],
 )
 def test_coco_damage_is_named(tmp_path, doc, problem):
@@ -157,7 +186,9 @@ def test_coco_damage_is_named(tmp_path, doc, problem):
 
 
 def test_coco_a_polygon_of_exactly_three_points_is_read(tmp_path):
-    [item] = read_coco_json(write(tmp_path / "c.json", coco([{"id": 1, "image_id": 1, "segmentation": [[0, 0, 8, 0, 0, 6]]}])))
+    [item] = read_coco_json(
+        write(tmp_path / "c.json", coco([{"id": 1, "image_id": 1, "segmentation": [[0, 0, 8, 0, 0, 6]]}]))
+    )
     assert item.shapes[0]["points"] == [[0.0, 0.0], [8.0, 0.0], [0.0, 6.0]] and item.kinds == ["polygon"]
 
 
@@ -195,7 +226,9 @@ def test_labelme_rectangle_line_default_polygon_and_what_is_skipped(tmp_path):
 
 
 def test_labelme_label_filter_and_a_file_with_nothing_kept(tmp_path):
-    path = write(tmp_path / "a.json", labelme([{"label": "arrow", "shape_type": "polygon", "points": [[0, 0], [8, 0], [8, 6]]}]))
+    path = write(
+        tmp_path / "a.json", labelme([{"label": "arrow", "shape_type": "polygon", "points": [[0, 0], [8, 0], [8, 6]]}])
+    )
     report = ImportReport()
     assert read_labelme_json(path, labels={"caveline"}, report=report) == []
     assert report.skipped == {"polygon": 1}
@@ -213,8 +246,14 @@ def test_labelme_label_filter_and_a_file_with_nothing_kept(tmp_path):
         (labelme([3]), "shapes[0] is not an object"),
         (labelme([{"shape_type": "rectangle", "points": [[1, 1]]}]), "shapes[0]: a rectangle needs 2 corner points"),
         (labelme([{"shape_type": "rectangle", "points": "ab"}]), "shapes[0]: a rectangle needs 2 corner points"),
-        (labelme([{"shape_type": "rectangle", "points": [[1, 1], [2]]}]), "shapes[0]: a rectangle needs 2 [x, y] corner points"),
-        (labelme([{"shape_type": "rectangle", "points": [1, 2]}]), "shapes[0]: a rectangle needs 2 [x, y] corner points"),
+        (
+            labelme([{"shape_type": "rectangle", "points": [[1, 1], [2]]}]),
+            "shapes[0]: a rectangle needs 2 [x, y] corner points",
+        ),
+        (
+            labelme([{"shape_type": "rectangle", "points": [1, 2]}]),
+            "shapes[0]: a rectangle needs 2 [x, y] corner points",
+        ),
     ],
 )
 def test_labelme_damage_is_named(tmp_path, doc, problem):
@@ -224,7 +263,10 @@ def test_labelme_damage_is_named(tmp_path, doc, problem):
 
 def test_labelme_folder_is_read_in_name_order_and_an_empty_one_is_refused(tmp_path):
     for name in ("b", "a"):
-        write(tmp_path / f"{name}.json", labelme([{"shape_type": "polygon", "points": [[0, 0], [8, 0], [8, 6]]}], imagePath=f"{name}.png"))
+        write(
+            tmp_path / f"{name}.json",
+            labelme([{"shape_type": "polygon", "points": [[0, 0], [8, 0], [8, 6]]}], imagePath=f"{name}.png"),
+        )
     assert [i.name for i in read_labelme_json(tmp_path)] == ["a.png", "b.png"]
     empty = tmp_path / "empty"
     empty.mkdir()
@@ -273,27 +315,47 @@ def test_cvat_sources_empty_images_and_skipped_tags(tmp_path):
     [
         ('<image id="3" width="8" height="6"/>', "<image id='3'> has no name attribute (the image file name)"),
         ('<image name="a.png" width="8"/>', "<image name='a.png'> needs integer width and height"),
-        ('<image name="a.png" width="8" height="6"><polygon label="c" points="1,1;2"/></image>',
-         "image 'a.png', <polygon label='c'>: points '1,1;2' are not 'x,y;x,y;...' pairs"),
-        ('<image name="a.png" width="8" height="6"><polygon label="c" points="1,1;a,2;3,3"/></image>',
-         "image 'a.png', <polygon label='c'>: points '1,1;a,2;3,3' are not 'x,y;x,y;...' numbers"),
-        ('<image name="a.png" width="8" height="6"><polyline label="c" points="1,1;2,2">'
-         '<attribute name="width_px">wide</attribute></polyline></image>',
-         "image 'a.png', <polyline label='c'>: attribute width_px = 'wide' is not a number"),
-        ('<image name="a.png" width="8" height="6"><mask label="c" rle="1,1" left="0" top="0" width="2"/></image>',
-         "image 'a.png', <mask label='c'>: needs integer rle, left, top, width, height"),
-        ('<image name="a.png" width="8" height="6"><mask label="c" rle="2" left="7" top="0" width="2" height="1"/></image>',
-         "image 'a.png', <mask label='c'>: box 2x1+7+0 does not fit the 8x6 image"),
-        ('<image name="a.png" width="8" height="6"><mask label="c" rle="1" left="0" top="5" width="1" height="2"/></image>',
-         "image 'a.png', <mask label='c'>: box 1x2+0+5 does not fit the 8x6 image"),
-        ('<image name="a.png" width="8" height="6"><mask label="c" rle="" left="-1" top="0" width="1" height="1"/></image>',
-         "image 'a.png', <mask label='c'>: box 1x1+-1+0 does not fit the 8x6 image"),
-        ('<image name="a.png" width="8" height="6"><mask label="c" rle="1" left="0" top="0" width="0" height="1"/></image>',
-         "image 'a.png', <mask label='c'>: box 0x1+0+0 does not fit the 8x6 image"),
-        ('<image name="a.png" width="8" height="6"><mask label="c" rle="3,-1" left="0" top="0" width="2" height="1"/></image>',
-         "image 'a.png', <mask label='c'>: a run length is negative"),  # not "add up to 2, expected 2"
-        ('<image name="a.png" width="8" height="6"><mask label="c" rle="1,2" left="0" top="0" width="2" height="2"/></image>',
-         "image 'a.png', <mask label='c'>: run lengths add up to 3, expected 4 (= 2x2)"),
+        (
+            '<image name="a.png" width="8" height="6"><polygon label="c" points="1,1;2"/></image>',
+            "image 'a.png', <polygon label='c'>: points '1,1;2' are not 'x,y;x,y;...' pairs",
+        ),
+        (
+            '<image name="a.png" width="8" height="6"><polygon label="c" points="1,1;a,2;3,3"/></image>',
+            "image 'a.png', <polygon label='c'>: points '1,1;a,2;3,3' are not 'x,y;x,y;...' numbers",
+        ),
+        (
+            '<image name="a.png" width="8" height="6"><polyline label="c" points="1,1;2,2">'
+            '<attribute name="width_px">wide</attribute></polyline></image>',
+            "image 'a.png', <polyline label='c'>: attribute width_px = 'wide' is not a number",
+        ),
+        (
+            '<image name="a.png" width="8" height="6"><mask label="c" rle="1,1" left="0" top="0" width="2"/></image>',
+            "image 'a.png', <mask label='c'>: needs integer rle, left, top, width, height",
+        ),
+        (
+            '<image name="a.png" width="8" height="6"><mask label="c" rle="2" left="7" top="0" width="2" height="1"/></image>',
+            "image 'a.png', <mask label='c'>: box 2x1+7+0 does not fit the 8x6 image",
+        ),
+        (
+            '<image name="a.png" width="8" height="6"><mask label="c" rle="1" left="0" top="5" width="1" height="2"/></image>',
+            "image 'a.png', <mask label='c'>: box 1x2+0+5 does not fit the 8x6 image",
+        ),
+        (
+            '<image name="a.png" width="8" height="6"><mask label="c" rle="" left="-1" top="0" width="1" height="1"/></image>',
+            "image 'a.png', <mask label='c'>: box 1x1+-1+0 does not fit the 8x6 image",
+        ),
+        (
+            '<image name="a.png" width="8" height="6"><mask label="c" rle="1" left="0" top="0" width="0" height="1"/></image>',
+            "image 'a.png', <mask label='c'>: box 0x1+0+0 does not fit the 8x6 image",
+        ),
+        (
+            '<image name="a.png" width="8" height="6"><mask label="c" rle="3,-1" left="0" top="0" width="2" height="1"/></image>',
+            "image 'a.png', <mask label='c'>: a run length is negative",
+        ),  # not "add up to 2, expected 2"
+        (
+            '<image name="a.png" width="8" height="6"><mask label="c" rle="1,2" left="0" top="0" width="2" height="2"/></image>',
+            "image 'a.png', <mask label='c'>: run lengths add up to 3, expected 4 (= 2x2)",
+        ),
     ],
 )
 def test_cvat_damage_is_named(tmp_path, body, problem):
@@ -306,7 +368,10 @@ def test_cvat_files_that_are_not_cvat_for_images(tmp_path):
         f"{tmp_path / 'r.xml'}: not CVAT XML (root element <root>, expected <annotations>)"
     )
     video = write(tmp_path / "v.xml", "<annotations><track id='0'/></annotations>")
-    assert message(read_cvat_xml, video) == f"{video}: this is 'CVAT for video' XML; export the task as 'CVAT for images 1.1'"
+    assert (
+        message(read_cvat_xml, video)
+        == f"{video}: this is 'CVAT for video' XML; export the task as 'CVAT for images 1.1'"
+    )
     assert message(read_cvat_xml, tmp_path).startswith(f"{tmp_path}: cannot read (")
     assert message(read_cvat_xml, write(tmp_path / "x.xml", "<a>")).startswith(f"{tmp_path / 'x.xml'}: not valid XML (")
 
@@ -315,7 +380,9 @@ def test_cvat_mask_runs_fill_the_box_row_by_row(tmp_path):
     # box 3x2 at (4, 2): runs 0 off, 2 on, 3 off, 1 on -> row 2: 1 1 0, row 3: 0 0 1
     path = write(
         tmp_path / "m.xml",
-        cvat(f'<image name="a.png" width="{W}" height="{H}"><mask label="c" rle="0, 2, 3, 1" left="4" top="2" width="3" height="2"/></image>'),
+        cvat(
+            f'<image name="a.png" width="{W}" height="{H}"><mask label="c" rle="0, 2, 3, 1" left="4" top="2" width="3" height="2"/></image>'
+        ),
     )
     [item] = read_cvat_xml(path)
     want = np.zeros((H, W), np.uint8)
@@ -327,8 +394,10 @@ def test_cvat_mask_runs_fill_the_box_row_by_row(tmp_path):
 def test_cvat_width_attribute_named_width_is_read_too(tmp_path):
     path = write(
         tmp_path / "w.xml",
-        cvat(f'<image name="a.png" width="{W}" height="{H}"><polyline label="c" points="0,3;8,3">'
-             '<attribute name="colour">red</attribute><attribute name="width">4</attribute></polyline></image>'),
+        cvat(
+            f'<image name="a.png" width="{W}" height="{H}"><polyline label="c" points="0,3;8,3">'
+            '<attribute name="colour">red</attribute><attribute name="width">4</attribute></polyline></image>'
+        ),
     )
     [item] = read_cvat_xml(path, width_px=1)
     assert item.shapes[0]["width_px"] == 4.0
@@ -338,29 +407,46 @@ def test_cvat_width_attribute_named_width_is_read_too(tmp_path):
 def test_cvat_shapes_without_label_or_points_and_boxes_at_the_image_edges(tmp_path):
     path = write(
         tmp_path / "e.xml",
-        cvat(f'<image name="a.png" width="{W}" height="{H}"><polygon points="0,0;8,0;8,6"/>'
-             # a 1x1 box in the top-left corner and a 2x2 box in the bottom-right corner, both filled
-             '<mask label="c" rle="0, 1" left="0" top="0" width="1" height="1"/>'
-             f'<mask label="c" rle="0, 4" left="{W - 2}" top="{H - 2}" width="2" height="2"/></image>'),
+        cvat(
+            f'<image name="a.png" width="{W}" height="{H}"><polygon points="0,0;8,0;8,6"/>'
+            # a 1x1 box in the top-left corner and a 2x2 box in the bottom-right corner, both filled
+            '<mask label="c" rle="0, 1" left="0" top="0" width="1" height="1"/>'
+            f'<mask label="c" rle="0, 4" left="{W - 2}" top="{H - 2}" width="2" height="2"/></image>'
+        ),
     )
     report = ImportReport()
     [item] = read_cvat_xml(path, report=report)
     assert item.labels == ["", "c", "c"] and report.labels_seen == {"": 1, "c": 2}
     mask = formats.render_caveline_mask(item.shapes[1:], W, H)
     assert mask.sum() == 5 and mask[0, 0] == 1 and mask[H - 2 :, W - 2 :].all()
-    no_points = write(tmp_path / "p.xml", cvat(f'<image name="a.png" width="{W}" height="{H}"><polygon label="c"/></image>'))
-    assert message(read_cvat_xml, no_points) == f"{no_points}: a.png[0]: points must be a list of 3 to 20000 [x, y] pairs"
-    no_rle = write(tmp_path / "r.xml", cvat(f'<image name="a.png" width="{W}" height="{H}"><mask label="c" left="0" top="0" width="1" height="1"/></image>'))
+    no_points = write(
+        tmp_path / "p.xml", cvat(f'<image name="a.png" width="{W}" height="{H}"><polygon label="c"/></image>')
+    )
+    assert (
+        message(read_cvat_xml, no_points) == f"{no_points}: a.png[0]: points must be a list of 3 to 20000 [x, y] pairs"
+    )
+    no_rle = write(
+        tmp_path / "r.xml",
+        cvat(
+            f'<image name="a.png" width="{W}" height="{H}"><mask label="c" left="0" top="0" width="1" height="1"/></image>'
+        ),
+    )
     assert message(read_cvat_xml, no_rle) == (
         f"{no_rle}: image 'a.png', <mask label='c'>: run lengths add up to 0, expected 1 (= 1x1)"
     )
     long = "1,1;" * 10 + "x,2"  # 43 characters: the message shows 40
-    bad = write(tmp_path / "l.xml", cvat(f'<image name="a.png" width="{W}" height="{H}"><polygon label="c" points="{long}"/></image>'))
+    bad = write(
+        tmp_path / "l.xml",
+        cvat(f'<image name="a.png" width="{W}" height="{H}"><polygon label="c" points="{long}"/></image>'),
+    )
     assert message(read_cvat_xml, bad) == (
         f"{bad}: image 'a.png', <polygon label='c'>: points {long[:40]!r} are not 'x,y;x,y;...' numbers"
     )
     pairs = "1,1;" * 10 + "2"
-    bad = write(tmp_path / "q.xml", cvat(f'<image name="a.png" width="{W}" height="{H}"><polygon label="c" points="{pairs}"/></image>'))
+    bad = write(
+        tmp_path / "q.xml",
+        cvat(f'<image name="a.png" width="{W}" height="{H}"><polygon label="c" points="{pairs}"/></image>'),
+    )
     assert message(read_cvat_xml, bad).endswith(f"points {pairs[:40]!r} are not 'x,y;x,y;...' pairs")
 
 
@@ -368,7 +454,9 @@ def test_cvat_files_without_images_and_with_tracks_beside_images(tmp_path):
     assert read_cvat_xml(write(tmp_path / "n.xml", cvat(""))) == []
     both = write(
         tmp_path / "b.xml",
-        cvat(f'<track id="0" label="c"/><image name="a.png" width="{W}" height="{H}"><polygon label="c" points="0,0;8,0;8,6"/></image>'),
+        cvat(
+            f'<track id="0" label="c"/><image name="a.png" width="{W}" height="{H}"><polygon label="c" points="0,0;8,0;8,6"/></image>'
+        ),
     )
     assert [i.name for i in read_cvat_xml(both)] == ["a.png"]
 

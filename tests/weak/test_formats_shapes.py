@@ -149,8 +149,13 @@ def test_rle_numbers_at_the_overflow_guard():
     # 12 groups hold at most 2^59 - 1 ("o" * 11 + "?") and at least -2^59 ("P" * 11 + "@": low bits
     # 0, continued; then 0x10, the sign). With 16 numbers the guard is (2^63 - 1) // 16 = 2^59 - 1:
     # the first passes it (and is then a run longer than the image), the second does not.
-    assert message(rle_runs, "o" * 11 + "?" + "0" * 15, 2, 2) == "RLE: a run length is negative or longer than the image"
-    assert message(rle_runs, "P" * 11 + "@" + "0" * 15, 2, 2) == "RLE: compressed counts hold a number too large for any image"
+    assert (
+        message(rle_runs, "o" * 11 + "?" + "0" * 15, 2, 2) == "RLE: a run length is negative or longer than the image"
+    )
+    assert (
+        message(rle_runs, "P" * 11 + "@" + "0" * 15, 2, 2)
+        == "RLE: compressed counts hold a number too large for any image"
+    )
 
 
 def test_a_segment_shorter_than_a_pixel_is_a_segment_not_a_dot():
@@ -199,26 +204,51 @@ def test_validate_shapes_normalises_what_it_keeps():
         ({"type": "polyline"}, "s: expected a list of at most 5000 shapes"),
         ([{"type": "polyline", "points": [[0, 0]]}] * (MAX_SHAPES + 1), "s: expected a list of at most 5000 shapes"),
         ([3], "s[0]: expected an object"),
-        ([{"type": "polyline", "points": [[0, 0]]}, {"type": "box"}], "s[1]: type 'box', expected one of polyline, polygon, rle"),
+        (
+            [{"type": "polyline", "points": [[0, 0]]}, {"type": "box"}],
+            "s[1]: type 'box', expected one of polyline, polygon, rle",
+        ),
         ([{"type": "polyline", "points": [[0, 0]], "erase": 1}], "s[0]: erase must be true or false"),
         ([{"type": "rle", "size": [4, 2], "counts": [8]}], "s[0]: size must be [2, 4]"),
         ([{"type": "rle", "size": [2, 4], "counts": [7]}], "s[0]: run lengths add up to 7, expected 8 (= 4x2)"),
         ([{"type": "polyline", "points": []}], "s[0]: points must be a list of 1 to 20000 [x, y] pairs"),
         ([{"type": "polyline", "points": "0,0"}], "s[0]: points must be a list of 1 to 20000 [x, y] pairs"),
         ([{"type": "polygon", "points": [[0, 0], [1, 1]]}], "s[0]: points must be a list of 3 to 20000 [x, y] pairs"),
-        ([{"type": "polyline", "points": [[0, 0]] * (MAX_POINTS_PER_SHAPE + 1)}],
-         "s[0]: points must be a list of 1 to 20000 [x, y] pairs"),
-        ([{"type": "polyline", "points": [[0, 0, 0]]}], "s[0]: bad point [0, 0, 0] (expected [x, y] numbers in pixels)"),
-        ([{"type": "polyline", "points": [[0] * 14]}],  # its repr is 42 characters: the first 40 shown
-         "s[0]: bad point " + "[" + "0, " * 13 + " (expected [x, y] numbers in pixels)"),
-        ([{"type": "polyline", "points": [[True, 0]]}], "s[0]: bad point [True, 0] (expected [x, y] numbers in pixels)"),
+        (
+            [{"type": "polyline", "points": [[0, 0]] * (MAX_POINTS_PER_SHAPE + 1)}],
+            "s[0]: points must be a list of 1 to 20000 [x, y] pairs",
+        ),
+        (
+            [{"type": "polyline", "points": [[0, 0, 0]]}],
+            "s[0]: bad point [0, 0, 0] (expected [x, y] numbers in pixels)",
+        ),
+        (
+            [{"type": "polyline", "points": [[0] * 14]}],  # its repr is 42 characters: the first 40 shown
+            "s[0]: bad point " + "[" + "0, " * 13 + " (expected [x, y] numbers in pixels)",
+        ),
+        (
+            [{"type": "polyline", "points": [[True, 0]]}],
+            "s[0]: bad point [True, 0] (expected [x, y] numbers in pixels)",
+        ),
         ([{"type": "polyline", "points": ["ab"]}], "s[0]: bad point 'ab' (expected [x, y] numbers in pixels)"),
         ([{"type": "polyline", "points": [[0, "1"]]}], "s[0]: bad point [0, '1'] (expected [x, y] numbers in pixels)"),
-        ([{"type": "polyline", "points": [[16.5, 0]]}], "s[0]: bad point [16.5, 0] (expected [x, y] numbers in pixels)"),
-        ([{"type": "polyline", "points": [[0, -16.5]]}], "s[0]: bad point [0, -16.5] (expected [x, y] numbers in pixels)"),
-        ([{"type": "polyline", "points": [[0, 1e308 * 10]]}], "s[0]: bad point [0, inf] (expected [x, y] numbers in pixels)"),
+        (
+            [{"type": "polyline", "points": [[16.5, 0]]}],
+            "s[0]: bad point [16.5, 0] (expected [x, y] numbers in pixels)",
+        ),
+        (
+            [{"type": "polyline", "points": [[0, -16.5]]}],
+            "s[0]: bad point [0, -16.5] (expected [x, y] numbers in pixels)",
+        ),
+        (
+            [{"type": "polyline", "points": [[0, 1e308 * 10]]}],
+            "s[0]: bad point [0, inf] (expected [x, y] numbers in pixels)",
+        ),
         ([{"type": "polyline", "points": [[0, 0]], "width_px": 0.4}], "s[0]: width_px must be a number in [0.5, 200]"),
-        ([{"type": "polyline", "points": [[0, 0]], "width_px": 200.5}], "s[0]: width_px must be a number in [0.5, 200]"),
+        (
+            [{"type": "polyline", "points": [[0, 0]], "width_px": 200.5}],
+            "s[0]: width_px must be a number in [0.5, 200]",
+        ),
         ([{"type": "polyline", "points": [[0, 0]], "width_px": True}], "s[0]: width_px must be a number in [0.5, 200]"),
         ([{"type": "polyline", "points": [[0, 0]], "width_px": "3"}], "s[0]: width_px must be a number in [0.5, 200]"),
     ],
