@@ -40,6 +40,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=777)
     ap.add_argument("--lr", default=None, help="learning rate of phases 2 and 3 (default: the recipe's)")
     ap.add_argument("--accept-iou", default="0.5", help="the simulated expert accepts at this IoU (default 0.5)")
+    ap.add_argument("--accept-tolerance-f1", default=None, help="instead: accept at this tolerance F1 (2 px)")
     ap.add_argument(
         "--seed-frames",
         type=int,
@@ -85,6 +86,7 @@ def main() -> None:
             ["weak", "run", str(proj), "--oracle", str(data / family), "--phases", "3", "--epochs", str(args.epochs)]
             + ["--accept-iou", args.accept_iou, "--json"]
             + (["--lr", args.lr] if args.lr else [])
+            + (["--accept-tolerance-f1", args.accept_tolerance_f1] if args.accept_tolerance_f1 else [])
         )
         assert code == 0
         with Project.open(proj) as project:

@@ -262,6 +262,14 @@ def _sort_flags(p) -> None:
         "--accept-iou", type=number_between(0, 1), default=0.5, help="IoU vs ground truth to accept (default 0.5)"
     )
     p.add_argument(
+        "--accept-tolerance-f1",
+        type=number_between(0, 1),
+        default=None,
+        metavar="F1",
+        help="instead of --accept-iou: accept where the tolerance F1 (2 px) vs ground truth is >= F1, "
+        "as a person judges a thin line: does the mask trace it",
+    )
+    p.add_argument(
         "--auto-accept",
         type=number_between(0, 1),
         default=None,
@@ -298,6 +306,7 @@ def _expert_policy(args):
 
     return ExpertPolicy(
         accept_iou=args.accept_iou,
+        accept_tolerance_f1=args.accept_tolerance_f1,
         auto_accept=args.auto_accept,
         auto_reject=args.auto_reject,
         auto_error=args.auto_error,

@@ -5,7 +5,9 @@
     annotate(project, "gt/", budget=50)         # hand-label the 50 worst rejected frames
 
 A careful expert accepts a prediction when it is good enough to train on; we model that as
-IoU >= `accept_iou` against the true mask (default 0.5). For the hand labels it draws "the
+IoU >= `accept_iou` against the true mask (default 0.5), or, with `accept_tolerance_f1`, as a
+tolerance F1 (2 px, clvit.metrics) at least that high: a person looking at a thin line asks
+whether the mask traces it, and a mask one pixel off a 1 px line traces it at IoU 0. For the hand labels it draws "the
 challenging samples where the model failed" (paper Sec. III-C.4): the rejected frames with
 the lowest IoU first, their true mask standing in for the drawing.
 
@@ -44,6 +46,7 @@ class ExpertPolicy:
     """How the simulated expert decides; the flags of `clvit weak sort` and `clvit weak run`.
 
     accept_iou        accept a prediction whose IoU against the truth is at least this
+    accept_tolerance_f1   instead, accept one whose tolerance F1 (2 px) is at least this
     auto_accept       accept without a look when the confidence score is >= this (None: never)
     auto_reject       reject without a look when the score is < this (None: never)
     auto_error        instead, fit both thresholds to a spot check of `check_share` of each
@@ -59,6 +62,7 @@ class ExpertPolicy:
     """
 
     accept_iou: float = 0.5
+    accept_tolerance_f1: float | None = None
     auto_accept: float | None = None
     auto_reject: float | None = None
     auto_error: float | None = None
@@ -69,6 +73,8 @@ class ExpertPolicy:
     def __post_init__(self) -> None:
         if not 0.0 <= self.accept_iou <= 1.0:
             raise ClvitError(f"--accept-iou {self.accept_iou}: expected a number in [0, 1]")
+        if self.accept_tolerance_f1 is not None and not 0.0 <= self.accept_tolerance_f1 <= 1.0:
+            raise ClvitError(f"--accept-tolerance-f1 {self.accept_tolerance_f1}: expected a number in [0, 1]")
         if self.auto_accept is not None and self.auto_reject is not None and self.auto_reject > self.auto_accept:
             raise ClvitError(f"--auto-reject {self.auto_reject} is above --auto-accept {self.auto_accept}")
         if not 0.0 < self.check_share <= 1.0:
@@ -107,11 +113,21 @@ def true_mask(gt_dir: Path, frame: Frame, shape: tuple[int, int] | None = None) 
 
 def prediction_iou(project: Project, frame: Frame, gt_dir: Path, phase: int | None = None) -> float:
     """IoU of the frame's (latest) prediction against its true mask."""
+    return prediction_agreement(project, frame, gt_dir, phase)[0]
+
+
+def prediction_agreement(project: Project, frame: Frame, gt_dir: Path, phase: int | None = None) -> tuple[float, float]:
+    """(IoU, tolerance F1 at 2 px) of the frame's (latest) prediction against its true mask."""
+    from ..metrics import SegmentationScores
+
     pred_path = project.prediction_mask_path(frame, phase)
     if pred_path is None:
         raise ClvitError(f"frame {frame.name}: has no prediction")
     pred = read_mask(pred_path)
-    return mask_iou(pred, true_mask(gt_dir, frame, pred.shape))
+    true = true_mask(gt_dir, frame, pred.shape)
+    scores = SegmentationScores(tolerance_px=2.0)
+    scores.update(pred, true)
+    return mask_iou(pred, true), scores.result()["tolerance_f1"]
 
 
 def expert_verdicts(project: Project, phases: Iterable[int]) -> list[tuple[float, bool]]:
@@ -208,8 +224,11 @@ def sort_predictions(project: Project, gt: str | os.PathLike, policy: ExpertPoli
     accepted_ious = []
 
     def judge(frame: Frame, auto: bool | None) -> None:
-        iou = prediction_iou(project, frame, gt_dir)
-        expert_says = iou >= accept_iou
+        iou, tolerance_f1 = prediction_agreement(project, frame, gt_dir)
+        if policy.accept_tolerance_f1 is None:
+            expert_says = iou >= accept_iou
+        else:
+            expert_says = tolerance_f1 >= policy.accept_tolerance_f1
         verdict, who = (expert_says, policy.by) if auto is None else (auto, AUTO_BY)
         project.decide(
             frame.id,
@@ -217,6 +236,7 @@ def sort_predictions(project: Project, gt: str | os.PathLike, policy: ExpertPoli
             by=who,
             detail={
                 "iou": round(iou, 4),
+                "tolerance_f1": round(tolerance_f1, 4),
                 "expert_verdict": "accept" if expert_says else "reject",
                 "score": frame.score,
             },
@@ -254,6 +274,7 @@ def sort_predictions(project: Project, gt: str | os.PathLike, policy: ExpertPoli
         "spared_share": auto / counts["judged"] if counts["judged"] else 0.0,
         "label_iou_accepted": float(np.mean(accepted_ious)) if accepted_ious else None,
         "accept_iou": accept_iou,
+        "accept_tolerance_f1": policy.accept_tolerance_f1,
         "auto_accept": auto_accept,
         "auto_reject": auto_reject,
         "auto_error_target": policy.auto_error,

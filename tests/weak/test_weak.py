@@ -455,3 +455,28 @@ def test_train_killed_then_resumed(site_data, tmp_path):
     assert result["phase"] == 1 and result["seed_samples"] == 12 and project.current_phase == 1
     history = project.phases()[0]["info"]["history"]
     assert [h["epoch"] for h in history] == [1, 2, 3] and history[-1]["step"] == 9
+
+
+def test_thin_line_expert_accepts_by_tolerance_f1(tmp_path):
+    """A 1 px line predicted 1 px off: IoU 0 (rejected at --accept-iou 0.5), but every predicted
+    pixel is within 2 px of the truth and the other way round, so tolerance F1 is 1 (accepted at
+    --accept-tolerance-f1 0.8). A prediction 10 px off is rejected by both rules."""
+    project = Project.create(tmp_path / "proj", _pool(tmp_path / "pool", 2), size=(W, H))
+    gt = tmp_path / "gt"
+    near, far = project.frames()
+    true = np.zeros((H, W), np.uint8)
+    true[30] = 1
+    for frame, row in ((near, 31), (far, 40)):
+        write_image(gt / f"{frame.name}.png", true * 255)
+        pred = np.zeros((H, W), np.uint8)
+        pred[row] = 1
+        project.record_prediction(frame, 1, "m", pred, 0.5)
+    by_iou = expert.sort_predictions(_copy(project.root, tmp_path / "a"), gt, ExpertPolicy())
+    assert (by_iou["accepted"], by_iou["rejected"]) == (0, 2)
+    result = expert.sort_predictions(project, gt, ExpertPolicy(accept_tolerance_f1=0.8))
+    assert (result["accepted"], result["rejected"], result["accept_tolerance_f1"]) == (1, 1, 0.8)
+    assert project.frame(near.name).status == "accepted" and project.frame(far.name).status == "rejected"
+    detail = project.decisions(near.id)[-1].detail
+    assert (detail["iou"], detail["tolerance_f1"]) == (0.0, 1.0)
+    with pytest.raises(ClvitError, match="--accept-tolerance-f1 1.5"):
+        ExpertPolicy(accept_tolerance_f1=1.5)
