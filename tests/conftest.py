@@ -20,6 +20,17 @@ os.environ.setdefault("CLVIT_OPENVINO_CACHE", "")
 TINY_CLVIT = {"decoder_features": 128, "n_maps": 16}
 
 
+class BrightPixels(torch.nn.Module):
+    """A stand-in model: every bright pixel is caveline, so the lines found are the ones drawn."""
+
+    def __init__(self):
+        super().__init__()
+        self.scale = torch.nn.Parameter(torch.tensor(8.0))
+
+    def forward(self, x):
+        return self.scale * (x.mean(dim=1, keepdim=True) - 0.5)
+
+
 @pytest.fixture(scope="session")
 def synthetic_root(tmp_path_factory):
     """ROOT/{florida,mexico,spain}/images|masks|lines.jsonl, 8 frames per site at 128x72."""

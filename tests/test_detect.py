@@ -7,7 +7,7 @@ import math
 import cv2
 import numpy as np
 import pytest
-import torch
+from conftest import BrightPixels
 
 from clvit.checkpoint import ModelMeta
 from clvit.cli import main
@@ -16,17 +16,6 @@ from clvit.errors import ClvitError
 from clvit.inference import Predictor
 
 W, H = 200, 120  # frames; the model runs at 96x64, outputs come back at the frame size
-
-
-class BrightPixels(torch.nn.Module):
-    """A stand-in 'model' whose caveline is every bright pixel, so the lines are known."""
-
-    def __init__(self):
-        super().__init__()
-        self.scale = torch.nn.Parameter(torch.tensor(8.0))
-
-    def forward(self, x):
-        return self.scale * (x.mean(dim=1, keepdim=True) - 0.5)
 
 
 @pytest.fixture

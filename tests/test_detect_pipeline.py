@@ -13,7 +13,7 @@ import time
 import cv2
 import numpy as np
 import pytest
-import torch
+from conftest import BrightPixels
 
 from clvit import detect
 from clvit.checkpoint import ModelMeta
@@ -25,17 +25,6 @@ from clvit.lines import LineParams
 from clvit.navigation import NavigationFilter
 
 W, H = 200, 120
-
-
-class BrightPixels(torch.nn.Module):
-    """Every bright pixel is caveline, so the lines are the ones drawn."""
-
-    def __init__(self):
-        super().__init__()
-        self.scale = torch.nn.Parameter(torch.tensor(8.0))
-
-    def forward(self, x):
-        return self.scale * (x.mean(dim=1, keepdim=True) - 0.5)
 
 
 @pytest.fixture

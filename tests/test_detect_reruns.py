@@ -9,7 +9,7 @@ import time
 import cv2
 import numpy as np
 import pytest
-import torch
+from conftest import BrightPixels
 
 from clvit.checkpoint import ModelMeta
 from clvit.detect import run_detection
@@ -17,17 +17,6 @@ from clvit.errors import ClvitError
 from clvit.inference import Predictor
 
 W, H = 200, 120
-
-
-class BrightPixels(torch.nn.Module):
-    """Every bright pixel is caveline, so the line in each output is the line drawn."""
-
-    def __init__(self):
-        super().__init__()
-        self.scale = torch.nn.Parameter(torch.tensor(8.0))
-
-    def forward(self, x):
-        return self.scale * (x.mean(dim=1, keepdim=True) - 0.5)
 
 
 @pytest.fixture

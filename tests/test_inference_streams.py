@@ -9,7 +9,7 @@ import json
 import cv2
 import numpy as np
 import pytest
-import torch
+from conftest import BrightPixels
 
 pytest.importorskip("openvino")
 
@@ -20,17 +20,6 @@ from clvit.inference import Predictor, default_streams  # noqa: E402
 from clvit.openvino_ir import export_openvino  # noqa: E402
 
 W, H = 200, 120
-
-
-class BrightPixels(torch.nn.Module):
-    """Every bright pixel is caveline, so each frame's map (and its lines) is its own."""
-
-    def __init__(self):
-        super().__init__()
-        self.scale = torch.nn.Parameter(torch.tensor(8.0))
-
-    def forward(self, x):
-        return self.scale * (x.mean(dim=1, keepdim=True) - 0.5)
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-import torch
+from conftest import BrightPixels
 
 from clvit.control import Command
 from clvit.lines import Line, LineResult
@@ -253,17 +253,6 @@ def test_foxglove_port_in_use_is_a_clvit_error():
 
 
 # --- clvit follow, end to end -------------------------------------------------------------
-
-
-class BrightPixels(torch.nn.Module):
-    """A stand-in model: the caveline is every bright pixel, so the line is known."""
-
-    def __init__(self):
-        super().__init__()
-        self.scale = torch.nn.Parameter(torch.tensor(8.0))
-
-    def forward(self, x):
-        return self.scale * (x.mean(dim=1, keepdim=True) - 0.5)
 
 
 @pytest.fixture(scope="module")
