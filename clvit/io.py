@@ -40,6 +40,12 @@ os.umask(_UMASK)
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 
+def cache_dir() -> Path:
+    """clvit's own cache folder (converted weights, compiled models): $XDG_CACHE_HOME/clvit,
+    else ~/.cache/clvit. Not created here."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "clvit"
+
+
 def make_folder(path: str | os.PathLike) -> Path:
     """Create an output folder and its missing parents (the rule for every command's outputs),
     or raise ClvitError naming it: a file in the way, a read-only or full disk, no permission."""

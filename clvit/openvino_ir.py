@@ -255,7 +255,9 @@ def compile_cache_dir() -> Path | None:
     means none."""
     text = os.environ.get("CLVIT_OPENVINO_CACHE")
     if text is None:
-        text = str(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "clvit" / "openvino")
+        from .io import cache_dir
+
+        text = str(cache_dir() / "openvino")
     if not text:
         return None
     try:

@@ -32,13 +32,10 @@ def imagenet_weights(model_name: str) -> Pretrained:
     hub), after checking the hub answers, so a machine without one gets one clear error at once
     instead of a minute of retries. With HF_HUB_OFFLINE=1 the hub's local cache is used unchecked."""
     if model_name == "clvit-light-lite0":
+        from ..io import cache_dir
         from .lite0_weights import convert_lite0_weights
 
-        cache = (
-            Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-            / "clvit"
-            / "efficientnet_lite0.safetensors"
-        )
+        cache = cache_dir() / "efficientnet_lite0.safetensors"
         return cache if cache.is_file() else convert_lite0_weights(cache)
     if os.environ.get("HF_HUB_OFFLINE", "") not in ("", "0"):
         return True
