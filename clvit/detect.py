@@ -24,7 +24,7 @@ overlap with the model instead of waiting for it:
 2. Infer (the calling thread): the model's probability map (`clvit.inference.Predictor`), with
    as many frames in the model at once as the predictor has streams.
 3. Write (`InOrderWorker`, at most `WRITE_BEHIND` frames queued): the lines to steer by and the
-   followed line (`steer`, the definition `clvit follow` and `clvit sim` use), the navigation
+   followed line (`clvit.navigation.steer`, which `clvit follow` and `clvit sim` use), the navigation
    filter, the overlay, masks/, overlays/, the video, the bag and lines.jsonl, frame after frame
    in input order. The outputs are those of running the stages one after the other.
 
@@ -56,8 +56,8 @@ import numpy as np
 
 from .errors import ClvitError, quote_path
 from .io import IMAGE_SUFFIXES, MAX_IMAGE_PIXELS, check_image_size, list_images, make_folder, read_image, write_image
-from .lines import Line, LineParams, LineResult, lines_to_steer_by
-from .navigation import NavigationFilter, NavigationParams, NavigationState
+from .lines import Line, LineParams, LineResult
+from .navigation import NavigationFilter, NavigationParams, NavigationState, steer
 
 VIDEO_FOURCC = "mp4v"
 
@@ -305,30 +305,6 @@ class OverlayVideo:
         self.writer.release()
         os.replace(self.tmp_path, self.path)
         return self.path
-
-
-# --- steering ----------------------------------------------------------------------------
-
-
-@dataclass
-class Steering:
-    """What a frame's probability map gives a vehicle to steer by."""
-
-    mask: np.ndarray  # uint8 {0, 1}, at the map's size
-    lines: LineResult  # clvit.lines.lines_to_steer_by: a flooded mask has no line
-    followed: Line | None  # the line the signal follows (NavigationFilter.select)
-    navigation: NavigationState
-
-
-def steer(probability: np.ndarray, line_params: LineParams, navigation: NavigationFilter) -> Steering:
-    """The mask, the lines to steer by, the one to follow (at a junction the continuation of the
-    line being followed, not the branch) and the navigation filter updated with it: one
-    definition for `clvit detect`, `clvit follow` and the simulator's rule."""
-    h, w = probability.shape
-    mask = (probability > line_params.probability_threshold).astype(np.uint8)
-    lines = lines_to_steer_by(probability, line_params)
-    followed = navigation.select(lines.lines, w, h)
-    return Steering(mask, lines, followed, navigation.update(followed, w, h))
 
 
 # --- stages in threads -----------------------------------------------------------------

@@ -31,8 +31,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from .camera import CameraModel, floor_line_from_signal
-from .lines import REFERENCE_SIZE, Line
+from .lines import REFERENCE_SIZE, Line, LineParams, LineResult, lines_to_steer_by
 
 
 @dataclass
@@ -202,3 +204,25 @@ class NavigationFilter:
             self._heading_deg + p.smoothing * heading_jump, self._offset_px + p.smoothing * offset_jump
         )
         return NavigationState(self._heading_deg, self._offset_px, False)
+
+
+@dataclass
+class Steering:
+    """What a frame's probability map gives a vehicle to steer by."""
+
+    mask: np.ndarray  # uint8 {0, 1}, at the map's size
+    lines: LineResult  # clvit.lines.lines_to_steer_by: a flooded mask has no line
+    followed: Line | None  # the line the signal follows (NavigationFilter.select)
+    navigation: NavigationState
+
+
+def steer(probability: np.ndarray, line_params: LineParams, navigation: NavigationFilter) -> Steering:
+    """The mask, the lines to steer by, the one to follow (at a junction the continuation of the
+    line being followed, not the branch) and the navigation filter updated with it: one
+    definition for `clvit detect`, `clvit follow` and `clvit sim`. A binary mask (0/1) works as
+    a probability map here."""
+    h, w = probability.shape
+    mask = (probability > line_params.probability_threshold).astype(np.uint8)
+    lines = lines_to_steer_by(probability, line_params)
+    followed = navigation.select(lines.lines, w, h)
+    return Steering(mask, lines, followed, navigation.update(followed, w, h))

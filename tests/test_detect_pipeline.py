@@ -22,7 +22,7 @@ from clvit.detect import InOrderWorker, read_ahead, run_detection
 from clvit.errors import ClvitError
 from clvit.inference import Predictor
 from clvit.lines import LineParams
-from clvit.navigation import NavigationFilter
+from clvit.navigation import NavigationFilter, steer
 
 W, H = 200, 120
 
@@ -128,7 +128,7 @@ def test_outputs_equal_the_stages_run_one_after_another(tmp_path, predictor, mon
     line_params = LineParams(probability_threshold=predictor.meta.threshold)
     navigation, expected = NavigationFilter(), []
     for image in decoded:  # the reference: one stage after the other
-        steering = detect.steer(predictor.probability(image), line_params, navigation)
+        steering = steer(predictor.probability(image), line_params, navigation)
         overlay = detect.draw_overlay(image, steering.mask, steering.lines, steering.navigation, steering.followed)
         expected.append((steering, overlay))
 

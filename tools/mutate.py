@@ -42,6 +42,7 @@ TARGETS: dict[str, list[str]] = {
         "tests/test_navigation_properties.py",
         "tests/test_lines.py",
         "tests/test_control.py",
+        "tests/test_detect_pipeline.py",  # steer: junctions and flooded masks
     ],
     "clvit/checkpoint.py": ["tests/test_checkpoint.py", "tests/test_checkpoint_meta.py", "tests/test_hardening.py"],
     "clvit/control.py": ["tests/test_control.py"],

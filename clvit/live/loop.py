@@ -46,10 +46,9 @@ from typing import Any, Protocol
 import numpy as np
 
 from ..control import Command, ControlGains, ControllerState, control_step
-from ..detect import steer
 from ..errors import ClvitError
 from ..lines import Line, LineParams, LineResult
-from ..navigation import NavigationFilter, NavigationState
+from ..navigation import NavigationFilter, NavigationState, steer
 from .sources import media_time_s
 
 NEUTRAL = Command(0.0, 0.0, 0.0, "stopped")
@@ -192,7 +191,7 @@ class LatestFrame:
 class Detector:
     """A frame -> mask, lines and the smoothed navigation signal (with a camera model, in metres).
     As in the simulator, a mask covering more than clvit.lines.MAX_MASK_SHARE of the frame is no
-    line (clvit.lines.lines_to_steer_by; the whole step is clvit.detect.steer, as in `clvit detect`)."""
+    line (clvit.lines.lines_to_steer_by; the whole step is clvit.navigation.steer, as in `clvit detect`)."""
 
     def __init__(self, predictor, line_params: LineParams | None = None, navigation: NavigationFilter | None = None):
         self.predictor = predictor

@@ -31,8 +31,8 @@ import numpy as np
 from ..camera import CameraModel
 from ..control import Command, ControlGains, ControllerState, control_step
 from ..errors import ClvitError
-from ..lines import lines_to_steer_by
-from ..navigation import NavigationFilter
+from ..lines import LineParams
+from ..navigation import NavigationFilter, steer
 from ..progress import progress_bar
 from .course import Course, make_course
 from .metrics import CROSS_TRACK_LIMIT_M, UNSEEN_LIMIT_S, CourseLog, public, summarise
@@ -41,6 +41,7 @@ from .vehicle import VehicleParams, VehicleState, step_vehicle
 
 BUILTIN_DETECTORS = ("oracle", "classic", "blind")
 LOOKS = ("florida", "mexico", "spain")  # the default: the synth site styles
+LINE_PARAMS = LineParams()  # the post-processing the follower uses, at its defaults
 
 
 @dataclass(frozen=True)
@@ -153,11 +154,10 @@ def run_course(
             image, truth = renderer.render(camera_xy, state.yaw_rad, frame_index)
             start = time.perf_counter()
             perceived = detector.run(image, truth)
-            lines = lines_to_steer_by(perceived)
+            steering = steer(perceived, LINE_PARAMS, navigation)
             latency_ms = params.latency_ms if params.latency_ms is not None else (time.perf_counter() - start) * 1000
-            followed = navigation.select(lines.lines, camera.width, camera.height)
-            signal = navigation.update(followed, camera.width, camera.height)
-            unseen_s = 0.0 if followed is not None else unseen_s + frame_period_s
+            lines, signal = steering.lines, steering.navigation
+            unseen_s = 0.0 if steering.followed is not None else unseen_s + frame_period_s
             command, controller = control_step(signal, controller, frame_period_s, gains)
             pending.append((t_s + latency_ms / 1000, command))
             heading_error = (line_direction - state.yaw_rad + math.pi) % (2 * math.pi) - math.pi
