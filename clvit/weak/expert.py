@@ -111,23 +111,30 @@ def true_mask(gt_dir: Path, frame: Frame, shape: tuple[int, int] | None = None) 
     return mask
 
 
+def prediction_and_truth(
+    project: Project, frame: Frame, gt_dir: Path, phase: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The frame's (latest) predicted mask and its true mask."""
+    pred_path = project.prediction_mask_path(frame, phase)
+    if pred_path is None:
+        raise ClvitError(f"frame {frame.name}: has no prediction")
+    pred = read_mask(pred_path)
+    return pred, true_mask(gt_dir, frame, pred.shape)
+
+
 def prediction_iou(project: Project, frame: Frame, gt_dir: Path, phase: int | None = None) -> float:
     """IoU of the frame's (latest) prediction against its true mask."""
-    return prediction_agreement(project, frame, gt_dir, phase)[0]
+    return mask_iou(*prediction_and_truth(project, frame, gt_dir, phase))
 
 
 def prediction_agreement(project: Project, frame: Frame, gt_dir: Path, phase: int | None = None) -> tuple[float, float]:
     """(IoU, tolerance F1 at 2 px) of the frame's (latest) prediction against its true mask."""
     from ..metrics import SegmentationScores
 
-    pred_path = project.prediction_mask_path(frame, phase)
-    if pred_path is None:
-        raise ClvitError(f"frame {frame.name}: has no prediction")
-    pred = read_mask(pred_path)
-    true = true_mask(gt_dir, frame, pred.shape)
+    pred, true = prediction_and_truth(project, frame, gt_dir, phase)
     scores = SegmentationScores(tolerance_px=2.0)
-    scores.update(pred, true)
-    return mask_iou(pred, true), scores.result()["tolerance_f1"]
+    iou = scores.update(pred, true)
+    return iou, scores.result()["tolerance_f1"]
 
 
 def expert_verdicts(project: Project, phases: Iterable[int]) -> list[tuple[float, bool]]:
