@@ -21,7 +21,7 @@ from ._common import (
 # The TrainConfig settings table1 passes to every phase's training.
 TRAIN_OPTIONS = ("epochs", "batch", "seed")
 # The TrainConfig settings generalise's training takes from the command line, beyond its own flags.
-GENERALISE_OPTIONS = ("augment", "lambda_thin", "lr")
+GENERALISE_OPTIONS = ("max_steps", "pretrained", "augment", "lambda_thin", "lr")
 
 
 def add_command(sub) -> None:
@@ -144,13 +144,6 @@ def add_generalise(exp_sub) -> None:
     )
     p.add_argument("--epochs", type=int, default=8, help="training epochs (default 8)")
     p.add_argument("--minutes", type=float, default=None, help="training time budget")
-    p.add_argument("--max-steps", type=int, default=None, metavar="N", help="stop training after N optimiser steps")
-    p.add_argument(
-        "--pretrained",
-        default=None,
-        metavar="FILE",
-        help="encoder weights (.safetensors), e.g. from 'python -m clvit.models.lite0_weights'",
-    )
     p.add_argument("--batch", type=int, default=8, help="images per step (default 8)")
     p.add_argument("--seed", type=int, default=0, help="rendering and training seed (default 0)")
     add_config_arguments(p, TrainConfig, only=GENERALISE_OPTIONS)
@@ -177,10 +170,7 @@ def run_generalise(args) -> int:
         seed=args.seed,
         weights=args.weights,
         presets=args.presets,
-        train_options={
-            **{k: v for k, v in (("max_steps", args.max_steps), ("pretrained", args.pretrained)) if v is not None},
-            **config_from_args(args, TrainConfig, only=GENERALISE_OPTIONS),
-        },
+        train_options=config_from_args(args, TrainConfig, only=GENERALISE_OPTIONS),
         progress=not args.json,
     )
     sys.stdout.write((json.dumps(result, indent=2) if args.json else generalise_markdown(result)).rstrip("\n") + "\n")
