@@ -412,6 +412,13 @@ class FollowLoop:
             self._stop.set()
             self.slot.close()
             self._send(NEUTRAL, "stopping", time.monotonic(), force=True)
+            # Wait for both threads: one left inside the runtime or the video decoder while the
+            # interpreter exits aborts the process ("terminate called without an active exception").
+            wait_s = max(p.detector_timeout_s, p.camera_timeout_s) + 1.0
+            for thread in (detect, capture):
+                thread.join(wait_s)
+                if thread.is_alive():
+                    self.on_event(f"warning: {thread.name} did not finish within {wait_s:g} s")
             for output in self.outputs:
                 try:
                     output.close()

@@ -340,3 +340,16 @@ def test_detector_keeps_the_followed_line_at_a_junction():
     assert abs(first.followed.angle_deg - 90) < 2
     assert second.lines.dominant is not second.followed  # the branch is the stronger line ...
     assert abs(second.followed.angle_deg - 90) < 2  # ... but the follower keeps its own
+
+
+def test_stop_waits_for_a_busy_detector_and_the_capture_to_finish():
+    # A thread still inside the runtime when the interpreter exits aborts the process (seen in CI
+    # as SIGABRT after SIGTERM), so run() returns only once both threads are done.
+    source = FakeSource(10_000, kind="camera")
+    detector = FakeDetector(work_s=0.4)
+    loop = FollowLoop(lambda: source, detector, LineFollower(), [RecordingOutput()], LoopParams(tick_s=0.02))
+    before = set(threading.enumerate())
+    threading.Timer(0.3, loop.stop, args=("SIGTERM",)).start()
+    loop.run()
+    assert [t.name for t in set(threading.enumerate()) - before if t.name.startswith("clvit-")] == []
+    assert source.closed
