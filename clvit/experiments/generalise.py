@@ -150,21 +150,24 @@ def generalise(
 
     train_record = None
     if weights is None:
-        weights, train_record = _train(
-            out,
-            data,
-            [TRAIN_SITE, *preset_sites],
-            model,
-            size,
-            epochs,
-            minutes,
-            batch,
-            seed,
-            model_kwargs or {},
-            train_options or {},
-            progress,
-            say,
+        from ..train import TrainConfig
+
+        config = TrainConfig(
+            model=model,
+            data=str(data),
+            train_sites=[TRAIN_SITE, *preset_sites],
+            val_site=VAL_SITE,
+            out=str(out / "run"),
+            size=tuple(size),
+            epochs=epochs,
+            batch=batch,
+            seed=seed,
+            max_minutes=minutes,
+            model_kwargs=model_kwargs or {},
+            progress=progress,
+            **(train_options or {}),
         )
+        weights, train_record = _train(config, say)
     say(f"[3/3] scoring {weights} and the classic detector on each family")
     sites = {name: _score(data, name, weights) for name in families}
     sites[VAL_SITE] = _score(data, VAL_SITE, weights)
@@ -192,24 +195,13 @@ def generalise(
     return result
 
 
-def _train(out, data, train_sites, model, size, epochs, minutes, batch, seed, model_kwargs, options, progress, say):
-    from ..train import TrainConfig, train
+def _train(cfg, say) -> tuple[Path, dict]:
+    """Train by `cfg`; returns the best checkpoint and what the report says about the training."""
+    from ..train import train
 
-    say(f"[2/3] training {model} for {epochs} epochs" + (f" (at most {minutes:g} min)" if minutes else ""))
-    cfg = TrainConfig(
-        model=model,
-        data=str(data),
-        train_sites=train_sites,
-        val_site=VAL_SITE,
-        out=str(out / "run"),
-        size=tuple(size),
-        epochs=epochs,
-        batch=batch,
-        seed=seed,
-        max_minutes=minutes,
-        model_kwargs=model_kwargs,
-        progress=progress,
-        **options,
+    say(
+        f"[2/3] training {cfg.model} for {cfg.epochs} epochs"
+        + (f" (at most {cfg.max_minutes:g} min)" if cfg.max_minutes else "")
     )
     result = train(cfg)
     last = result.history[-1] if result.history else {}
