@@ -25,10 +25,9 @@ import clvit.cli.detect  # noqa: E402, F401
 
 cli_s = time.perf_counter()
 import torch  # noqa: E402
-import torch.nn.functional as F  # noqa: E402
 
 from clvit import detect  # noqa: E402
-from clvit.inference import Predictor  # noqa: E402
+from clvit.inference import Predictor, probability_at  # noqa: E402
 
 torch_s = time.perf_counter()
 from clvit.lines import LineParams  # noqa: E402
@@ -65,13 +64,12 @@ def stage_cpu_ms(predictor, video: str, frames: int, warmup: int) -> dict:
             if i == warmup + frames:
                 break
             ticks = [time.process_time()]
-            batch = torch.stack([predictor.preprocess(frame.image)])
+            batch = predictor.preprocess(frame.image)[None]
             ticks.append(time.process_time())
             logits = predictor._run_logits(batch)
             ticks.append(time.process_time())
             size = frame.image.shape[:2]
-            full = F.interpolate(logits[0][None], size=size, mode="bilinear", align_corners=False)
-            probability = torch.sigmoid(full)[0, 0].numpy()
+            probability = probability_at(logits[0], size)
             ticks.append(time.process_time())
             steering = detect.steer(probability, line_params, navigation)
             ticks.append(time.process_time())

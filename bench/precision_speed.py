@@ -129,7 +129,7 @@ def main() -> None:
     def normalised(image, size):
         """The frame as the predictor feeds it to the model, at `size`."""
         sized = dataclasses.replace(meta or ModelMeta(model="clvit-light"), width=size[0], height=size[1])
-        return Predictor(None, sized).preprocess(image)[None].numpy()
+        return Predictor(None, sized).preprocess(image)[None]
 
     report = {"threads": args.threads, "size": "960x540"}
     with tempfile.TemporaryDirectory(prefix="clvit-precision-") as tmp:
@@ -146,7 +146,7 @@ def main() -> None:
             calib = [normalised(read_image(s.image), size) for s in samples[:8]]
             scores = {}
             for name, fn in runners(model, size, args.threads, tmp, calib).items():
-                predictor = Predictor(lambda batch, fn=fn: torch.from_numpy(fn(batch.numpy())), meta, name)
+                predictor = Predictor(fn, meta, name)
                 acc = SegmentationScores()
                 for s in samples:
                     acc.update(predictor.mask(read_image(s.image)), read_mask(s.mask))

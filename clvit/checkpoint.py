@@ -19,16 +19,18 @@ import json
 import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
-import torch
-import torch.nn as nn
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from . import __version__
-from .data.dataset import IMAGENET_MEAN, IMAGENET_STD
+from .data.frames import IMAGENET_MEAN, IMAGENET_STD
 from .errors import ClvitError, quote_path
 from .io import MAX_SIZE_PX, MIN_SIZE_PX, write_bytes
+
+if TYPE_CHECKING:  # torch is imported where a model is built: reading metadata needs none of it
+    import torch
+    import torch.nn as nn
 
 META_KEY = "clvit"
 # 500 M parameters = 2 GB of fp32 weights; the largest registered model (dpt) has 134 M.
@@ -93,6 +95,8 @@ def check_model(name: str, kwargs: dict, size: tuple[int, int], where: str) -> i
     height), allocating nothing; return its parameter count. ClvitError (prefixed `where`) for
     an unknown model, arguments the constructor refuses, a model that cannot run at that size,
     or one over MAX_MODEL_PARAMETERS."""
+    import torch
+
     from .models import create_model
 
     try:

@@ -32,7 +32,6 @@ import numpy as np
 from .checkpoint import META_KEY, ModelMeta, meta_from_header
 from .errors import ClvitError
 from .io import write_bytes
-from .optimize import for_onnx_runtime
 
 INPUT_NAME, OUTPUT_NAME = "image", "logits"
 DEFAULT_OPSET = 17
@@ -53,6 +52,8 @@ def export_onnx(
     ModelMeta (ImageNet normalisation, threshold 0.5) is stored."""
     import onnx
     import torch
+
+    from .optimize import for_onnx_runtime  # torch: only exporting needs it, not running an export
 
     path = Path(path)
     width, height = size

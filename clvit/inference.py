@@ -19,19 +19,22 @@ in input order, the same maps as one frame at a time:
 from __future__ import annotations
 
 import contextlib
+import sys
 import tempfile
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
-import torch.nn.functional as F
 
 from .checkpoint import ModelMeta, load_model, read_meta
-from .data.dataset import normalise, resize_image
+from .data.frames import normalise, resize_image, resize_logits, sigmoid
 from .errors import ClvitError
+
+if TYPE_CHECKING:  # an exported model (ONNX Runtime, OpenVINO) runs without torch
+    import torch
 
 RUNTIMES = ("torch", "onnx", "openvino")
 
@@ -60,16 +63,17 @@ def runtime_for(path: str | Path) -> str:
 
 
 def leave_cores_to_runtime(predictor: Predictor) -> None:
-    """With ONNX Runtime or OpenVINO running the model, torch only resizes and normalises frames:
-    element-wise work its extra threads do no faster, while their spinning takes the cores the
-    model's runtime needs. So torch gets one thread (a process-wide setting: for commands that
+    """With ONNX Runtime or OpenVINO running the model, torch has no work in the frame loop,
+    but if something imported it, its idle threads may spin on the cores the model's runtime
+    needs. So torch, where loaded, gets one thread (a process-wide setting: for commands that
     run one model on footage, such as detect and follow)."""
-    if predictor.runtime != "torch":
-        torch.set_num_threads(1)
+    if predictor.runtime != "torch" and "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
 
 
 class Predictor:
-    def __init__(self, run_logits: Callable[[torch.Tensor], torch.Tensor], meta: ModelMeta, runtime: str = "torch"):
+    def __init__(self, run_logits: Callable[[np.ndarray], np.ndarray], meta: ModelMeta, runtime: str = "torch"):
+        """`run_logits`: a float32 (N, 3, H, W) batch at the model's size -> (N, 1, h, w) logits."""
         self._run_logits = run_logits
         self.meta = meta
         self.runtime = runtime
@@ -80,6 +84,8 @@ class Predictor:
 
     @classmethod
     def from_model(cls, model: torch.nn.Module, meta: ModelMeta) -> Predictor:
+        import torch
+
         model.eval()
         device = next(model.parameters()).device
         if device.type == "cpu":  # a copy with batch norms fused, channels-last: same outputs, faster
@@ -87,9 +93,9 @@ class Predictor:
 
             model = optimize_for_cpu(model)
 
-        def run(batch: torch.Tensor) -> torch.Tensor:
+        def run(batch: np.ndarray) -> np.ndarray:
             with torch.inference_mode():
-                return model(batch.to(device)).float().cpu()
+                return model(torch.from_numpy(batch).to(device)).float().cpu().numpy()
 
         return cls(run, meta, "torch")
 
@@ -132,7 +138,9 @@ class Predictor:
             else:
                 with _exported_onnx(path) as onnx_path:
                     runner = load_onnx(onnx_path, threads=threads, spin=spin)
-            return cls(lambda batch: torch.from_numpy(runner.run(batch.numpy())), runner.meta, "onnx")
+            return cls(runner.run, runner.meta, "onnx")
+        import torch
+
         if threads:
             torch.set_num_threads(threads)
         model, meta = load_model(path, device=device)
@@ -154,11 +162,11 @@ class Predictor:
             with _exported_onnx(path) as onnx_path:
                 ov_model = openvino_ir.onnx_to_openvino(onnx_path)
             runner = openvino_ir.compile_ir(ov_model, read_meta(path), path, precision, threads, streams)
-        predictor = cls(lambda batch: torch.from_numpy(runner.run(batch.numpy())), runner.meta, "openvino")
+        predictor = cls(runner.run, runner.meta, "openvino")
         predictor.precision, predictor.streams, predictor._openvino = runner.precision, streams, runner
         return predictor
 
-    def preprocess(self, frame: np.ndarray) -> torch.Tensor:
+    def preprocess(self, frame: np.ndarray) -> np.ndarray:
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
             raise ClvitError(f"expected an RGB uint8 frame (HxWx3), got {frame.dtype} array of shape {frame.shape}")
         return normalise(resize_image(frame, (self.meta.width, self.meta.height)), self.meta.mean, self.meta.std)
@@ -167,11 +175,11 @@ class Predictor:
         """Caveline probability maps (float32 HxW in [0, 1]), one per frame, at frame resolution."""
         if not len(frames):
             return []
-        batch = torch.stack([self.preprocess(f) for f in frames])
+        batch = np.stack([self.preprocess(f) for f in frames])
         start = time.perf_counter()
         logits = self._run_logits(batch)
         self.last_latency_ms = (time.perf_counter() - start) * 1000 / len(frames)
-        return [_probability_at(logit, frame.shape[:2]) for frame, logit in zip(frames, logits, strict=True)]
+        return [probability_at(logit, frame.shape[:2]) for frame, logit in zip(frames, logits, strict=True)]
 
     def probabilities_stream(self, items: Iterable, image_of: Callable = lambda item: item) -> Iterator[tuple]:
         """(item, probability map of `image_of(item)`) for each of `items`, in their order, with
@@ -195,16 +203,16 @@ class Predictor:
         try:
             for k, item in enumerate(items):
                 image = image_of(item)
-                batch = self.preprocess(image)[None].numpy()  # while the requests in flight run
+                batch = self.preprocess(image)[None]  # while the requests in flight run
                 done = self._logits_of(requests, done_s, *in_flight.popleft()) if len(in_flight) == n else None
                 slot = k % n  # free now: frame k - n ran on it
                 in_flight.append((item, image.shape[:2], slot, time.perf_counter()))
                 requests[slot].start_async({0: batch})
                 if done is not None:  # resized while the model runs frame k
-                    yield done[0], _probability_at(*done[1:])
+                    yield done[0], probability_at(*done[1:])
             while in_flight:
                 done = self._logits_of(requests, done_s, *in_flight.popleft())
-                yield done[0], _probability_at(*done[1:])
+                yield done[0], probability_at(*done[1:])
         finally:  # a request must not outlive its inputs and outputs
             for request in requests:
                 with contextlib.suppress(Exception):  # its error, if any, was raised in `_logits_of`
@@ -220,7 +228,7 @@ class Predictor:
                 f"{self._openvino.path}: OpenVINO could not run this input ({str(e).splitlines()[0]})"
             ) from None
         self.last_latency_ms = (done_s[slot] - start_s) * 1000
-        return item, torch.from_numpy(request.get_output_tensor(0).data.copy())[0], size
+        return item, request.get_output_tensor(0).data[0].copy(), size
 
     def probability(self, frame: np.ndarray) -> np.ndarray:
         return self.probabilities([frame])[0]
@@ -230,7 +238,6 @@ class Predictor:
         return (self.probability(frame) > self.meta.threshold).astype(np.uint8)
 
 
-def _probability_at(logit: torch.Tensor, size: tuple[int, int]) -> np.ndarray:
+def probability_at(logit: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """A (1, h, w) logit map -> the caveline probability (float32) at `size` = (height, width)."""
-    full = F.interpolate(logit[None], size=size, mode="bilinear", align_corners=False)
-    return torch.sigmoid(full)[0, 0].numpy()
+    return sigmoid(resize_logits(np.ascontiguousarray(logit[0], np.float32), size))

@@ -312,7 +312,7 @@ def calibration_frames(
 ) -> list[np.ndarray]:
     """Normalised (1,3,H,W) float32 inputs from the images in `folder` (or in its
     `<site>/images/` folders), evenly spread over them, at most `limit`."""
-    from .data.dataset import normalise, resize_image
+    from .data.frames import normalise, resize_image
     from .io import list_images, read_image
 
     folder = Path(folder)
@@ -325,7 +325,7 @@ def calibration_frames(
         raise ClvitError(f"{folder}: no images to calibrate on (expected frames, or ROOT/<site>/images/)")
     limit = max(1, min(limit, MAX_CALIBRATION_FRAMES))
     picked = [images[round(i * (len(images) - 1) / max(1, limit - 1))] for i in range(min(limit, len(images)))]
-    return [normalise(resize_image(read_image(p), size), meta.mean, meta.std)[None].numpy() for p in picked]
+    return [normalise(resize_image(read_image(p), size), meta.mean, meta.std)[None] for p in picked]
 
 
 def export_int8_checked(

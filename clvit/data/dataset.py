@@ -6,7 +6,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 from torch.utils.data import Dataset
@@ -14,10 +13,8 @@ from torch.utils.data import Dataset
 from ..errors import ClvitError, quote_path
 from ..io import IMAGE_SUFFIXES, image_size, read_image, read_mask
 from .augment import training_augmentation
+from .frames import normalise, resize_image, resize_mask
 from .synth.writer import INCOMPLETE_MARKER
-
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 @dataclass(frozen=True)
@@ -92,31 +89,6 @@ def check_samples(samples: list[Sample]) -> None:
                 ) from None
 
 
-def resize_image(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """RGB uint8 to (width, height): area averaging when shrinking, bilinear when enlarging."""
-    w, h = size
-    if image.shape[1] == w and image.shape[0] == h:
-        return image
-    shrink = w < image.shape[1] or h < image.shape[0]
-    return cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-
-
-def resize_mask(mask: np.ndarray, size: tuple[int, int], keep_threshold: float = 0.25) -> np.ndarray:
-    """{0,1} mask to (width, height) so thin lines survive: area-average, then keep every pixel
-    at least `keep_threshold` covered (a 2 px line shrunk 4x still leaves a 1 px line)."""
-    w, h = size
-    if mask.shape[1] == w and mask.shape[0] == h:
-        return mask
-    cover = cv2.resize(mask.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
-    return (cover >= keep_threshold).astype(np.uint8)
-
-
-def normalise(image: np.ndarray, mean=IMAGENET_MEAN, std=IMAGENET_STD) -> torch.Tensor:
-    """RGB uint8 HxWx3 -> float tensor 3xHxW normalised with the given per-channel statistics."""
-    x = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float().div_(255)
-    return (x - torch.tensor(mean).view(3, 1, 1)) / torch.tensor(std).view(3, 1, 1)
-
-
 class CavelineDataset(Dataset):
     """Samples resized to `size` = (width, height); returns dict(image 3xHxW, mask 1xHxW, weight).
     `augment`: False, True (the strong augmentation of clvit.data.augment) or a strength name."""
@@ -148,7 +120,7 @@ class CavelineDataset(Dataset):
             out = self.augment(image=image, mask=mask)
             image, mask = out["image"], out["mask"]
         return {
-            "image": normalise(image),
+            "image": torch.from_numpy(normalise(image)),
             "mask": torch.from_numpy(np.ascontiguousarray(mask)).float().unsqueeze(0),
             "weight": torch.tensor(self.samples[i].weight, dtype=torch.float32),
         }

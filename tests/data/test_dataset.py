@@ -4,7 +4,8 @@ import pytest
 import torch
 from conftest import make_site
 
-from clvit.data.dataset import CavelineDataset, find_samples, resize_mask
+from clvit.data.dataset import CavelineDataset, find_samples
+from clvit.data.frames import resize_mask
 from clvit.errors import ClvitError
 
 

@@ -45,10 +45,12 @@ def _batch_norm_fit(state: dict) -> float:
     tensor sits where it belongs."""
     import timm
 
-    from clvit.data.dataset import normalise
+    from clvit.data.frames import normalise
     from clvit.data.synth import frame_rng, render_frame
 
-    frames = torch.stack([normalise(render_frame("broad", frame_rng(0, "bn", i), (224, 160))[0]) for i in range(6)])
+    frames = torch.stack(
+        [torch.from_numpy(normalise(render_frame("broad", frame_rng(0, "bn", i), (224, 160))[0])) for i in range(6)]
+    )
     net = timm.create_model("efficientnet_lite0")
     net.load_state_dict(state)
     fits = []
