@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
-from clvit.lines import Line, line_angle_deg, line_offset_px
-from clvit.navigation import NavigationFilter, NavigationParams
+from clvit.lines import Line, LineParams, line_angle_deg, line_offset_px
+from clvit.navigation import NavigationFilter, NavigationParams, steer
 
 
 def line_through(x_mid: float, lean_deg: float, width: int, height: int, reverse: bool = False) -> Line:
@@ -181,3 +182,33 @@ def test_a_line_turning_across_stays_followed_when_continuous():
         state = nav.update(line, width, height)
         assert state.heading_error_deg == pytest.approx(lean, abs=1e-6)
     assert NavigationFilter().select([line_through(240, 85.0, width, height)], width, height) is None
+
+
+@pytest.mark.parametrize("angle_deg", [25.0, 155.0])
+def test_a_line_leaning_exactly_the_bound_is_taken(angle_deg):
+    """Angles 25 and 155 deg lean exactly 65 deg (heading error (a - 90 + 90) % 180 - 90 = -65,
+    +65), the bound itself: taken as a first line, and, while an upright line is followed, as a
+    new line although it is 65 deg outside the 20 deg gate."""
+    width, height = 480, 270
+    at_bound = Line(0.0, 0.0, 1.0, 1.0, angle_deg, 0.0, 1000.0)
+    assert NavigationFilter().select([at_bound], width, height) is at_bound
+    nav = NavigationFilter()
+    nav.update(line_through(240, 0.0, width, height), width, height)
+    assert nav.select([at_bound], width, height) is at_bound
+
+
+def test_steer_thresholds_strictly_and_by_the_line_params_given():
+    """A 4 px vertical band of probability 0.5 is no caveline at threshold 0.5 (strictly above
+    counts); at 0.7 it is a 4 x 90 px mask and the line to follow; with the threshold raised to
+    0.8 in the LineParams given, neither the mask nor the lines see it."""
+    probability = np.zeros((90, 160), np.float32)
+    probability[:, 78:82] = 0.5
+    at_threshold = steer(probability, LineParams(), NavigationFilter())
+    assert at_threshold.mask.dtype == np.uint8 and at_threshold.mask.sum() == 0
+    assert at_threshold.followed is None
+    probability[:, 78:82] = 0.7
+    seen = steer(probability, LineParams(), NavigationFilter())
+    assert seen.mask.sum() == 4 * 90 and seen.followed is not None
+    assert abs(seen.followed.offset_px - (79.5 - 80.0)) <= 1.0 and not seen.navigation.line_lost
+    strict = steer(probability, LineParams(probability_threshold=0.8), NavigationFilter())
+    assert strict.mask.sum() == 0 and strict.lines.lines == [] and strict.followed is None
