@@ -39,6 +39,9 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=4, help="training epochs per phase (phases 2 and 3)")
     ap.add_argument("--seed", type=int, default=777)
     ap.add_argument("--lr", default=None, help="learning rate of phases 2 and 3 (default: the recipe's)")
+    ap.add_argument(
+        "--augment", default=None, help="augmentation of phases 2 and 3: strong | basic (default: the recipe's)"
+    )
     ap.add_argument("--accept-iou", default="0.5", help="the simulated expert accepts at this IoU (default 0.5)")
     ap.add_argument("--accept-tolerance-f1", default=None, help="instead: accept at this tolerance F1 (2 px)")
     ap.add_argument(
@@ -86,6 +89,7 @@ def main() -> None:
             ["weak", "run", str(proj), "--oracle", str(data / family), "--phases", "3", "--epochs", str(args.epochs)]
             + ["--accept-iou", args.accept_iou, "--json"]
             + (["--lr", args.lr] if args.lr else [])
+            + (["--augment", args.augment] if args.augment else [])
             + (["--accept-tolerance-f1", args.accept_tolerance_f1] if args.accept_tolerance_f1 else [])
         )
         assert code == 0

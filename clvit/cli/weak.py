@@ -22,7 +22,7 @@ from .review import default_expert
 
 # The TrainConfig settings a phase's training takes from the command line; the project decides
 # the rest (model, size, out, initial weights).
-TRAIN_OPTIONS = ("epochs", "batch", "lr", "recipe", "seed", "pretrained")
+TRAIN_OPTIONS = ("epochs", "batch", "lr", "recipe", "augment", "seed", "pretrained")
 
 _PROJECT_HELP = "labelling project folder (made by 'clvit weak init')"
 _JSON_HELP = "print the result as JSON (fields: docs/weak-supervision.md, JSON fields)"

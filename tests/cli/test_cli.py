@@ -117,6 +117,9 @@ def test_every_training_setting_is_a_train_flag_and_weak_takes_a_few():
     assert {f.name for f in fields(TrainConfig)} - dests == {"progress"}  # Python-only
     args = parser.parse_args(["weak", "train", "proj", "--epochs", "3", "--recipe", "paper", "--weak-weight", "0.2"])
     assert _train_overrides(args) == {"epochs": 3, "recipe": "paper", "weak_weight": 0.2}
+    # the cpu recipe's strong augmentation washes out the new look a phase should adapt to
+    args = parser.parse_args(["weak", "run", "proj", "--oracle", "truth", "--augment", "basic"])
+    assert _train_overrides(args) == {"augment": "basic"}
 
 
 @pytest.mark.parametrize(
