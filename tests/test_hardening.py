@@ -687,21 +687,14 @@ def test_unfinished_recordings_get_a_clear_message(tmp_path, capsys, tiny_checkp
 
 
 def test_output_bag_data_file_has_a_proper_name_and_video_the_camera_rate(tmp_path):
+    from conftest import BrightPixels
     from rosbags.highlevel import AnyReader
 
     from clvit.checkpoint import ModelMeta
     from clvit.detect import run_detection
     from clvit.inference import Predictor
 
-    class Bright(torch.nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.scale = torch.nn.Parameter(torch.tensor(8.0))
-
-        def forward(self, x):
-            return self.scale * (x.mean(dim=1, keepdim=True) - 0.5)
-
-    predictor = Predictor.from_model(Bright(), ModelMeta(model="bright", width=64, height=64))
+    predictor = Predictor.from_model(BrightPixels(), ModelMeta(model="bright", width=64, height=64))
     # a 10 Hz camera for 0.5 s, and one depth message 10 s later: the bag lasts 10 s
     bag = write_ros2_bag(tmp_path / "dive", [0.1 * i for i in range(6)], other_times_s=[10.5])
     summary = run_detection(bag, predictor, tmp_path / "o", progress=False)
