@@ -7,8 +7,8 @@
    above it) or now and then up a wall. The caveline runs straight between tie-offs in plan,
    as a laid line does, and sags between them, down to the floor at most.
 3. Gaps: stretches of line hidden under silt or behind rock (rendered nowhere, in no mask).
-4. Junctions: at a tie-off a second line branches off to one side; the follower should keep
-   the main line.
+4. Junctions: a second line tied onto the main line mid-stretch branches off to one side;
+   the follower should keep the main line.
 5. Markers (arrows, cookies) clipped to the line at some tie-offs.
 
 World frame: x, y horizontal, z up, metres; the course starts at the origin heading +x. The
@@ -223,16 +223,25 @@ def make_course(seed: int, length_m: float) -> Course:
 
     course = Course(seed, float(length_m), centreline, width, ceiling, ties, line, hidden, tie_s, line_s)
 
-    # 4. junctions, one per 50 m or so, at tie-offs past the first 5 m
+    # 4. junctions, one per 50 m or so, on stretches past the first 5 m. A branch is tied onto the
+    # main line mid-stretch, where the main line runs straight on: tied at a tie-off in a bend,
+    # where the main line itself turns, the two can leave as mirror images of each other about
+    # the incoming line, which nothing in the view tells apart (BENCHMARKS.md, the oracle's
+    # junction forks). Where along the stretch comes from a stream of its own, so the other draws
+    # (markers, current) are those of a course whose branches left from the tie-offs.
+    along = np.random.default_rng([seed, round(length_m * 100), 4])
     candidates = [k for k in range(1, len(ties) - 2) if 5.0 < tie_s[k] < length_m - 3.0]
     for k in rng.permutation(candidates)[: int(rng.poisson(length_m / 50.0))] if candidates else []:
-        _, direction = course.line_point(tie_s[k] + 0.01)
+        s_j = tie_s[k] + along.uniform(0.35, 0.65) * (tie_s[k + 1] - tie_s[k])
+        j = int(np.argmin(np.abs(line_s - s_j)))
+        start, i = line[j], course.nearest_centreline(line[j, :2])
+        _, direction = course.line_point(s_j)
         side = 1.0 if rng.random() < 0.5 else -1.0
         angle = direction + side * math.radians(rng.uniform(35.0, 70.0))
-        end_xy = ties[k, :2] + rng.uniform(6.0, 12.0) * np.array([math.cos(angle), math.sin(angle)])
-        end = np.append(end_xy, centreline[min(tie_index[k] + 8, n - 1), 2] + ROPE_REST_M)
-        course.branches.append(_sagging(ties[k], end, centreline[tie_index[k], 2], end[2] - ROPE_REST_M, 0.05))
-        course.junction_s_m.append(float(tie_s[k]))
+        end_xy = start[:2] + rng.uniform(6.0, 12.0) * np.array([math.cos(angle), math.sin(angle)])
+        end = np.append(end_xy, centreline[min(i + 8, n - 1), 2] + ROPE_REST_M)
+        course.branches.append(_sagging(start, end, centreline[i, 2], end[2] - ROPE_REST_M, 0.05))
+        course.junction_s_m.append(float(line_s[j]))
 
     # 5. markers at about one tie-off in four
     for k in range(1, len(ties) - 1):

@@ -35,6 +35,29 @@ def test_course_line_stays_inside_the_passage_and_starts_on_it():
             assert np.linalg.norm(point[:2] - course.centreline[i, :2]) < course.width_m[i] / 2
 
 
+def test_a_branch_leaves_a_straight_stretch_of_the_main_line():
+    """A branch tied at a tie-off, where the main line turns, can leave as the main line's mirror
+    image; tied mid-stretch it leaves a line that runs straight on. Checked from the geometry:
+    the junction lies inside a stretch (>= 30 % of it from either tie-off), the branch starts
+    on the main line there and leaves it 35-70 deg off the stretch's direction."""
+    junctions = 0
+    for seed in range(12):
+        course = make_course(seed, 100.0)
+        for s_m, branch in zip(course.junction_s_m, course.branches, strict=True):
+            junctions += 1
+            k = int(np.searchsorted(course.tie_s_m, s_m)) - 1
+            lo, hi = course.tie_s_m[k], course.tie_s_m[k + 1]
+            assert lo + 0.3 * (hi - lo) <= s_m <= hi - 0.3 * (hi - lo)
+            a, b = course.tie_offs[k, :2], course.tie_offs[k + 1, :2]
+            stretch = (b - a) / np.linalg.norm(b - a)
+            start = branch[0, :2]
+            off = start - a
+            assert abs(stretch[0] * off[1] - stretch[1] * off[0]) < 0.01  # on the stretch's straight line
+            leaves = (branch[-1, :2] - start) / np.linalg.norm(branch[-1, :2] - start)
+            assert 35.0 - 1e-6 <= math.degrees(math.acos(np.clip(stretch @ leaves, -1, 1))) <= 70.0 + 1e-6
+    assert junctions >= 12  # about one per 50 m
+
+
 def test_locate_hand_case():
     course = make_course(0, 20.0)
     a, b = course.tie_offs[0, :2], course.tie_offs[1, :2]  # the first stretch is straight
