@@ -95,11 +95,11 @@ def test_oracle_follows_a_10_m_course_without_intervention():
 
 
 def test_oracle_keeps_the_main_line_at_a_junction():
-    """Course 15 (14 m) has a junction at 5.5 m whose branch the lines step finds stronger than
+    """Course 5 (20 m) has a junction at 8.4 m whose branch the lines step finds stronger than
     the main line; following the dominant line the vehicle takes it and needs an intervention."""
-    course = make_course(15, 14.0)
+    course = make_course(5, 20.0)
     assert len(course.junction_s_m) == 1
-    result, _ = run_course(course, make_detector("oracle"), camera=CAMERA, params=FIXED, seed=15)
+    result, _ = run_course(course, make_detector("oracle"), camera=CAMERA, params=FIXED, seed=5)
     assert (result["junctions"], result["junctions_right_line"], result["interventions"]) == (1, 1, 0)
 
 
