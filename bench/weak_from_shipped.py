@@ -5,7 +5,9 @@ For each family: render N frames of that family alone (a seed no training used),
 whose phase 1 is the shipped checkpoint (`clvit weak init --start shipped`), and run the loop with
 the simulated expert for 3 phases (`clvit weak run --oracle`: accept at IoU 0.5 against the
 rendered truth, 8 % hand labels per phase, the last phase hand-labels every frame still rejected).
-Prints and writes OUT/summary.json: per family the hand share, the labels per phase, the seconds.
+Prints and writes OUT/summary.json: per family the hand share, the labels per phase, the seconds,
+and how visible the lines are (`clvit.data.synth.line_contrast`: frames under 4 and 8 sRGB levels;
+those no model traces, so they end hand-labelled and set a floor under the hand share).
 
     OMP_NUM_THREADS=1 .venv/bin/python bench/weak_from_shipped.py --out /tmp/wfs --frames 60 --epochs 4
 
@@ -22,9 +24,11 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+import numpy as np  # noqa: E402
+
 from clvit.checkpoint import read_meta  # noqa: E402
 from clvit.cli import main as clvit  # noqa: E402
-from clvit.data.synth import FAMILIES, BroadSpace, write_dataset  # noqa: E402
+from clvit.data.synth import FAMILIES, BroadSpace, frame_rng, line_contrast, write_dataset  # noqa: E402
 from clvit.io import write_json  # noqa: E402
 from clvit.shipped import SHIPPED_WEIGHTS  # noqa: E402
 from clvit.weak.project import Project  # noqa: E402
@@ -97,15 +101,27 @@ def main() -> None:
             status = project_status(project)
             phases = project.phase_summary()
             evaluations = {k: v for k, v in project.config.items() if k.startswith("evaluation_phase")}
+        contrast = [
+            line_contrast(
+                "broad", frame_rng(args.seed, family, i), (meta.width, meta.height), space=space.only(FAMILIES[family])
+            )
+            for i in range(args.frames)
+        ]
         summary[family] = {
             "frames": args.frames,
+            "line_contrast": {
+                "median": float(np.median(contrast)),
+                "under_4": int(sum(c < 4 for c in contrast)),
+                "under_8": int(sum(c < 8 for c in contrast)),
+            },
             "phases": phases,
             "status": status,
             "evaluations": evaluations,
             "seconds": round(time.perf_counter() - t0, 1),
         }
         last = phases[-1]
-        print(json.dumps({family: {"hand_share": round(last["hand_share"], 3), "labelled": last["labelled"]}}))
+        faint = summary[family]["line_contrast"]
+        print(json.dumps({family: {"hand_share": round(last["hand_share"], 3), "labelled": last["labelled"], **faint}}))
     summary["load_average_1min_end"] = round(os.getloadavg()[0], 2)
     write_json(out / "summary.json", summary)
 

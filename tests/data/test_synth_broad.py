@@ -17,6 +17,7 @@ from clvit.data.synth import (
     BroadSpace,
     Look,
     frame_rng,
+    line_contrast,
     render_frame,
     sample_look,
     write_dataset,
@@ -111,6 +112,30 @@ def test_thinner_line_is_fainter_at_the_same_place():
     on = (thin[1] > 0) & (thick[1] > 0)
     assert on.sum() > 50
     assert thick[0][on].astype(float).mean() > thin[0][on].astype(float).mean() + 10
+
+
+def test_a_frame_without_its_lines_differs_only_around_them():
+    from clvit.data.synth.frame import render
+
+    _, image, mask, _ = render("broad", frame_rng(0, "plain", 5), SIZE, fixed=dict(PLAIN, line_colour="white"))
+    _, bare, bare_mask, _ = render(
+        "broad", frame_rng(0, "plain", 5), SIZE, fixed=dict(PLAIN, line_colour="white"), lines=False
+    )
+    assert (bare_mask == mask).all() and mask.sum() > 50  # every draw as usual: the same line, the same mask
+    # blur and JPEG blocks spread the rope a little; further out nothing may change
+    near = cv2.distanceTransform((mask == 0).astype(np.uint8), cv2.DIST_L2, 5) < 20
+    assert (image[~near] == bare[~near]).all()
+    assert np.abs(image[mask > 0].astype(int) - bare[mask > 0].astype(int)).max() > 50
+
+
+def test_line_contrast_ranks_a_bright_line_over_a_dark_one_in_dark_water():
+    bright = dict(PLAIN, line_colour="white", line_width_px=3.0)
+    dark = dict(PLAIN, line_colour="black", line_width_px=0.5, water="tannic", exposure=0.5)
+    rng = frame_rng(0, "plain", 5)
+    high = line_contrast("broad", rng, SIZE, **bright)
+    low = line_contrast("broad", rng, SIZE, **dark)
+    assert high > 60 > 8 > low  # sRGB levels; a white rope under a lamp against near-black water
+    assert line_contrast("broad", rng, SIZE, **bright) == high  # the rng is copied, not consumed
 
 
 def test_every_factor_lands_in_lines_jsonl_and_stays_in_range(tmp_path):

@@ -33,7 +33,7 @@ the line, markers and occluders touch only their own pixels; bench/synth_speed.p
 
 import numpy as np  # noqa: F401 - the doctest above uses it
 
-from .frame import STYLES, frame_rng, render_frame
+from .frame import STYLES, frame_rng, line_contrast, render_frame
 from .line import MIN_LINE_PX
 from .presets import (
     BROAD_SITE,
@@ -72,6 +72,7 @@ __all__ = [
     "SiteStyle",
     "contact_sheet",
     "frame_rng",
+    "line_contrast",
     "parse_sites",
     "render_frame",
     "sample_look",

@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import copy
 import zlib
 
 import numpy as np
@@ -65,8 +66,28 @@ def render_frame(
     return image, mask, meta
 
 
-def render(style, rng, size, condition=None, space=None, fixed=None):
-    """render_frame, plus the JPEG bytes so the dataset writer stores exactly what it returns."""
+def line_contrast(style: str, rng: np.random.Generator, size=(960, 540), condition=None, *, space=None, **look):
+    """How visible the frame's lines are: the median over the mask of the largest per-channel
+    difference (sRGB levels, 0-255) between the frame and the same frame rendered without its
+    lines (the same draws, so only the ropes differ). A line under about 4 levels is below the
+    sensor noise and JPEG steps: nobody can trace it, yet the mask still marks it. Arguments as
+    render_frame; `rng` is copied first, so it is left as it was.
+
+        >>> rng = np.random.default_rng(0)
+        >>> line_contrast("broad", rng, (320, 180), line_colour="white", line_width_px=3.0, turbidity=0.0) > 100
+        True
+        >>> line_contrast("broad", rng, (320, 180), line_colour="black", water="tannic") < 8
+        True
+    """
+    _, image, mask, _ = render(style, copy.deepcopy(rng), size, condition, space, look)
+    _, bare, _, _ = render(style, copy.deepcopy(rng), size, condition, space, look, lines=False)
+    difference = np.abs(image.astype(np.int16) - bare.astype(np.int16)).max(axis=2)
+    return float(np.median(difference[mask > 0])) if mask.any() else 0.0
+
+
+def render(style, rng, size, condition=None, space=None, fixed=None, lines=True):
+    """render_frame, plus the JPEG bytes so the dataset writer stores exactly what it returns.
+    With `lines` False the ropes are drawn onto a scratch copy (every draw and the mask as usual)."""
     w, h = (int(v) for v in size)
     look = None
     if style == CHALLENGE_SITE:
@@ -91,7 +112,12 @@ def render(style, rng, size, condition=None, space=None, fixed=None):
     water.lamp_and_water(f)
     scene.rock(f)
     line.line_shadow(f)
-    line.caveline(f)
+    if lines:
+        line.caveline(f)
+    else:
+        image, f.image = f.image, f.image.copy()
+        line.caveline(f)
+        f.image = image
     line.markers(f)
     scene.occluders(f)
     distractors.distractors(f)
