@@ -54,9 +54,11 @@ def main() -> None:
         default=0,
         help="also keep N frames of the start's own training space (broad, without the families) as seed data",
     )
+    ap.add_argument("--start", default=None, help="phase 1's checkpoint instead of the shipped one")
     args = ap.parse_args()
     out = Path(args.out)
-    meta = read_meta(SHIPPED_WEIGHTS)
+    start = args.start or SHIPPED_WEIGHTS
+    meta = read_meta(start)
     summary = {"command": " ".join(os.sys.argv), "load_average_1min_start": round(os.getloadavg()[0], 2)}
     space = BroadSpace()
     seed_args = []
@@ -71,7 +73,7 @@ def main() -> None:
             progress=False,
             spaces={"broad_seen": seen},
         )
-        seed_args = ["--seed-data", str(out / "seed"), "--seed-sites", "broad_seen", "--start", "shipped"]
+        seed_args = ["--seed-data", str(out / "seed"), "--seed-sites", "broad_seen"]
     for family in args.families.split(","):
         t0 = time.perf_counter()
         data = out / "data"
@@ -87,7 +89,11 @@ def main() -> None:
         proj = out / f"proj-{family}"
         if not (proj / "project.db").exists():
             assert (
-                clvit(["weak", "init", str(proj), "--pool", str(data / family / "images"), *seed_args, "--json"]) == 0
+                clvit(
+                    ["weak", "init", str(proj), "--pool", str(data / family / "images"), "--start", str(start)]
+                    + [*seed_args, "--json"]
+                )
+                == 0
             )
         code = clvit(
             ["weak", "run", str(proj), "--oracle", str(data / family), "--phases", "3", "--epochs", str(args.epochs)]
