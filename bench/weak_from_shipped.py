@@ -107,6 +107,7 @@ def main() -> None:
             status = project_status(project)
             phases = project.phase_summary()
             evaluations = {k: v for k, v in project.config.items() if k.startswith("evaluation_phase")}
+            hand = {int(f.name.rsplit("_", 1)[1]) for f in project.frames(status="hand_labelled")}
         contrast = [
             line_contrast(
                 "broad", frame_rng(args.seed, family, i), (meta.width, meta.height), space=space.only(FAMILIES[family])
@@ -119,6 +120,9 @@ def main() -> None:
                 "median": float(np.median(contrast)),
                 "under_4": int(sum(c < 4 for c in contrast)),
                 "under_8": int(sum(c < 8 for c in contrast)),
+                # where the hand labels went: frames whose line nobody can trace, and the rest
+                "hand_under_8": sum(contrast[i] < 8 for i in hand),
+                "hand_share_of_the_rest": sum(contrast[i] >= 8 for i in hand) / max(1, sum(c >= 8 for c in contrast)),
             },
             "phases": phases,
             "status": status,
