@@ -2,12 +2,13 @@
 new "cave" (a held-out family of the broad renderer) need before every frame is labelled?
 
 For each family: render N frames of that family alone (a seed no training used), make a project
-whose phase 1 is the shipped checkpoint (`clvit weak init --start shipped`), and run the loop with
-the simulated expert for 3 phases (`clvit weak run --oracle`: accept at IoU 0.5 against the
-rendered truth, 8 % hand labels per phase, the last phase hand-labels every frame still rejected).
+whose phase 1 is the shipped checkpoint (`clvit weak init --start shipped`; this script's `--start
+CKPT` takes another), and run the loop with the simulated expert for 3 phases (`clvit weak run
+--oracle`: accept at IoU 0.5 against the rendered truth, 8 % hand labels per phase, the last phase
+hand-labels every frame still rejected).
 Prints and writes OUT/summary.json: per family the hand share, the labels per phase, the seconds,
-and how visible the lines are (`clvit.data.synth.line_contrast`: frames under 4 and 8 sRGB levels;
-those no model traces, so they end hand-labelled and set a floor under the hand share).
+and how visible the lines are (`clvit.data.synth.line_contrast`: frames under 4 and 8 sRGB levels,
+where the starts so far traced almost nothing, so they end hand-labelled: a floor under the share).
 
     OMP_NUM_THREADS=1 .venv/bin/python bench/weak_from_shipped.py --out /tmp/wfs --frames 60 --epochs 4
 
