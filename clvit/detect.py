@@ -469,12 +469,17 @@ def run_detection(
     progress: bool = True,
     namespace: str | None = None,
     overwrite: bool = False,
+    stills: bool = False,
 ) -> DetectSummary:
     """Detect the caveline in every `every`-th frame of INPUT with `predictor`
     (clvit.inference.Predictor) and write the outputs listed in the module docstring to
     `out_dir`. A bag's detections go under `namespace` (default: clvit.ros_topics.default_namespace
     of the image topic). Raises ClvitError for bad input; what was processed before stays written.
-    An `out_dir` holding an earlier run's outputs is refused unless `overwrite`."""
+    An `out_dir` holding an earlier run's outputs is refused unless `overwrite`.
+
+    Frames are a sequence (a folder's images in name order): the navigation signal is smoothed
+    from frame to frame and a sudden jump is held off as an outlier. With `stills` every frame
+    stands alone, its signal that of its own followed line (a folder of unrelated pictures)."""
     from .progress import progress_bar
 
     if every < 1:
@@ -526,7 +531,9 @@ def run_detection(
     bar = progress_bar(total=total, unit="frame", desc="detect", enabled=progress)
     try:
         with open(out / "lines.jsonl", "w") as jsonl:  # appended frame by frame, on purpose
-            outputs = _FrameOutputs(out, line_params, navigation, save_images, video, open_bag, jsonl, summary, bar)
+            outputs = _FrameOutputs(
+                out, line_params, navigation, save_images, video, open_bag, jsonl, summary, bar, stills
+            )
             writer = InOrderWorker(outputs.run)
             frames = read_ahead(itertools.islice(source.frames(every), max_frames))
             inferred = predictor.probabilities_stream(frames, lambda frame: frame.image)
@@ -573,8 +580,9 @@ def _remove_output(path: Path) -> None:
 class _FrameOutputs:
     """Stage 3: each frame's probability map -> steering, overlay and every output, in order."""
 
-    def __init__(self, out, line_params, navigation, save_images, video, open_bag, jsonl, summary, bar):
+    def __init__(self, out, line_params, navigation, save_images, video, open_bag, jsonl, summary, bar, stills=False):
         self.out, self.line_params, self.navigation, self.save_images = out, line_params, navigation, save_images
+        self.stills = stills
         self.video, self.open_bag, self.jsonl, self.summary, self.bar = video, open_bag, jsonl, summary, bar
         self.bag_writer = None
 
@@ -594,6 +602,8 @@ class _FrameOutputs:
     def write(self, item: tuple[Frame, np.ndarray, float]) -> None:
         frame, probability, latency_ms = item
         start = time.perf_counter()
+        if self.stills:  # nothing carried over from the frame before
+            self.navigation.reset()
         steering = steer(probability, self.line_params, self.navigation)
         postprocess_ms = (time.perf_counter() - start) * 1000
         state = steering.navigation

@@ -153,6 +153,24 @@ def test_folder_of_images_with_known_lines(tmp_path, bright_predictor):
     assert min(raw[0], raw[1]) - 0.01 <= records[1]["heading_error_deg"] <= max(raw[0], raw[1]) + 0.01
 
 
+def test_stills_give_each_picture_its_own_navigation_signal(tmp_path, bright_predictor, capsys, monkeypatch):
+    folder = tmp_path / "pictures"
+    folder.mkdir()
+    lines_drawn = [(60, 140), (140, 60)]  # leaning 34 deg right, then 34 deg left: a jump the filter holds off
+    for i, (top, bottom) in enumerate(lines_drawn):
+        cv2.imwrite(str(folder / f"p{i}.png"), cv2.cvtColor(frame_with_line(top, bottom), cv2.COLOR_RGB2BGR))
+    run_detection(folder, bright_predictor, tmp_path / "seq", progress=False)
+    sequence = read_jsonl(tmp_path / "seq" / "lines.jsonl")
+    assert sequence[1]["heading_error_deg"] == sequence[0]["heading_error_deg"]  # the second held off as an outlier
+    monkeypatch.setattr(Predictor, "from_weights", staticmethod(lambda *args, **kwargs: bright_predictor))
+    status, _, err = run_cli(capsys, "detect", folder, "--weights", "any.onnx", "--out", tmp_path / "st", "--stills")
+    assert status == 0, err
+    for record, (top, bottom) in zip(read_jsonl(tmp_path / "st" / "lines.jsonl"), lines_drawn, strict=True):
+        angle, offset = expected_angle_offset(top, bottom)
+        assert record["heading_error_deg"] == pytest.approx(angle - 90, abs=1.5)  # its own line, not the last one
+        assert record["lateral_offset_px"] == pytest.approx(offset, abs=2.5)
+
+
 def test_single_image_through_the_cli_with_a_real_checkpoint(tmp_path, capsys, tiny_checkpoint):
     image = tmp_path / "one.jpg"
     cv2.imwrite(str(image), frame_with_line(50, 150))

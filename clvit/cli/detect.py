@@ -57,6 +57,12 @@ def add_command(sub) -> None:
         action="store_true",
         help="replace the outputs of an earlier run in DIR (without it, such a DIR is refused)",
     )
+    d.add_argument(
+        "--stills",
+        action="store_true",
+        help="every frame stands alone: no navigation signal carried from one to the next (for a folder of "
+        "unrelated pictures; without it a folder is a sequence in name order, like a video's frames)",
+    )
     d.add_argument("--json", action="store_true", help="print a JSON summary on stdout when done")
     add_line_param_flag(d)
     d.set_defaults(handler=run_detect)
@@ -90,6 +96,7 @@ def run_detect(args) -> int:
         progress=True,
         namespace=args.ns,
         overwrite=args.overwrite,
+        stills=args.stills,
     )
     extra = "".join(
         f", {what} {path}" for what, path in (("video", summary.overlay_video), ("bag", summary.bag)) if path
