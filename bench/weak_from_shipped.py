@@ -56,11 +56,21 @@ def main() -> None:
         help="also keep N frames of the start's own training space (broad, without the families) as seed data",
     )
     ap.add_argument("--start", default=None, help="phase 1's checkpoint instead of the shipped one")
+    ap.add_argument(
+        "--truth",
+        choices=("rope", "seen"),
+        default="rope",
+        help="what the simulated expert holds true: the whole rope, or what can be seen of it (clvit synth --truth)",
+    )
     args = ap.parse_args()
     out = Path(args.out)
     start = args.start or SHIPPED_WEIGHTS
     meta = read_meta(start)
-    summary = {"command": " ".join(os.sys.argv), "load_average_1min_start": round(os.getloadavg()[0], 2)}
+    summary = {
+        "command": " ".join(os.sys.argv),
+        "truth": args.truth,
+        "load_average_1min_start": round(os.getloadavg()[0], 2),
+    }
     space = BroadSpace()
     seed_args = []
     if args.seed_frames:
@@ -86,6 +96,7 @@ def main() -> None:
             seed=args.seed,
             progress=False,
             spaces={family: space.only(FAMILIES[family])},
+            truth=args.truth,
         )
         proj = out / f"proj-{family}"
         if not (proj / "project.db").exists():

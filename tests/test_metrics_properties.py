@@ -245,3 +245,15 @@ def test_symmetric_and_bounded(pair, tolerance_px):
     assert ra["tolerance_precision"] >= ra["precision"] - 1e-12
     assert ra["tolerance_recall"] >= ra["recall"] - 1e-12
     assert ra["iou"] <= ra["f1"] + 1e-12  # IoU = F1 / (2 - F1)
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(mask_pairs(), st.sampled_from([1.0, 2.0, math.sqrt(5)]))
+def test_the_experts_tolerance_f1_of_an_ordinary_truth_is_the_reference(pair, tolerance_px):
+    """clvit.weak.expert.tolerance_f1 with the rope as its own seen part is the one-image
+    tolerance F1 of the brute-force reference (the simulated expert judges as `clvit eval` scores)."""
+    from clvit.weak.expert import tolerance_f1
+
+    p, t = pair
+    want = brute_scores([(p, t)], tolerance_px)["tolerance_f1"]
+    assert tolerance_f1(p, t, t, tolerance_px) == pytest.approx(want, abs=1e-12)

@@ -15,6 +15,10 @@ Site styles after the paper's Fig. 3: florida (thin grey line), mexico (thick ye
 speleothems), spain (thick orange line); --challenge adds the CL-Challenge conditions;
 --sites broad draws every factor of each frame (line, scene, water and light, camera,
 distractors) from wide ranges and records them in lines.jsonl under "look".
+--truth seen makes the masks mark only the rope a person can see (a stretch under 6 sRGB
+levels of contrast is dropped) and keeps the whole rope in OUT/<site>/ropes/*.png: the
+truth for a simulated expert (`clvit weak run --oracle OUT/<site>`), who then judges a
+prediction as a person would.
 The paper's real data is not public: these frames are a procedural stand-in, and the
 same --seed gives byte-identical files.
 """
@@ -22,6 +26,7 @@ same --seed gives byte-identical files.
 EXAMPLES = """examples:
   clvit synth data --per-site 200 --challenge 50 --preview
   clvit synth small --sites florida,spain --per-site 20 --size 320x180 --seed 3 --json
+  clvit synth pool --sites broad --per-site 60 --size 320x180 --truth seen
 """
 
 
@@ -54,6 +59,12 @@ def add_command(sub) -> None:
     p.add_argument(
         "--seed", type=int_at_least(0), default=0, help="random seed; the same seed gives identical files (default: 0)"
     )
+    p.add_argument(
+        "--truth",
+        choices=("rope", "seen"),
+        default="rope",
+        help="masks of the whole rope, or of what can be seen of it (twice the time; default: rope)",
+    )
     p.add_argument("--preview", action="store_true", help="also save OUT/preview.png, a contact sheet per site")
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of a sentence")
     p.set_defaults(handler=run_synth)
@@ -71,6 +82,7 @@ def run_synth(args) -> int:
         seed=args.seed,
         preview=args.preview,
         progress=True,
+        truth=args.truth,
     )
     counts = ", ".join(f"{n} {site}" for site, n in summary["counts"].items())
     line = (

@@ -32,7 +32,7 @@ import numpy as np
 
 from ..errors import ClvitError
 from ..io import read_mask
-from ..metrics import mask_iou
+from ..metrics import mask_iou, within_px
 from .confidence import auto_verdict, calibrate_thresholds
 from .project import Frame, Project
 
@@ -128,13 +128,33 @@ def prediction_iou(project: Project, frame: Frame, gt_dir: Path, phase: int | No
 
 
 def prediction_agreement(project: Project, frame: Frame, gt_dir: Path, phase: int | None = None) -> tuple[float, float]:
-    """(IoU, tolerance F1 at 2 px) of the frame's (latest) prediction against its true mask."""
-    from ..metrics import SegmentationScores
+    """(IoU, tolerance F1 at 2 px) of the frame's (latest) prediction against its true mask.
 
+    Where the truth marks only the rope a person can see and a ropes/ folder beside masks/
+    holds the whole rope (`clvit synth --truth seen`), the tolerance F1 is judged as a person
+    would: recall against what can be seen, precision against the rope - a prediction that
+    follows the rope on into the dark is not wrong, only unverifiable."""
     pred, true = prediction_and_truth(project, frame, gt_dir, phase)
-    scores = SegmentationScores(tolerance_px=2.0)
-    iou = scores.update(pred, true)
-    return iou, scores.result()["tolerance_f1"]
+    rope_path = gt_dir.parent / "ropes" / f"{frame.name}.png"
+    rope = true_mask(rope_path.parent, frame, pred.shape) if rope_path.is_file() else true
+    return mask_iou(pred, true), tolerance_f1(pred, true, rope)
+
+
+def tolerance_f1(pred: np.ndarray, seen: np.ndarray, rope: np.ndarray, tolerance_px: float = 2.0) -> float:
+    """Tolerance F1 of one prediction: precision against `rope`, recall against `seen`
+    (the same mask for an ordinary truth; then it equals clvit.metrics' tolerance_f1).
+
+    >>> seen = np.zeros((5, 20), np.uint8); seen[2, :10] = 1
+    >>> rope = seen.copy(); rope[2, 10:] = 1
+    >>> tolerance_f1(rope, seen, rope), round(tolerance_f1(rope, seen, seen), 3)  # the whole rope predicted
+    (1.0, 0.75)
+    """
+    p, s, r = pred > 0, seen > 0, rope > 0
+    if not p.any() and not s.any():
+        return 1.0
+    precision = int((p & within_px(r, tolerance_px)).sum()) / int(p.sum()) if p.any() else 1.0
+    recall = int((s & within_px(p, tolerance_px)).sum()) / int(s.sum()) if s.any() else 1.0
+    return 2 * precision * recall / (precision + recall) if precision + recall else 0.0
 
 
 def expert_verdicts(project: Project, phases: Iterable[int]) -> list[tuple[float, bool]]:

@@ -258,3 +258,50 @@ def test_cli_renders_broad(tmp_path, capsys):
     assert main(["synth", str(tmp_path / "d"), "--sites", "broad", "--per-site", "2", "--size", "64x48", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["counts"] == {"broad": 2}
     assert len(list((tmp_path / "d/broad/masks").glob("*.png"))) == 2
+
+
+def test_seen_truth_keeps_a_bright_rope_and_drops_a_rope_lost_in_dark_water():
+    """truth "seen": the same image as the rope truth (the same draws), a mask inside the rope's,
+    nearly all of a bright white rope kept and most of a thin black rope in tannic water dropped."""
+    bright = dict(PLAIN, line_colour="white", line_width_px=3.0)
+    dark = dict(PLAIN, line_colour="black", line_width_px=0.5, water="tannic", exposure=0.5)
+    for look, kept in ((bright, lambda share: share > 0.9), (dark, lambda share: share < 0.5)):
+        image, rope, meta = render_frame("broad", frame_rng(0, "plain", 5), SIZE, **look)
+        seen_image, seen, seen_meta = render_frame("broad", frame_rng(0, "plain", 5), SIZE, truth="seen", **look)
+        assert np.array_equal(image, seen_image) and "truth" not in meta
+        assert seen.dtype == np.uint8 and not (seen & (1 - rope)).any()
+        assert seen_meta["truth"] == "seen" and seen_meta["seen_share"] == pytest.approx(seen.sum() / rope.sum(), 1e-2)
+        assert kept(seen.sum() / rope.sum()), seen_meta["seen_share"]
+    with pytest.raises(ClvitError, match="truth 'all'"):
+        render_frame("broad", frame_rng(0, "plain", 5), SIZE, truth="all")
+
+
+def test_seen_mask_drops_runs_shorter_than_its_window():
+    """A 1 px rope, 300 px long at 320 wide (window 7 px, so a pixel is seen when at least 2 of
+    the 7 in its window are bright: 40 j / 7 >= 6): a bright run of 40 px is seen 2 px beyond
+    each end (44 px); a bright run of 2 px gives 6 seen pixels, a run shorter than the window,
+    dropped; the dark rest is dropped."""
+    from clvit.data.synth.frame import seen_mask
+
+    mask = np.zeros((20, 320), np.uint8)
+    mask[10, 10:310] = 1
+    difference = np.zeros((20, 320), np.float32)
+    difference[10, 50:90] = 40.0
+    difference[10, 200:202] = 40.0
+    seen = seen_mask(mask, difference, 1.0)
+    assert seen[10, 48:92].all() and not seen[10, :47].any() and not seen[10, 93:].any()
+    assert int(seen.sum()) == 44
+
+
+def test_seen_truth_dataset_writes_ropes_and_a_rope_rerun_removes_them(tmp_path):
+    assert (
+        main(["synth", str(tmp_path), "--sites", "broad", "--per-site", "3", "--size", "96x64", "--truth", "seen"]) == 0
+    )
+    site = tmp_path / "broad"
+    records = [json.loads(line) for line in (site / "lines.jsonl").read_text().splitlines()]
+    for r in records:
+        seen = cv2.imread(str(site / r["mask"]), cv2.IMREAD_GRAYSCALE) > 0
+        rope = cv2.imread(str(site / "ropes" / f"{r['name']}.png"), cv2.IMREAD_GRAYSCALE) > 0
+        assert r["truth"] == "seen" and not (seen & ~rope).any()
+    assert main(["synth", str(tmp_path), "--sites", "broad", "--per-site", "3", "--size", "96x64"]) == 0
+    assert not list((site / "ropes").glob("*.png"))  # no stale rope beside a mask of the whole rope

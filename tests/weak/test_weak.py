@@ -503,3 +503,33 @@ def test_thin_line_expert_accepts_by_tolerance_f1(tmp_path):
     assert (detail["iou"], detail["tolerance_f1"]) == (0.0, 1.0)
     with pytest.raises(ClvitError, match="--accept-tolerance-f1 1.5"):
         ExpertPolicy(accept_tolerance_f1=1.5)
+
+
+def test_seen_truth_expert_accepts_a_line_traced_on_into_the_dark(tmp_path):
+    """With masks/ marking only the seen half of a rope and ropes/ the whole of it, a prediction of
+    the whole rope is judged as a person would: recall against the seen half (1), precision
+    against the rope (1), so tolerance F1 1 and accepted; against masks/ alone its precision
+    would be about 0.5 (F1 about 0.67, rejected at 0.8). A prediction beside the rope is still
+    rejected, and an empty prediction of a frame with nothing seen is accepted."""
+    project = Project.create(tmp_path / "proj", _pool(tmp_path / "pool", 3), size=(W, H))
+    site = tmp_path / "site"
+    whole, beside, dark = project.frames()
+    rope = np.zeros((H, W), np.uint8)
+    rope[30] = 1
+    seen = rope.copy()
+    seen[30, W // 2 :] = 0
+    for frame, pred_row, seen_mask in ((whole, 30, seen), (beside, 40, seen), (dark, None, 0 * seen)):
+        write_image(site / "masks" / f"{frame.name}.png", seen_mask * 255)
+        write_image(site / "ropes" / f"{frame.name}.png", rope * 255)
+        pred = np.zeros((H, W), np.uint8)
+        if pred_row is not None:
+            pred[pred_row] = 1
+        project.record_prediction(frame, 1, "m", pred, 0.5)
+    result = expert.sort_predictions(project, site, ExpertPolicy(accept_tolerance_f1=0.8))
+    assert (result["accepted"], result["rejected"]) == (2, 1)
+    assert project.frame(whole.name).status == "accepted" and project.frame(dark.name).status == "accepted"
+    assert project.decisions(whole.id)[-1].detail["tolerance_f1"] == 1.0
+    # without ropes/ the same prediction is held to the seen half: precision 50/96 within 2 px ~ 0.53
+    (site / "ropes" / f"{whole.name}.png").unlink()
+    pred, true = expert.prediction_and_truth(project, whole, site / "masks")
+    assert expert.tolerance_f1(pred, true, true) == pytest.approx(2 * (50 / 96) / (1 + 50 / 96))

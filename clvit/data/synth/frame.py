@@ -17,6 +17,7 @@ from __future__ import annotations
 import copy
 import zlib
 
+import cv2
 import numpy as np
 
 from ...errors import ClvitError
@@ -49,6 +50,7 @@ def render_frame(
     condition: str | None = None,
     *,
     space: BroadSpace | None = None,
+    truth: str = "rope",
     **look,
 ):
     """Render one frame of a site style ('florida', 'mexico', 'spain', 'challenge') or of the broad space.
@@ -61,9 +63,17 @@ def render_frame(
     factor of `presets.Look`:
 
         render_frame("broad", rng, (320, 180), line_width_px=1.0, line_colour="white", water="neutral")
+
+    The mask marks the whole rope (`truth` "rope") or only what a person can see of it ("seen":
+    `seen_mask`, at twice the rendering time) - the judge of a labelling loop, where a line lost
+    in the dark is no error of the model's.
     """
-    _, image, mask, meta = render(style, rng, size, condition, space, look)
+    _, image, mask, meta = render(style, rng, size, condition, space, look, truth=truth)
     return image, mask, meta
+
+
+TRUTHS = ("rope", "seen")
+SEEN_LEVELS = 6.0  # a stretch of rope whose mean contrast is under this many sRGB levels is not seen
 
 
 def line_contrast(style: str, rng: np.random.Generator, size=(960, 540), condition=None, *, space=None, **look):
@@ -81,13 +91,50 @@ def line_contrast(style: str, rng: np.random.Generator, size=(960, 540), conditi
     """
     _, image, mask, _ = render(style, copy.deepcopy(rng), size, condition, space, look)
     _, bare, _, _ = render(style, copy.deepcopy(rng), size, condition, space, look, lines=False)
-    difference = np.abs(image.astype(np.int16) - bare.astype(np.int16)).max(axis=2)
+    difference = _rope_difference(image, bare)
     return float(np.median(difference[mask > 0])) if mask.any() else 0.0
 
 
-def render(style, rng, size, condition=None, space=None, fixed=None, lines=True):
+def _rope_difference(image: np.ndarray, bare: np.ndarray) -> np.ndarray:
+    """Per pixel, the largest per-channel sRGB difference the ropes make (HxW float32)."""
+    return np.abs(image.astype(np.int16) - bare.astype(np.int16)).max(axis=2).astype(np.float32)
+
+
+def seen_mask(mask: np.ndarray, difference: np.ndarray, line_width_px: float, levels: float = SEEN_LEVELS):
+    """The part of the rope a person can see: the mask pixels whose contrast, averaged over a
+    short stretch of the line (a window 2 % of the frame wide, so sensor-level flicker along a
+    thin rope does not cut it into dashes), is at least `levels` sRGB levels; runs shorter than
+    the window are dropped. `difference` is `_rope_difference` of the frame and its bare render.
+
+        >>> mask = np.zeros((20, 100), np.uint8); mask[10, 5:95] = 1
+        >>> difference = np.zeros((20, 100), np.float32); difference[10, 5:50] = 30.0; difference[10, 50:95] = 2.0
+        >>> seen = seen_mask(mask, difference, 1.0)
+        >>> int(seen[10, :45].sum()), int(seen[10, 55:].sum())
+        (40, 0)
+    """
+    h, w = mask.shape
+    window = max(5, int(round(0.02 * w)) | 1)
+    on = mask > 0
+    weight = cv2.boxFilter(on.astype(np.float32), -1, (window, window), normalize=False)
+    total = cv2.boxFilter(np.where(on, difference, 0).astype(np.float32), -1, (window, window), normalize=False)
+    seen = (on & (total >= levels * np.maximum(weight, 1e-6))).astype(np.uint8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(seen, connectivity=8)
+    too_small = stats[:, cv2.CC_STAT_AREA] < window * max(1.0, float(line_width_px))
+    too_small[0] = False
+    seen[too_small[labels]] = 0
+    return seen
+
+
+def render(style, rng, size, condition=None, space=None, fixed=None, lines=True, truth="rope"):
     """render_frame, plus the JPEG bytes so the dataset writer stores exactly what it returns.
-    With `lines` False the ropes are drawn onto a scratch copy (every draw and the mask as usual)."""
+    With `lines` False the ropes are drawn onto a scratch copy (every draw and the mask as usual).
+    `truth` "seen" renders the frame a second time without its ropes (from a copy of `rng`) and
+    keeps only the rope a person can see (`seen_mask`); the meta then says `truth` and `seen_share`."""
+    if truth not in TRUTHS:
+        raise ClvitError(f"truth {truth!r}: unknown (known: {', '.join(TRUTHS)})")
+    if truth == "seen":
+        jpeg, image, _, seen, meta = render_seen(style, rng, size, condition, space, fixed)
+        return jpeg, image, seen, meta
     w, h = (int(v) for v in size)
     look = None
     if style == CHALLENGE_SITE:
@@ -124,6 +171,16 @@ def render(style, rng, size, condition=None, space=None, fixed=None, lines=True)
     water.backscatter(f)
     jpeg, image = camera.camera(f)
     return jpeg, image, f.mask, f.meta()
+
+
+def render_seen(style, rng, size, condition=None, space=None, fixed=None):
+    """render with truth "seen", keeping both masks: (jpeg, image, rope mask, seen mask, meta)."""
+    bare_rng = copy.deepcopy(rng)
+    jpeg, image, rope, meta = render(style, rng, size, condition, space, fixed)
+    _, bare, _, _ = render(style, bare_rng, size, condition, space, fixed, lines=False)
+    seen = seen_mask(rope, _rope_difference(image, bare), meta["width_px"])
+    share = float(seen.sum()) / float(rope.sum()) if rope.any() else 1.0
+    return jpeg, image, rope, seen, {**meta, "truth": "seen", "seen_share": round(share, 3)}
 
 
 class Frame:

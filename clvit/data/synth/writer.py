@@ -12,11 +12,12 @@ import numpy as np
 
 from ...errors import ClvitError
 from ...io import write_bytes, write_image, write_text
-from .frame import frame_rng, render
+from .frame import TRUTHS, frame_rng, render, render_seen
 from .presets import BROAD_SITE, CHALLENGE_CONDITIONS, CHALLENGE_SITE, SITES, BroadSpace
 
 MAX_SIDE_PX = 4096
 PREVIEW_FRAMES_PER_SITE = 3
+STORED = (("images", "jpg"), ("masks", "png"), ("ropes", "png"))  # a frame's files, by folder
 # --------------------------------------------------------------------------------------------
 
 
@@ -53,6 +54,7 @@ def write_dataset(
     preview: bool = False,
     progress: bool = True,
     spaces: dict[str, BroadSpace] | None = None,
+    truth: str = "rope",
 ) -> dict:
     """Render `per_site` frames for each site (and `challenge` CL-Challenge frames) into
 
@@ -60,7 +62,9 @@ def write_dataset(
         OUT/<site>/masks/<site>_<index>.png    0 background, 255 caveline
         OUT/<site>/lines.jsonl                 one JSON object per frame (README, 'clvit synth')
 
-    plus OUT/preview.png (a contact sheet) with `preview`. Site 'broad' draws every frame's look
+    plus OUT/preview.png (a contact sheet) with `preview`. With `truth` "seen" the masks mark only
+    the rope a person can see (`frame.seen_mask`) and OUT/<site>/ropes/<name>.png the whole rope,
+    which the simulated expert of the labelling loop reads too (clvit.weak.expert). Site 'broad' draws every frame's look
     from the whole broad space; `spaces` adds named sites drawn from parts of it, e.g.
     {"train": BroadSpace().without(FAMILIES["tannic"]), "tannic": BroadSpace().only(FAMILIES["tannic"])}.
     Returns a summary dict (the CLI's --json).
@@ -89,11 +93,13 @@ def write_dataset(
         raise ClvitError(f"seed {seed}: must be 0 or more")
     if not names and challenge == 0:
         raise ClvitError("nothing to render: give at least one site or a challenge count")
+    if truth not in TRUTHS:
+        raise ClvitError(f"truth {truth!r}: unknown (known: {', '.join(TRUTHS)})")
     if out.exists() and not out.is_dir():
         raise ClvitError(f"{out}: exists and is not a folder")
     plan = [(s, per_site) for s in names] + ([(CHALLENGE_SITE, challenge)] if challenge else [])
     for site, _ in plan:
-        for sub in ("", "images", "masks"):
+        for sub in ("", "images", "masks", "ropes"):
             folder = out / site / sub
             if folder.exists() and not folder.is_dir():
                 raise ClvitError(f"{folder}: exists and is not a folder")
@@ -111,10 +117,14 @@ def write_dataset(
             for index in range(count):
                 condition = CHALLENGE_CONDITIONS[index % len(CHALLENGE_CONDITIONS)] if site == CHALLENGE_SITE else None
                 style = BROAD_SITE if site in spaces else site
-                jpeg, image, mask, meta = render(
-                    style, frame_rng(seed, site, index), (w, h), condition, spaces.get(site)
-                )
                 name = f"{site}_{index:05d}"
+                args = (style, frame_rng(seed, site, index), (w, h), condition, spaces.get(site))
+                if truth == "seen":
+                    jpeg, image, rope, mask, meta = render_seen(*args)
+                    write_image(site_dir / "ropes" / f"{name}.png", rope * np.uint8(255))
+                else:
+                    jpeg, image, mask, meta = render(*args)
+                    (site_dir / "ropes" / f"{name}.png").unlink(missing_ok=True)  # of an earlier "seen" run
                 write_bytes(site_dir / "images" / f"{name}.jpg", jpeg)
                 write_image(site_dir / "masks" / f"{name}.png", mask * np.uint8(255))
                 lines.append(
@@ -135,7 +145,7 @@ def write_dataset(
                 bar.update(1)
             write_text(site_dir / "lines.jsonl", "\n".join(lines) + "\n")
             for name in sorted(stale):  # frames of an earlier, larger run
-                for path in (site_dir / "images" / f"{name}.jpg", site_dir / "masks" / f"{name}.png"):
+                for path in (site_dir / sub / f"{name}.{ext}" for sub, ext in STORED):
                     path.unlink(missing_ok=True)
             marker.unlink()
     seconds = time.perf_counter() - started
@@ -150,6 +160,7 @@ def write_dataset(
         "frames": total,
         "size": [w, h],
         "seed": int(seed),
+        "truth": truth,
         "seconds": round(seconds, 3),
         "frames_per_second": round(total / seconds, 2) if seconds > 0 else None,
         "preview": None if preview_path is None else str(preview_path),
