@@ -64,8 +64,8 @@ def write_dataset(
 
     plus OUT/preview.png (a contact sheet) with `preview`. With `truth` "seen" the masks mark only
     the rope a person can see (`frame.seen_mask`) and OUT/<site>/ropes/<name>.png the whole rope,
-    which the simulated expert of the labelling loop reads too (clvit.weak.expert). Site 'broad' draws every frame's look
-    from the whole broad space; `spaces` adds named sites drawn from parts of it, e.g.
+    which the simulated expert of the labelling loop reads too (clvit.weak.expert). Site 'broad'
+    draws every frame's look from the whole broad space; `spaces` adds named sites drawn from parts of it, e.g.
     {"train": BroadSpace().without(FAMILIES["tannic"]), "tannic": BroadSpace().only(FAMILIES["tannic"])}.
     Returns a summary dict (the CLI's --json).
     Frames listed in an earlier lines.jsonl but not rendered now are removed, so images, masks and
