@@ -2,7 +2,7 @@
 OpenCV held to one thread, so the number means "one core". The site styles and the broad space are
 timed in the same run, so on a loaded machine their ratio still means something.
 
-    .venv/bin/python bench/synth_speed.py [--size 960x540] [--frames 60]
+    .venv/bin/python bench/synth_speed.py [--size 960x540] [--frames 60]   (also the broad space with --truth seen)
 """
 
 from __future__ import annotations
@@ -32,12 +32,13 @@ def main() -> None:
     size = parse_size(args.size)
     render_frame("mexico", frame_rng(0, "warmup", 0), size)  # noise bank, first-call costs
     per_style = {}
-    for style in SITES + (CHALLENGE_SITE, BROAD_SITE):
+    seen = f"{BROAD_SITE}, truth seen"
+    for style in SITES + (CHALLENGE_SITE, BROAD_SITE, seen):
         wall, cpu = [], []
         for i in range(args.frames):
-            rng = frame_rng(1, style, i)
+            rng = frame_rng(1, style.split(",")[0], i)
             t0, c0 = time.perf_counter(), time.process_time()
-            render_frame(style, rng, size)
+            render_frame(style.split(",")[0], rng, size, truth="seen" if style == seen else "rope")
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
         per_style[style] = {
@@ -46,7 +47,7 @@ def main() -> None:
             "cpu_ms_median": round(1000 * float(np.median(cpu)), 1),
         }
     # CPU time too: on a shared machine the wall clock also counts other people's work
-    presets = [v for k, v in per_style.items() if k != BROAD_SITE]
+    presets = [v for k, v in per_style.items() if k not in (BROAD_SITE, seen)]
     wall_ms = float(np.mean([v["ms_median"] for v in presets]))
     cpu_ms = float(np.mean([v["cpu_ms_median"] for v in presets]))
     broad = per_style[BROAD_SITE]
@@ -59,6 +60,8 @@ def main() -> None:
         "broad_frames_per_second": round(1000 / broad["ms_median"], 1),
         "broad_frames_per_cpu_second": round(1000 / broad["cpu_ms_median"], 1),
         "broad_cost_vs_site_styles": round(broad["cpu_ms_median"] / cpu_ms, 2),
+        # the mask of what can be seen renders every frame twice (clvit synth --truth seen)
+        "seen_truth_cost_vs_broad": round(per_style[seen]["cpu_ms_median"] / broad["cpu_ms_median"], 2),
         "nproc": os.cpu_count(),
         "cpu": cpu_model(),
         "load_average_1min": round(os.getloadavg()[0], 2),
@@ -75,7 +78,8 @@ def main() -> None:
             f"site styles: {result['frames_per_second']} frames/s wall, {result['frames_per_cpu_second']} frames "
             f"per CPU second; broad: {result['broad_frames_per_second']} frames/s wall, "
             f"{result['broad_frames_per_cpu_second']} per CPU second ({result['broad_cost_vs_site_styles']}x the CPU "
-            f"time of a site-style frame) at {size[0]}x{size[1]}, one core "
+            f"time of a site-style frame; with --truth seen {result['seen_truth_cost_vs_broad']}x broad) "
+            f"at {size[0]}x{size[1]}, one core "
             f"({result['cpu']}, nproc {result['nproc']}, load {result['load_average_1min']})"
         )
 

@@ -5,7 +5,9 @@ For each family: render N frames of that family alone (a seed no training used),
 whose phase 1 is the shipped checkpoint (`clvit weak init --start shipped`; this script's `--start
 CKPT` takes another), and run the loop with the simulated expert for 3 phases (`clvit weak run
 --oracle`: accept at IoU 0.5 against the rendered truth, 8 % hand labels per phase, the last phase
-hand-labels every frame still rejected).
+hand-labels every frame still rejected). With `--truth seen` the pool is rendered with masks of
+only what can be seen of the rope (`clvit synth --truth seen`), and the expert judges as a person
+would: recall against what can be seen, precision against the whole rope.
 Prints and writes OUT/summary.json: per family the hand share, the labels per phase, the seconds,
 and how visible the lines are (`clvit.data.synth.line_contrast`: frames under 4 and 8 sRGB levels,
 where the starts so far traced almost nothing, so they end hand-labelled: a floor under the share).

@@ -10,6 +10,9 @@ All numbers are for the caveline class (pixels = 1):
                tolerance (Euclidean), a true pixel is found if a predicted pixel lies within it;
                tolerance_precision/recall are those shares over all pixels, tolerance_f1 their
                harmonic mean. A 3 px line shifted by 1 px scores ~1 here and ~0.5 IoU.
+               Where the truth marks only the rope a person can see (`clvit synth --truth
+               seen`), `update(..., rope=)` counts a predicted pixel correct near any of the
+               rope: a mask that follows the line on into the dark is not wrong.
 A ratio whose denominator is 0 is 1.0 when the set holds no caveline at all and none was
 predicted, else 0.0.
 """
@@ -53,18 +56,22 @@ class SegmentationScores:
         self.tol_pred_ok = self.pred_total = self.tol_true_found = self.true_total = 0
         self.per_image_iou: list[float] = []
 
-    def update(self, pred: np.ndarray, true: np.ndarray) -> float:
-        """Add one pair (HxW masks, non-zero = caveline); returns that image's IoU."""
+    def update(self, pred: np.ndarray, true: np.ndarray, rope: np.ndarray | None = None) -> float:
+        """Add one pair (HxW masks, non-zero = caveline); returns that image's IoU. `rope`: the
+        whole rope where `true` is the part of it that can be seen (tolerance precision only)."""
         p, t = _binary(pred), _binary(true)
         if p.shape != t.shape:
             raise ValueError(f"prediction {p.shape} and truth {t.shape} differ in size")
+        r = t if rope is None else _binary(rope)
+        if r.shape != t.shape:
+            raise ValueError(f"rope {r.shape} and truth {t.shape} differ in size")
         tp = int(np.logical_and(p, t).sum())
         self.tp += tp
         self.fp += int(p.sum()) - tp
         self.fn += int(t.sum()) - tp
         self.pred_total += int(p.sum())
         self.true_total += int(t.sum())
-        self.tol_pred_ok += int(np.logical_and(p, within_px(t, self.tolerance_px)).sum())
+        self.tol_pred_ok += int(np.logical_and(p, within_px(r, self.tolerance_px)).sum())
         self.tol_true_found += int(np.logical_and(t, within_px(p, self.tolerance_px)).sum())
         iou = mask_iou(p, t)
         self.per_image_iou.append(iou)

@@ -185,6 +185,8 @@ def test_nothing_predicted_on_a_set_with_caveline_scores_zero():
 def test_size_mismatch_names_both_shapes():
     with pytest.raises(ValueError, match=r"\(3, 3\).*\(4, 4\)"):
         SegmentationScores().update(np.zeros((3, 3)), np.zeros((4, 4)))
+    with pytest.raises(ValueError, match=r"rope \(4, 4\) and truth \(3, 3\)"):
+        SegmentationScores().update(np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((4, 4)))
 
 
 # --- properties -----------------------------------------------------------------------
@@ -248,12 +250,21 @@ def test_symmetric_and_bounded(pair, tolerance_px):
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)
-@given(mask_pairs(), st.sampled_from([1.0, 2.0, math.sqrt(5)]))
-def test_the_experts_tolerance_f1_of_an_ordinary_truth_is_the_reference(pair, tolerance_px):
-    """clvit.weak.expert.tolerance_f1 with the rope as its own seen part is the one-image
-    tolerance F1 of the brute-force reference (the simulated expert judges as `clvit eval` scores)."""
-    from clvit.weak.expert import tolerance_f1
-
-    p, t = pair
-    want = brute_scores([(p, t)], tolerance_px)["tolerance_f1"]
-    assert tolerance_f1(p, t, t, tolerance_px) == pytest.approx(want, abs=1e-12)
+@given(mask_pairs(), st.sampled_from([1.0, 2.0, math.sqrt(5)]), st.data())
+def test_a_rope_beside_the_seen_truth_changes_only_the_tolerance_precision(pair, tolerance_px, data):
+    """update(pred, seen, rope): tolerance precision is the share of predicted pixels within the
+    tolerance of the rope (brute force), every other number is that of (pred, seen) alone."""
+    p, seen = pair
+    rope = seen | data.draw(arrays(np.uint8, seen.shape, elements=st.sampled_from([0, 0, 1])))
+    s = SegmentationScores(tolerance_px=tolerance_px)
+    s.update(p, seen, rope)
+    got, plain = s.result(), brute_scores([(p, seen)], tolerance_px)
+    n = p.astype(bool).sum()
+    empty = not p.any() and not seen.any()
+    want_p = (p.astype(bool) & brute_within_px(rope, tolerance_px)).sum() / n if n else (1.0 if empty else 0.0)
+    assert got["tolerance_precision"] == pytest.approx(want_p, abs=1e-12)
+    for key in ("iou", "precision", "recall", "tolerance_recall", "mean_iou"):
+        assert got[key] == pytest.approx(plain[key], abs=1e-12), key
+    tol_r = plain["tolerance_recall"]
+    want_f1 = 2 * want_p * tol_r / (want_p + tol_r) if want_p + tol_r else (1.0 if empty else 0.0)
+    assert got["tolerance_f1"] == pytest.approx(want_f1, abs=1e-12)

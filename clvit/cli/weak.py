@@ -28,7 +28,8 @@ _PROJECT_HELP = "labelling project folder (made by 'clvit weak init')"
 _JSON_HELP = "print the result as JSON (fields: docs/weak-supervision.md, JSON fields)"
 _ORACLE_HELP = (
     "ground truth for the simulated expert: a folder of <frame name>.png masks, or a dataset "
-    "site folder with masks/ (never shown to the model)"
+    "site folder with masks/ (never shown to the model); a site made by 'clvit synth --truth seen' "
+    "also holds ropes/, and the expert then judges precision against the whole rope"
 )
 
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from ..errors import ClvitError
 from ..io import read_mask
-from ..metrics import mask_iou, within_px
+from ..metrics import SegmentationScores, mask_iou
 from .confidence import auto_verdict, calibrate_thresholds
 from .project import Frame, Project
 
@@ -135,26 +135,23 @@ def prediction_agreement(project: Project, frame: Frame, gt_dir: Path, phase: in
     would: recall against what can be seen, precision against the rope - a prediction that
     follows the rope on into the dark is not wrong, only unverifiable."""
     pred, true = prediction_and_truth(project, frame, gt_dir, phase)
-    rope_path = gt_dir.parent / "ropes" / f"{frame.name}.png"
-    rope = true_mask(rope_path.parent, frame, pred.shape) if rope_path.is_file() else true
-    return mask_iou(pred, true), tolerance_f1(pred, true, rope)
+    rope = rope_mask(gt_dir, frame, pred.shape)
+    scores = SegmentationScores(tolerance_px=2.0)
+    iou = scores.update(pred, true, rope)
+    result = scores.result()
+    if rope is not None and not true.any():
+        # Nothing of the rope can be seen, so nothing had to be found (recall 1): what is
+        # claimed is judged against the rope - a model may trace a line too faint for the rule.
+        precision = result["tolerance_precision"]
+        return iou, 2 * precision / (1 + precision)
+    return iou, result["tolerance_f1"]
 
 
-def tolerance_f1(pred: np.ndarray, seen: np.ndarray, rope: np.ndarray, tolerance_px: float = 2.0) -> float:
-    """Tolerance F1 of one prediction: precision against `rope`, recall against `seen`
-    (the same mask for an ordinary truth; then it equals clvit.metrics' tolerance_f1).
-
-    >>> seen = np.zeros((5, 20), np.uint8); seen[2, :10] = 1
-    >>> rope = seen.copy(); rope[2, 10:] = 1
-    >>> tolerance_f1(rope, seen, rope), round(tolerance_f1(rope, seen, seen), 3)  # the whole rope predicted
-    (1.0, 0.75)
-    """
-    p, s, r = pred > 0, seen > 0, rope > 0
-    if not p.any() and not s.any():
-        return 1.0
-    precision = int((p & within_px(r, tolerance_px)).sum()) / int(p.sum()) if p.any() else 1.0
-    recall = int((s & within_px(p, tolerance_px)).sum()) / int(s.sum()) if s.any() else 1.0
-    return 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+def rope_mask(gt_dir: Path, frame: Frame, shape: tuple[int, int]) -> np.ndarray | None:
+    """The whole rope of a frame whose true mask marks only what can be seen: SITE/ropes/<name>.png
+    beside SITE/masks (`clvit synth --truth seen`); None for an ordinary truth."""
+    path = gt_dir.parent / "ropes" / f"{frame.name}.png"
+    return true_mask(path.parent, frame, shape) if gt_dir.name == "masks" and path.is_file() else None
 
 
 def expert_verdicts(project: Project, phases: Iterable[int]) -> list[tuple[float, bool]]:
@@ -300,7 +297,7 @@ def sort_predictions(project: Project, gt: str | os.PathLike, policy: ExpertPoli
         "auto_error": counts["auto_wrong"] / auto if auto else 0.0,
         "spared_share": auto / counts["judged"] if counts["judged"] else 0.0,
         "label_iou_accepted": float(np.mean(accepted_ious)) if accepted_ious else None,
-        "accept_iou": accept_iou,
+        "accept_iou": accept_iou if policy.accept_tolerance_f1 is None else None,  # the rule that was used
         "accept_tolerance_f1": policy.accept_tolerance_f1,
         "auto_accept": auto_accept,
         "auto_reject": auto_reject,

@@ -24,7 +24,7 @@ import numpy as np
 from ..errors import ClvitError
 from ..io import read_image
 from .confidence import dominant_line, pearson, prediction_score, spearman
-from .expert import ExpertPolicy, annotate, resolve_ground_truth, sort_predictions, true_mask
+from .expert import ExpertPolicy, annotate, resolve_ground_truth, rope_mask, sort_predictions, true_mask
 from .project import Project
 
 BATCH = 4  # frames per forward pass when predicting
@@ -162,7 +162,8 @@ def evaluate_phase(
     project: Project, gt, phase: int | None = None, threads: int | None = None, progress: bool = True
 ) -> dict:
     """Phase `phase`'s model on every frame of the project against ground truth: the metrics of
-    clvit.metrics plus how well the confidence score ranks predictions by their IoU."""
+    clvit.metrics (judged as the expert judges: against ropes/ too where the truth is what can be
+    seen) plus how well the confidence score ranks predictions by their IoU."""
     from ..inference import Predictor
     from ..metrics import SegmentationScores
     from ..progress import progress_bar
@@ -178,7 +179,7 @@ def evaluate_phase(
         probs = predictor.probabilities([read_image(project.image_path(f)) for f in chunk])
         for frame, prob in zip(chunk, probs, strict=True):
             pred = prob > predictor.meta.threshold
-            ious.append(scores.update(pred, true_mask(gt_dir, frame, pred.shape)))
+            ious.append(scores.update(pred, true_mask(gt_dir, frame, pred.shape), rope_mask(gt_dir, frame, pred.shape)))
             line = dominant_line(prob)
             confidence.append(prediction_score(prob, line, predictor.meta.threshold))
     result = scores.result()

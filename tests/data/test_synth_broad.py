@@ -302,6 +302,6 @@ def test_seen_truth_dataset_writes_ropes_and_a_rope_rerun_removes_them(tmp_path)
     for r in records:
         seen = cv2.imread(str(site / r["mask"]), cv2.IMREAD_GRAYSCALE) > 0
         rope = cv2.imread(str(site / "ropes" / f"{r['name']}.png"), cv2.IMREAD_GRAYSCALE) > 0
-        assert r["truth"] == "seen" and not (seen & ~rope).any()
+        assert r["truth"] == "seen" and r["rope"] == f"ropes/{r['name']}.png" and not (seen & ~rope).any()
     assert main(["synth", str(tmp_path), "--sites", "broad", "--per-site", "3", "--size", "96x64"]) == 0
-    assert not list((site / "ropes").glob("*.png"))  # no stale rope beside a mask of the whole rope
+    assert not (site / "ropes").exists()  # no stale rope beside a mask of the whole rope

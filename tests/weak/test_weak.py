@@ -510,15 +510,17 @@ def test_seen_truth_expert_accepts_a_line_traced_on_into_the_dark(tmp_path):
     the whole rope is judged as a person would: recall against the seen half (1), precision
     against the rope (1), so tolerance F1 1 and accepted; against masks/ alone its precision
     would be about 0.5 (F1 about 0.67, rejected at 0.8). A prediction beside the rope is still
-    rejected, and an empty prediction of a frame with nothing seen is accepted."""
-    project = Project.create(tmp_path / "proj", _pool(tmp_path / "pool", 3), size=(W, H))
+    rejected. On a frame with nothing seen nothing had to be found: an empty prediction is
+    accepted, and so is one on the rope (precision 1), but not one beside it (precision 0)."""
+    project = Project.create(tmp_path / "proj", _pool(tmp_path / "pool", 5), size=(W, H))
     site = tmp_path / "site"
-    whole, beside, dark = project.frames()
+    whole, beside, dark, dark_on_rope, dark_beside = project.frames()
     rope = np.zeros((H, W), np.uint8)
     rope[30] = 1
     seen = rope.copy()
     seen[30, W // 2 :] = 0
-    for frame, pred_row, seen_mask in ((whole, 30, seen), (beside, 40, seen), (dark, None, 0 * seen)):
+    cases = [(whole, 30, seen), (beside, 40, seen), (dark, None, 0 * seen), (dark_on_rope, 30, 0 * seen)]
+    for frame, pred_row, seen_mask in cases + [(dark_beside, 40, 0 * seen)]:
         write_image(site / "masks" / f"{frame.name}.png", seen_mask * 255)
         write_image(site / "ropes" / f"{frame.name}.png", rope * 255)
         pred = np.zeros((H, W), np.uint8)
@@ -526,10 +528,16 @@ def test_seen_truth_expert_accepts_a_line_traced_on_into_the_dark(tmp_path):
             pred[pred_row] = 1
         project.record_prediction(frame, 1, "m", pred, 0.5)
     result = expert.sort_predictions(project, site, ExpertPolicy(accept_tolerance_f1=0.8))
-    assert (result["accepted"], result["rejected"]) == (2, 1)
-    assert project.frame(whole.name).status == "accepted" and project.frame(dark.name).status == "accepted"
+    assert (result["accepted"], result["rejected"]) == (3, 2)
+    assert [project.frame(f.name).status for f in (whole, dark, dark_on_rope)] == ["accepted"] * 3
     assert project.decisions(whole.id)[-1].detail["tolerance_f1"] == 1.0
-    # without ropes/ the same prediction is held to the seen half: precision 50/96 within 2 px ~ 0.53
+    # without the rope the same prediction is held to the seen half: precision 50/96 within 2 px,
+    # recall 1 - also when the masks are a plain folder that a ropes/ folder merely lies beside
+    held_to_the_seen_half = pytest.approx(2 * (50 / 96) / (1 + 50 / 96))
+    plain = tmp_path / "plain"
+    shutil.copytree(site / "masks", plain / "gt")
+    shutil.copytree(site / "ropes", plain / "ropes")
+    assert expert.prediction_agreement(project, whole, plain / "gt")[1] == held_to_the_seen_half
+    assert expert.prediction_agreement(project, whole, site / "masks")[1] == 1.0
     (site / "ropes" / f"{whole.name}.png").unlink()
-    pred, true = expert.prediction_and_truth(project, whole, site / "masks")
-    assert expert.tolerance_f1(pred, true, true) == pytest.approx(2 * (50 / 96) / (1 + 50 / 96))
+    assert expert.prediction_agreement(project, whole, site / "masks")[1] == held_to_the_seen_half

@@ -133,6 +133,7 @@ def write_dataset(
                             "name": name,
                             "image": f"images/{name}.jpg",
                             "mask": f"masks/{name}.png",
+                            **({"rope": f"ropes/{name}.png"} if truth == "seen" else {}),
                             "site": site,
                             **meta,
                         },
@@ -147,6 +148,8 @@ def write_dataset(
             for name in sorted(stale):  # frames of an earlier, larger run
                 for path in (site_dir / sub / f"{name}.{ext}" for sub, ext in STORED):
                     path.unlink(missing_ok=True)
+            if truth == "rope" and (site_dir / "ropes").is_dir() and not any((site_dir / "ropes").iterdir()):
+                (site_dir / "ropes").rmdir()  # emptied of an earlier "seen" run's ropes
             marker.unlink()
     seconds = time.perf_counter() - started
     preview_path = None
