@@ -97,7 +97,8 @@ def line_contrast(style: str, rng: np.random.Generator, size=(960, 540), conditi
 
 def _rope_difference(image: np.ndarray, bare: np.ndarray) -> np.ndarray:
     """Per pixel, the largest per-channel sRGB difference the ropes make (HxW float32)."""
-    return np.abs(image.astype(np.int16) - bare.astype(np.int16)).max(axis=2).astype(np.float32)
+    r, g, b = cv2.split(cv2.absdiff(image, bare))  # |a - b| of two uint8 images fits in uint8
+    return cv2.max(cv2.max(r, g), b).astype(np.float32)
 
 
 def seen_mask(mask: np.ndarray, difference: np.ndarray, line_width_px: float, levels: float = SEEN_LEVELS):
