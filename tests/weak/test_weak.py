@@ -511,7 +511,8 @@ def test_seen_truth_expert_accepts_a_line_traced_on_into_the_dark(tmp_path):
     against the rope (1), so tolerance F1 1 and accepted; against masks/ alone its precision
     would be about 0.5 (F1 about 0.67, rejected at 0.8). A prediction beside the rope is still
     rejected. On a frame with nothing seen nothing had to be found: an empty prediction is
-    accepted, and so is one on the rope (precision 1), but not one beside it (precision 0)."""
+    accepted, and so is one on the rope (precision 1), but not one half beside it (precision 1/2,
+    recall 1: F1 2/3)."""
     project = Project.create(tmp_path / "proj", _pool(tmp_path / "pool", 5), size=(W, H))
     site = tmp_path / "site"
     whole, beside, dark, dark_on_rope, dark_beside = project.frames()
@@ -526,11 +527,14 @@ def test_seen_truth_expert_accepts_a_line_traced_on_into_the_dark(tmp_path):
         pred = np.zeros((H, W), np.uint8)
         if pred_row is not None:
             pred[pred_row] = 1
+        if frame is dark_beside:
+            pred[30] = 1
         project.record_prediction(frame, 1, "m", pred, 0.5)
     result = expert.sort_predictions(project, site, ExpertPolicy(accept_tolerance_f1=0.8))
     assert (result["accepted"], result["rejected"]) == (3, 2)
     assert [project.frame(f.name).status for f in (whole, dark, dark_on_rope)] == ["accepted"] * 3
     assert project.decisions(whole.id)[-1].detail["tolerance_f1"] == 1.0
+    assert project.decisions(dark_beside.id)[-1].detail["tolerance_f1"] == pytest.approx(2 / 3, abs=1e-4)
     # without the rope the same prediction is held to the seen half: precision 50/96 within 2 px,
     # recall 1 - also when the masks are a plain folder that a ropes/ folder merely lies beside
     held_to_the_seen_half = pytest.approx(2 * (50 / 96) / (1 + 50 / 96))

@@ -119,7 +119,7 @@ def seen_mask(mask: np.ndarray, difference: np.ndarray, line_width_px: float, le
     weight = cv2.boxFilter(on.astype(np.float32), -1, (window, window), normalize=False)
     total = cv2.boxFilter(np.where(on, difference, 0).astype(np.float32), -1, (window, window), normalize=False)
     seen = (on & (total >= levels * np.maximum(weight, 1e-6))).astype(np.uint8)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(seen, connectivity=8)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(seen, connectivity=8)
     too_small = stats[:, cv2.CC_STAT_AREA] < window * max(1.0, float(line_width_px))
     too_small[0] = False
     seen[too_small[labels]] = 0
