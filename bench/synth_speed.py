@@ -33,15 +33,16 @@ def main() -> None:
     render_frame("mexico", frame_rng(0, "warmup", 0), size)  # noise bank, first-call costs
     per_style = {}
     seen = f"{BROAD_SITE}, truth seen"
-    for style in SITES + (CHALLENGE_SITE, BROAD_SITE, seen):
+    runs = [(style, style, "rope") for style in SITES + (CHALLENGE_SITE, BROAD_SITE)] + [(seen, BROAD_SITE, "seen")]
+    for label, style, truth in runs:
         wall, cpu = [], []
         for i in range(args.frames):
-            rng = frame_rng(1, style.split(",")[0], i)
+            rng = frame_rng(1, style, i)
             t0, c0 = time.perf_counter(), time.process_time()
-            render_frame(style.split(",")[0], rng, size, truth="seen" if style == seen else "rope")
+            render_frame(style, rng, size, truth=truth)
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
-        per_style[style] = {
+        per_style[label] = {
             "ms_median": round(1000 * float(np.median(wall)), 1),
             "ms_p90": round(1000 * float(np.percentile(wall, 90)), 1),
             "cpu_ms_median": round(1000 * float(np.median(cpu)), 1),

@@ -89,23 +89,25 @@ def line_contrast(style: str, rng: np.random.Generator, size=(960, 540), conditi
         >>> line_contrast("broad", rng, (320, 180), line_colour="black", water="tannic") < 8
         True
     """
-    _, image, mask, _ = render(style, copy.deepcopy(rng), size, condition, space, look)
-    _, bare, _, _ = render(style, copy.deepcopy(rng), size, condition, space, look, lines=False)
-    difference = _rope_difference(image, bare)
+    _, _, mask, _, difference = _with_bare_render(style, copy.deepcopy(rng), size, condition, space, look)
     return float(np.median(difference[mask > 0])) if mask.any() else 0.0
 
 
-def _rope_difference(image: np.ndarray, bare: np.ndarray) -> np.ndarray:
-    """Per pixel, the largest per-channel sRGB difference the ropes make (HxW float32)."""
+def _with_bare_render(style, rng, size, condition, space, fixed):
+    """render, plus per pixel the largest per-channel sRGB difference the ropes make (HxW
+    float32): the frame rendered a second time from a copy of `rng` with its ropes drawn aside."""
+    bare_rng = copy.deepcopy(rng)
+    jpeg, image, rope, meta = render(style, rng, size, condition, space, fixed)
+    _, bare, _, _ = render(style, bare_rng, size, condition, space, fixed, lines=False)
     r, g, b = cv2.split(cv2.absdiff(image, bare))  # |a - b| of two uint8 images fits in uint8
-    return cv2.max(cv2.max(r, g), b).astype(np.float32)
+    return jpeg, image, rope, meta, cv2.max(cv2.max(r, g), b).astype(np.float32)
 
 
 def seen_mask(mask: np.ndarray, difference: np.ndarray, line_width_px: float, levels: float = SEEN_LEVELS):
     """The part of the rope a person can see: the mask pixels whose contrast, averaged over a
     short stretch of the line (a window 2 % of the frame wide, so sensor-level flicker along a
     thin rope does not cut it into dashes), is at least `levels` sRGB levels; runs shorter than
-    the window are dropped. `difference` is `_rope_difference` of the frame and its bare render.
+    the window are dropped. `difference`: what the ropes change, from `_with_bare_render`.
 
         >>> mask = np.zeros((20, 100), np.uint8); mask[10, 5:95] = 1
         >>> difference = np.zeros((20, 100), np.float32); difference[10, 5:50] = 30.0; difference[10, 50:95] = 2.0
@@ -176,10 +178,8 @@ def render(style, rng, size, condition=None, space=None, fixed=None, lines=True,
 
 def render_seen(style, rng, size, condition=None, space=None, fixed=None):
     """render with truth "seen", keeping both masks: (jpeg, image, rope mask, seen mask, meta)."""
-    bare_rng = copy.deepcopy(rng)
-    jpeg, image, rope, meta = render(style, rng, size, condition, space, fixed)
-    _, bare, _, _ = render(style, bare_rng, size, condition, space, fixed, lines=False)
-    seen = seen_mask(rope, _rope_difference(image, bare), meta["width_px"])
+    jpeg, image, rope, meta, difference = _with_bare_render(style, rng, size, condition, space, fixed)
+    seen = seen_mask(rope, difference, meta["width_px"])
     share = float(seen.sum()) / float(rope.sum()) if rope.any() else 1.0
     return jpeg, image, rope, seen, {**meta, "truth": "seen", "seen_share": round(share, 3)}
 
