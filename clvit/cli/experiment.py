@@ -146,6 +146,13 @@ def add_generalise(exp_sub) -> None:
     p.add_argument("--minutes", type=float, default=None, help="training time budget")
     p.add_argument("--batch", type=int, default=8, help="images per step (default 8)")
     p.add_argument("--seed", type=int, default=0, help="rendering and training seed (default 0)")
+    p.add_argument(
+        "--truth",
+        choices=("rope", "seen"),
+        default="rope",
+        help="what the masks mark: the whole rope, or only what a person can see of it, as the labelling "
+        "loop's expert judges (clvit synth --truth; seen renders each frame twice) (default rope)",
+    )
     add_config_arguments(p, TrainConfig, only=GENERALISE_OPTIONS)
     p.add_argument("--weights", default=None, metavar="CKPT", help="score this checkpoint instead of training one")
     p.add_argument("--json", action="store_true", help="print generalise.json to stdout")
@@ -171,6 +178,7 @@ def run_generalise(args) -> int:
         weights=args.weights,
         presets=args.presets,
         train_options=config_from_args(args, TrainConfig, only=GENERALISE_OPTIONS),
+        truth=args.truth,
         progress=not args.json,
     )
     sys.stdout.write((json.dumps(result, indent=2) if args.json else generalise_markdown(result)).rstrip("\n") + "\n")

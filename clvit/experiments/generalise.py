@@ -98,6 +98,7 @@ def generalise(
     presets: int = 0,
     model_kwargs: dict | None = None,
     train_options: dict | None = None,
+    truth: str = "rope",
     progress: bool = True,
 ) -> dict:
     """Run the protocol; returns (and writes to OUT/generalise.json) the scores per family.
@@ -106,8 +107,12 @@ def generalise(
     cannot say which families trained it, unless it was trained by this protocol). `train_options`
     are more TrainConfig fields (e.g. max_steps, augment, lambda_thin). With `presets` N the three
     site styles (florida, mexico, spain) are trained on too, N frames each, and scored on N fresh
-    frames each (another seed), so a broad model can be held against models of those styles."""
+    frames each (another seed), so a broad model can be held against models of those styles.
+    With `truth` "seen" every frame's mask marks only the rope a person can see (`clvit synth
+    --truth seen`): the model trains on that, and is scored as the labelling loop's expert
+    scores (recall against what can be seen, precision against the whole rope)."""
     from ..data.synth import FAMILIES, SITES, BroadSpace, write_dataset
+    from ..data.synth.writer import TRUTHS
 
     out = Path(out)
     families = list(families)
@@ -122,6 +127,8 @@ def generalise(
     ):
         if value < 1:
             raise ClvitError(f"{what} {value}: must be at least 1")
+    if truth not in TRUTHS:
+        raise ClvitError(f"--truth {truth}: choose one of {', '.join(TRUTHS)}")
     if presets < 0:
         raise ClvitError(f"preset frames {presets}: must be 0 or more")
     if weights is None and (out / "run" / "state.safetensors").exists():
@@ -136,16 +143,28 @@ def generalise(
         f"[1/3] rendering {train_frames} training and {val_frames} validation frames without "
         f"{', '.join(families)}, and {test_frames} frames of each held-out family at {size[0]}x{size[1]}"
     )
-    write_dataset(data, [], per_site=train_frames, size=size, seed=seed, progress=progress, spaces={TRAIN_SITE: seen})
-    write_dataset(data, [], per_site=val_frames, size=size, seed=seed, progress=progress, spaces={VAL_SITE: seen})
+    write_dataset(
+        data, [], per_site=train_frames, size=size, seed=seed, progress=progress, spaces={TRAIN_SITE: seen}, truth=truth
+    )
+    write_dataset(
+        data, [], per_site=val_frames, size=size, seed=seed, progress=progress, spaces={VAL_SITE: seen}, truth=truth
+    )
     tests = {
         name: space.without(*(FAMILIES[o] for o in families if o != name)).only(FAMILIES[name]) for name in families
     }
-    write_dataset(data, [], per_site=test_frames, size=size, seed=seed, progress=progress, spaces=tests)
+    write_dataset(data, [], per_site=test_frames, size=size, seed=seed, progress=progress, spaces=tests, truth=truth)
     preset_sites = list(SITES) if presets else []
     if presets:
-        write_dataset(data, preset_sites, per_site=presets, size=size, seed=seed, progress=progress)
-        write_dataset(out / "preset-test", preset_sites, per_site=presets, size=size, seed=seed + 1, progress=progress)
+        write_dataset(data, preset_sites, per_site=presets, size=size, seed=seed, progress=progress, truth=truth)
+        write_dataset(
+            out / "preset-test",
+            preset_sites,
+            per_site=presets,
+            size=size,
+            seed=seed + 1,
+            progress=progress,
+            truth=truth,
+        )
     render_s = time.perf_counter() - t0
 
     train_record = None
@@ -182,6 +201,7 @@ def generalise(
         "model": model,
         "size": list(size),
         "seed": seed,
+        "truth": truth,
         "frames": {"train": train_frames, "val": val_frames, "test_per_family": test_frames},
         "training": train_record,
         "families": {name: {"definition": _definition(FAMILIES[name]), **sites[name]} for name in families},
@@ -218,7 +238,7 @@ def _train(cfg, say) -> tuple[Path, dict]:
 
 def _score(data: Path, site: str, weights) -> dict:
     """Model and classic detector on the same frames of one site."""
-    from ..data.dataset import find_samples
+    from ..data.dataset import find_samples, rope_path
     from ..inference import Predictor
     from ..lines import detect_lines
     from .demo import classic_caveline_mask
@@ -229,9 +249,11 @@ def _score(data: Path, site: str, weights) -> dict:
     samples = find_samples(data, [site])
     for sample in samples:
         image, true = read_image(sample.image), read_mask(sample.mask)
-        true_line = detect_lines(true).dominant
+        rope = read_mask(path) if (path := rope_path(sample.mask)) else None
+        # The line's geometry is the rope's, where it is known beyond what can be seen.
+        true_line = detect_lines(true if rope is None else rope).dominant
         for name, pred in (("model", predictor.mask(image)), ("classic", classic_caveline_mask(image))):
-            scores[name].update(pred, true)
+            scores[name].update(pred, true, rope)
             errors[name].update(pred, true_line)
     return {
         "frames": len(samples),
@@ -266,6 +288,12 @@ def generalise_markdown(result: dict) -> str:
             f"{result['size'][0]}x{result['size'][1]}, next to the classic detector (top-hat + Otsu) "
             "on the same frames. "
             "All frames are rendered (clvit synth, broad space); no real footage."
+            + (
+                " Masks mark only the rope a person can see (`--truth seen`): recall is judged against that, "
+                "precision against the whole rope."
+                if result.get("truth") == "seen"
+                else ""
+            )
         ),
         "",
         (

@@ -150,8 +150,10 @@ def prediction_agreement(project: Project, frame: Frame, gt_dir: Path, phase: in
 def rope_mask(gt_dir: Path, frame: Frame, shape: tuple[int, int]) -> np.ndarray | None:
     """The whole rope of a frame whose true mask marks only what can be seen: SITE/ropes/<name>.png
     beside SITE/masks (`clvit synth --truth seen`); None for an ordinary truth."""
-    path = gt_dir.parent / "ropes" / f"{frame.name}.png"
-    return true_mask(path.parent, frame, shape) if gt_dir.name == "masks" and path.is_file() else None
+    from ..data.dataset import rope_path
+
+    path = rope_path(gt_dir / f"{frame.name}.png")
+    return true_mask(path.parent, frame, shape) if path else None
 
 
 def expert_verdicts(project: Project, phases: Iterable[int]) -> list[tuple[float, bool]]:

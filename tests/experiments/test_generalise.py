@@ -119,3 +119,49 @@ def test_cli_scores_given_weights_and_rejects_bad_families(tiny_checkpoint, tmp_
     assert main(["experiment", "generalise", "--out", str(tmp_path / "h"), "--families", "atlantis"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error:") and "atlantis" in err and err.count("\n") == 1
+
+
+def test_seen_truth_is_scored_as_the_expert_scores(tmp_path, monkeypatch):
+    """A prediction of the whole rope where only its left half can be seen: recall (against the
+    seen half) 1 and precision (against the rope) 1, so tolerance F1 1. Scored against the seen
+    half alone, 58 of its 112 pixels lie within 2 px of the 56 seen ones (the seen half and two
+    columns past its end): precision 58/112, F1 2p/(1+p). The line's geometry is the rope's."""
+    import clvit.experiments.generalise as g
+    import clvit.inference
+    from clvit.io import write_image
+
+    rope = np.zeros((72, 128), np.uint8)
+    rope[36, 8:120] = 255  # a horizontal line through the middle
+    seen = rope.copy()
+    seen[:, 64:] = 0
+    site = tmp_path / "data" / "s"
+    for folder, mask in (("masks", seen), ("ropes", rope)):
+        (site / folder).mkdir(parents=True)
+        write_image(site / folder / "s_00000.png", mask)
+    (site / "images").mkdir()
+    write_image(site / "images" / "s_00000.png", np.zeros((72, 128, 3), np.uint8))
+
+    class WholeRope:
+        def mask(self, image):
+            return rope > 0
+
+    monkeypatch.setattr(clvit.inference.Predictor, "from_weights", staticmethod(lambda weights: WholeRope()))
+    scored = g._score(tmp_path / "data", "s", "stub")["model"]
+    assert scored["tolerance_f1"] == pytest.approx(1.0)
+    assert scored["angle_error_deg_median"] == pytest.approx(0.0, abs=0.5) and scored["line_found"] == 1.0
+    for p in (site / "ropes").iterdir():
+        p.unlink()
+    p = 58 / 112
+    assert g._score(tmp_path / "data", "s", "stub")["model"]["tolerance_f1"] == pytest.approx(2 * p / (1 + p), abs=1e-3)
+
+
+def test_cli_truth_seen_renders_ropes_and_says_so(tiny_checkpoint, tmp_path, capsys):
+    args = ["experiment", "generalise", "--out", str(tmp_path / "g"), "--families", "clay", "--size", "128x72"]
+    args += ["--train-frames", "1", "--val-frames", "1", "--test-frames", "2", "--weights", str(tiny_checkpoint)]
+    assert main([*args, "--truth", "seen", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["truth"] == "seen" and result["families"]["clay"]["frames"] == 2
+    assert len(list((tmp_path / "g" / "data" / "clay" / "ropes").iterdir())) == 2
+    assert "can see" in (tmp_path / "g" / "generalise.md").read_text()
+    assert main([*args, "--truth", "hazy"]) == 2
+    assert "hazy" in capsys.readouterr().err
