@@ -2,9 +2,11 @@
 their line is (`clvit.data.synth.line_contrast`, sRGB levels), and per bin how many a checkpoint
 traces (tolerance F1 >= 0.8 at 2 px: what the simulated expert accepts with
 `--accept-tolerance-f1 0.8`). The frames are bench/weak_from_shipped.py's pools (same seed, size
-and count), so the table says where that loop's hand labels go.
+and count), so the table says where that loop's hand labels go, and the traced count is what the
+loop's phase 1 accepts: a minute's proxy for a start, where the loop takes half an hour. With
+`--truth seen` the frames are judged as that loop's expert judges them with `--truth seen`.
 
-    OMP_NUM_THREADS=1 .venv/bin/python bench/line_visibility.py --frames 60 [--weights CKPT] [--json]
+    OMP_NUM_THREADS=1 .venv/bin/python bench/line_visibility.py --frames 60 [--weights CKPT] [--truth seen] [--json]
 
 Rendered data only.
 """
@@ -20,10 +22,11 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from clvit.checkpoint import read_meta  # noqa: E402
-from clvit.data.synth import FAMILIES, BroadSpace, frame_rng, line_contrast, render_frame  # noqa: E402
+from clvit.data.synth import FAMILIES, BroadSpace, frame_rng, line_contrast  # noqa: E402
+from clvit.data.synth.frame import render, render_seen  # noqa: E402
 from clvit.inference import Predictor  # noqa: E402
-from clvit.metrics import SegmentationScores  # noqa: E402
 from clvit.shipped import SHIPPED_WEIGHTS  # noqa: E402
+from clvit.weak.expert import judge  # noqa: E402
 
 BINS = (0, 4, 8, 16, 32, 64, 256)  # sRGB levels
 
@@ -34,6 +37,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--seed", type=int, default=777)
     ap.add_argument("--weights", default=None, help="checkpoint to score (default: the shipped one)")
+    ap.add_argument(
+        "--truth", choices=("rope", "seen"), default="rope", help="judge against the whole rope, or as seen"
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     weights = args.weights or SHIPPED_WEIGHTS
@@ -41,16 +47,19 @@ def main() -> None:
     size = (meta.width, meta.height)
     predictor = Predictor.from_weights(weights, threads=1)
     space = BroadSpace()
-    report = {"weights": str(weights), "frames": args.frames, "seed": args.seed, "bins": list(BINS), "families": {}}
+    report = {"weights": str(weights), "truth": args.truth, "frames": args.frames, "seed": args.seed}
+    report.update(size=list(size), bins=list(BINS), families={})
     for family in args.families.split(","):
         only = space.only(FAMILIES[family])
         contrast, traced = [], []
         for i in range(args.frames):
-            image, mask, _ = render_frame("broad", frame_rng(args.seed, family, i), size, space=only)
+            rng = frame_rng(args.seed, family, i)
+            if args.truth == "seen":
+                _, image, rope, mask, _ = render_seen("broad", rng, size, space=only)
+            else:
+                (_, image, mask, _), rope = render("broad", rng, size, space=only), None
             contrast.append(line_contrast("broad", frame_rng(args.seed, family, i), size, space=only))
-            scores = SegmentationScores(tolerance_px=2.0)
-            scores.update(predictor.probabilities([image])[0] > meta.threshold, mask)
-            traced.append(scores.result()["tolerance_f1"] >= 0.8)
+            traced.append(judge(predictor.probabilities([image])[0] > meta.threshold, mask, rope)[1] >= 0.8)
         contrast, traced = np.asarray(contrast), np.asarray(traced)
         rows = []
         for lo, hi in zip(BINS, BINS[1:], strict=False):
@@ -61,9 +70,14 @@ def main() -> None:
         print(json.dumps(report, indent=2))
         return
     print(f"{weights}: frames traced (tolerance F1 >= 0.8) / frames, by the line's contrast in sRGB levels")
-    print("family".ljust(12) + "".join(f"{lo}-{hi}".rjust(10) for lo, hi in zip(BINS, BINS[1:], strict=False)))
+    print(
+        "family".ljust(12)
+        + "".join(f"{lo}-{hi}".rjust(10) for lo, hi in zip(BINS, BINS[1:], strict=False))
+        + "all".rjust(10)
+    )
     for family, r in report["families"].items():
-        print(family.ljust(12) + "".join(f"{b['traced']}/{b['frames']}".rjust(10) for b in r["bins"]))
+        cells = [f"{b['traced']}/{b['frames']}" for b in r["bins"]] + [f"{r['traced']}/{args.frames}"]
+        print(family.ljust(12) + "".join(c.rjust(10) for c in cells))
 
 
 if __name__ == "__main__":

@@ -128,14 +128,19 @@ def prediction_iou(project: Project, frame: Frame, gt_dir: Path, phase: int | No
 
 
 def prediction_agreement(project: Project, frame: Frame, gt_dir: Path, phase: int | None = None) -> tuple[float, float]:
-    """(IoU, tolerance F1 at 2 px) of the frame's (latest) prediction against its true mask.
-
-    Where the truth marks only the rope a person can see and a ropes/ folder beside masks/
-    holds the whole rope (`clvit synth --truth seen`), the tolerance F1 is judged as a person
-    would: recall against what can be seen, precision against the rope - a prediction that
-    follows the rope on into the dark is not wrong, only unverifiable."""
+    """(IoU, tolerance F1 at 2 px) of the frame's (latest) prediction against its true mask,
+    judged as `judge` judges (against the whole rope too, where a ropes/ folder holds it)."""
     pred, true = prediction_and_truth(project, frame, gt_dir, phase)
-    rope = rope_mask(gt_dir, frame, pred.shape)
+    return judge(pred, true, rope_mask(gt_dir, frame, pred.shape))
+
+
+def judge(pred: np.ndarray, true: np.ndarray, rope: np.ndarray | None = None) -> tuple[float, float]:
+    """(IoU, tolerance F1 at 2 px) of a predicted mask, as the simulated expert weighs it.
+
+    Where `true` marks only the rope a person can see and `rope` the whole of it (`clvit synth
+    --truth seen`), the tolerance F1 is judged as a person would: recall against what can be
+    seen, precision against the rope - a prediction that follows the rope on into the dark is
+    not wrong, only unverifiable."""
     scores = SegmentationScores(tolerance_px=2.0)
     iou = scores.update(pred, true, rope)
     result = scores.result()
