@@ -26,14 +26,6 @@ class Sample:
     weight: float = 1.0  # weak labels may count for less than hand labels
 
 
-def rope_path(mask: Path) -> Path | None:
-    """The whole rope beside a mask that marks only what can be seen (`clvit synth --truth
-    seen`): SITE/ropes/<name>.png for SITE/masks/<name>.png; None for an ordinary mask."""
-    mask = Path(mask)
-    path = mask.parent.parent / "ropes" / mask.name
-    return path if mask.parent.name == "masks" and path.is_file() else None
-
-
 def find_samples(root: str | Path, sites: list[str] | str, require_masks: bool = True) -> list[Sample]:
     """Every image of the given sites, paired with its mask; checked so training never starts on
     broken data (missing folder, no images, image without mask, mask of another size)."""

@@ -238,7 +238,8 @@ def _train(cfg, say) -> tuple[Path, dict]:
 
 def _score(data: Path, site: str, weights) -> dict:
     """Model and classic detector on the same frames of one site."""
-    from ..data.dataset import find_samples, rope_path
+    from ..data.dataset import find_samples
+    from ..data.synth.writer import read_rope
     from ..inference import Predictor
     from ..lines import detect_lines
     from .demo import classic_caveline_mask
@@ -249,7 +250,7 @@ def _score(data: Path, site: str, weights) -> dict:
     samples = find_samples(data, [site])
     for sample in samples:
         image, true = read_image(sample.image), read_mask(sample.mask)
-        rope = read_mask(path) if (path := rope_path(sample.mask)) else None
+        rope = read_rope(sample.mask, true.shape)
         # The line's geometry is the rope's, where it is known beyond what can be seen.
         true_line = detect_lines(true if rope is None else rope).dominant
         for name, pred in (("model", predictor.mask(image)), ("classic", classic_caveline_mask(image))):

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..data.synth.writer import read_rope
 from ..errors import ClvitError
 from ..io import read_mask
 from ..metrics import SegmentationScores, mask_iou
@@ -155,10 +156,7 @@ def judge(pred: np.ndarray, true: np.ndarray, rope: np.ndarray | None = None) ->
 def rope_mask(gt_dir: Path, frame: Frame, shape: tuple[int, int]) -> np.ndarray | None:
     """The whole rope of a frame whose true mask marks only what can be seen: SITE/ropes/<name>.png
     beside SITE/masks (`clvit synth --truth seen`); None for an ordinary truth."""
-    from ..data.dataset import rope_path
-
-    path = rope_path(gt_dir / f"{frame.name}.png")
-    return true_mask(path.parent, frame, shape) if path else None
+    return read_rope(gt_dir / f"{frame.name}.png", shape)
 
 
 def expert_verdicts(project: Project, phases: Iterable[int]) -> list[tuple[float, bool]]:

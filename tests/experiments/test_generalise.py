@@ -11,6 +11,7 @@ import yaml
 from conftest import TINY_CLVIT
 
 from clvit.cli import main
+from clvit.errors import ClvitError
 from clvit.experiments.generalise import LineErrors, dominant_line_error, generalise
 from clvit.lines import Line, detect_lines
 
@@ -153,6 +154,9 @@ def test_seen_truth_is_scored_as_the_expert_scores(tmp_path, monkeypatch):
         p.unlink()
     p = 58 / 112
     assert g._score(tmp_path / "data", "s", "stub")["model"]["tolerance_f1"] == pytest.approx(2 * p / (1 + p), abs=1e-3)
+    write_image(site / "ropes" / "s_00000.png", np.zeros((36, 64), np.uint8))  # a rope of another size
+    with pytest.raises(ClvitError, match=r"ropes/s_00000\.png: rope mask is 64x36, its truth is 128x72"):
+        g._score(tmp_path / "data", "s", "stub")
 
 
 def test_cli_truth_seen_renders_ropes_and_says_so(tiny_checkpoint, tmp_path, capsys):

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from ...errors import ClvitError
-from ...io import write_bytes, write_image, write_text
+from ...io import read_mask, write_bytes, write_image, write_text
 from .frame import TRUTHS, frame_rng, render, render_seen
 from .presets import BROAD_SITE, CHALLENGE_CONDITIONS, CHALLENGE_SITE, SITES, BroadSpace
 
@@ -42,6 +42,20 @@ def parse_sites(sites, extra=()) -> list[str]:
 
 # What a site folder holds while `clvit synth` renders it; removed once the site is complete.
 INCOMPLETE_MARKER = ".clvit-synth-incomplete"
+
+
+def read_rope(mask: str | Path, shape: tuple[int, int]) -> np.ndarray | None:
+    """The whole rope beside a mask that marks only what can be seen (truth "seen"):
+    SITE/ropes/<name>.png for SITE/masks/<name>.png, checked to be `shape` (rows, columns);
+    None for an ordinary mask, or one that a ropes/ folder merely lies beside."""
+    mask = Path(mask)
+    path = mask.parent.parent / "ropes" / mask.name
+    if mask.parent.name != "masks" or not path.is_file():
+        return None
+    rope = read_mask(path)
+    if rope.shape != tuple(shape):
+        raise ClvitError(f"{path}: rope mask is {rope.shape[1]}x{rope.shape[0]}, its truth is {shape[1]}x{shape[0]}")
+    return rope
 
 
 def write_dataset(
