@@ -34,8 +34,11 @@ from clvit.weak.review import CSRF_HEADER
 CLIENTS, FRAMES_PER_CLIENT, OPS_PER_CLIENT = 4, 6, 400
 W, H = 32, 24
 STATUS_OF = {"accept": "accepted", "reject": "rejected", "hand_label": "hand_labelled"}
+# A shell that starts the tests in the background leaves SIGINT ignored, and Python then sets no
+# KeyboardInterrupt handler: the server restores it, so the clean restart below is a Ctrl-C.
 SERVE = (
-    "import sys\nfrom clvit.weak.review import make_server\n"
+    "import signal, sys\nsignal.signal(signal.SIGINT, signal.default_int_handler)\n"
+    "from clvit.weak.review import make_server\n"
     "server = make_server(sys.argv[1], port=int(sys.argv[2]), by='soak')\n"
     "print(server.server_port, flush=True)\n"
     "try:\n    server.serve_forever()\nexcept KeyboardInterrupt:\n    pass\n"
