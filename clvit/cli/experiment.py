@@ -111,6 +111,7 @@ def run_table1(args) -> int:
 
 def add_generalise(exp_sub) -> None:
     from ..data.synth import FAMILIES
+    from ..data.synth.frame import TRUTHS
 
     p = exp_sub.add_parser(
         "generalise",
@@ -148,7 +149,7 @@ def add_generalise(exp_sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="rendering and training seed (default 0)")
     p.add_argument(
         "--truth",
-        choices=("rope", "seen"),
+        choices=TRUTHS,
         default="rope",
         help="what the masks mark: the whole rope, or only what a person can see of it, as the labelling "
         "loop's expert judges (clvit synth --truth; seen renders each frame twice) (default rope)",

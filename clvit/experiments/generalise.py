@@ -108,11 +108,11 @@ def generalise(
     are more TrainConfig fields (e.g. max_steps, augment, lambda_thin). With `presets` N the three
     site styles (florida, mexico, spain) are trained on too, N frames each, and scored on N fresh
     frames each (another seed), so a broad model can be held against models of those styles.
-    With `truth` "seen" every frame's mask marks only the rope a person can see (`clvit synth
-    --truth seen`): the model trains on that, and is scored as the labelling loop's expert
-    scores (recall against what can be seen, precision against the whole rope)."""
+    `truth` is write_dataset's (checked there, before anything is written): with "seen" every
+    frame's mask marks only the rope a person can see (`clvit synth --truth seen`), the model
+    trains on that, and is scored as the labelling loop's expert scores (recall against what
+    can be seen, precision against the whole rope)."""
     from ..data.synth import FAMILIES, SITES, BroadSpace, write_dataset
-    from ..data.synth.writer import TRUTHS
 
     out = Path(out)
     families = list(families)
@@ -127,8 +127,6 @@ def generalise(
     ):
         if value < 1:
             raise ClvitError(f"{what} {value}: must be at least 1")
-    if truth not in TRUTHS:
-        raise ClvitError(f"--truth {truth}: choose one of {', '.join(TRUTHS)}")
     if presets < 0:
         raise ClvitError(f"preset frames {presets}: must be 0 or more")
     if weights is None and (out / "run" / "state.safetensors").exists():
