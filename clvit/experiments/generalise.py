@@ -186,9 +186,12 @@ def generalise(
         )
         weights, train_record = _train(config, say)
     say(f"[3/3] scoring {weights} and the classic detector on each family")
-    sites = {name: _score(data, name, weights) for name in families}
-    sites[VAL_SITE] = _score(data, VAL_SITE, weights)
-    preset_scores = {name: _score(out / "preset-test", name, weights) for name in preset_sites}
+    from ..inference import Predictor
+
+    predictor = Predictor.from_weights(weights)
+    sites = {name: score_site(data, name, predictor) for name in families}
+    sites[VAL_SITE] = score_site(data, VAL_SITE, predictor)
+    preset_scores = {name: score_site(out / "preset-test", name, predictor) for name in preset_sites}
     result = {
         "rendered": True,
         "trained_on": None
@@ -234,15 +237,13 @@ def _train(cfg, say) -> tuple[Path, dict]:
     }
 
 
-def _score(data: Path, site: str, weights) -> dict:
-    """Model and classic detector on the same frames of one site."""
+def score_site(data: Path, site: str, predictor) -> dict:
+    """A `Predictor` and the classic detector on the same frames of one site of DATA."""
     from ..data.dataset import find_samples
     from ..data.synth.writer import read_rope
-    from ..inference import Predictor
     from ..lines import detect_lines
     from .demo import classic_caveline_mask
 
-    predictor = Predictor.from_weights(weights)
     scores = {"model": SegmentationScores(), "classic": SegmentationScores()}
     errors = {"model": LineErrors(), "classic": LineErrors()}
     samples = find_samples(data, [site])

@@ -122,13 +122,12 @@ def test_cli_scores_given_weights_and_rejects_bad_families(tiny_checkpoint, tmp_
     assert err.startswith("error:") and "atlantis" in err and err.count("\n") == 1
 
 
-def test_seen_truth_is_scored_as_the_expert_scores(tmp_path, monkeypatch):
+def test_seen_truth_is_scored_as_the_expert_scores(tmp_path):
     """A prediction of the whole rope where only its left half can be seen: recall (against the
     seen half) 1 and precision (against the rope) 1, so tolerance F1 1. Scored against the seen
     half alone, 58 of its 112 pixels lie within 2 px of the 56 seen ones (the seen half and two
     columns past its end): precision 58/112, F1 2p/(1+p). The line's geometry is the rope's."""
     import clvit.experiments.generalise as g
-    import clvit.inference
     from clvit.io import write_image
 
     rope = np.zeros((72, 128), np.uint8)
@@ -146,17 +145,18 @@ def test_seen_truth_is_scored_as_the_expert_scores(tmp_path, monkeypatch):
         def mask(self, image):
             return rope > 0
 
-    monkeypatch.setattr(clvit.inference.Predictor, "from_weights", staticmethod(lambda weights: WholeRope()))
-    scored = g._score(tmp_path / "data", "s", "stub")["model"]
+    scored = g.score_site(tmp_path / "data", "s", WholeRope())["model"]
     assert scored["tolerance_f1"] == pytest.approx(1.0)
     assert scored["angle_error_deg_median"] == pytest.approx(0.0, abs=0.5) and scored["line_found"] == 1.0
     for p in (site / "ropes").iterdir():
         p.unlink()
     p = 58 / 112
-    assert g._score(tmp_path / "data", "s", "stub")["model"]["tolerance_f1"] == pytest.approx(2 * p / (1 + p), abs=1e-3)
+    assert g.score_site(tmp_path / "data", "s", WholeRope())["model"]["tolerance_f1"] == pytest.approx(
+        2 * p / (1 + p), abs=1e-3
+    )
     write_image(site / "ropes" / "s_00000.png", np.zeros((36, 64), np.uint8))  # a rope of another size
     with pytest.raises(ClvitError, match=r"ropes/s_00000\.png: rope mask is 64x36, its truth is 128x72"):
-        g._score(tmp_path / "data", "s", "stub")
+        g.score_site(tmp_path / "data", "s", WholeRope())
 
 
 def test_cli_truth_seen_renders_ropes_and_says_so(tiny_checkpoint, tmp_path, capsys):
