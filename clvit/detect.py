@@ -435,6 +435,7 @@ class DetectSummary:
     topic: str | None = None
     skipped_files: list = field(default_factory=list)  # unreadable files of a folder input
     fps: float | None = None  # once running: first frame written to the last (start-up left out)
+    model_input: str = ""  # WxH the model ran at (frames are resized to it)
     latencies_ms: list = field(default_factory=list, repr=False)
     written_s: list = field(default_factory=list, repr=False)  # perf_counter when each frame was written
 
@@ -452,6 +453,7 @@ class DetectSummary:
             "topic": self.topic,
             "skipped_files": self.skipped_files,
             "fps": None if self.fps is None else round(self.fps, 2),
+            "model_input": self.model_input,
         }
 
 
@@ -505,6 +507,7 @@ def run_detection(
     summary = DetectSummary(
         str(input), source.kind, str(out), lines_jsonl=str(out / "lines.jsonl"), topic=getattr(source, "topic", None)
     )
+    summary.model_input = f"{predictor.meta.width}x{predictor.meta.height}"
     video = open_bag = None
     if source.kind in ("video", "camera", "bag"):
         video = OverlayVideo(out / "overlay.mp4", (source.fps or 30.0) / every)

@@ -24,6 +24,7 @@ import tempfile
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -40,14 +41,23 @@ RUNTIMES = ("torch", "onnx", "openvino")
 
 
 @contextlib.contextmanager
-def _exported_onnx(checkpoint: Path) -> Iterator[Path]:
-    """The checkpoint exported at its own size to a temporary ONNX file (the graph `clvit
-    export` writes, so every runtime runs the same rewrites)."""
+def _exported_onnx(checkpoint: Path, size: tuple[int, int] | None = None) -> Iterator[Path]:
+    """The checkpoint exported at `size` (default its own) to a temporary ONNX file (the graph
+    `clvit export` writes, so every runtime runs the same rewrites)."""
     from .export import export_onnx
 
     model, meta = load_model(checkpoint)
     with tempfile.TemporaryDirectory(prefix="clvit-onnx-") as tmp:
-        yield export_onnx(model, Path(tmp) / "model.onnx", (meta.width, meta.height), meta=meta)
+        yield export_onnx(model, Path(tmp) / "model.onnx", size or (meta.width, meta.height), meta=meta)
+
+
+def _check_size(meta: ModelMeta, path: Path, size: tuple[int, int] | None) -> None:
+    """An exported model runs at the size it was exported at; another size needs the checkpoint."""
+    if size is not None and size != (meta.width, meta.height):
+        raise ClvitError(
+            f"{path}: exported to run at {meta.width}x{meta.height}, not {size[0]}x{size[1]}; give the "
+            "checkpoint (.safetensors) or export it again with --size"
+        )
 
 
 def default_streams(runtime: str, threads: int | None) -> int:
@@ -109,13 +119,17 @@ class Predictor:
         spin: bool = True,
         precision: str = "auto",
         streams: int = 1,
+        size: tuple[int, int] | None = None,
     ) -> Predictor:
         """A .safetensors checkpoint, an exported .onnx file or an OpenVINO .xml IR.
 
         `runtime`: torch, onnx (ONNX Runtime; `spin`: see clvit.export.session_options) or
         openvino (`precision`: see clvit.openvino_ir; `streams`: frames in the model at once in
         `probabilities_stream`, the `threads` shared out among them); by default the one the
-        file is for. A checkpoint given to onnx or openvino is exported in memory first."""
+        file is for. A checkpoint given to onnx or openvino is exported in memory first.
+        `size` (width, height): run a checkpoint at this input instead of the size it was trained
+        at (a smaller one is faster and less accurate; docs/model-card.md measures the shipped one);
+        an exported file runs only at its own."""
         path = Path(path)
         runtime = runtime or runtime_for(path)
         if runtime not in RUNTIMES:
@@ -129,25 +143,30 @@ class Predictor:
         if runtime != "openvino" and path.suffix == ".xml":
             raise ClvitError(f"{path}: an OpenVINO IR runs with --runtime openvino")
         if runtime == "openvino":
-            return cls._openvino(path, precision, threads, streams)
-        if runtime == "onnx":
+            predictor = cls._openvino(path, precision, threads, streams, size)
+        elif runtime == "onnx":
             from .export import load_onnx  # ONNX Runtime session with the checkpoint's metadata
 
             if path.suffix == ".onnx":
                 runner = load_onnx(path, threads=threads, spin=spin)
             else:
-                with _exported_onnx(path) as onnx_path:
+                with _exported_onnx(path, size) as onnx_path:
                     runner = load_onnx(onnx_path, threads=threads, spin=spin)
-            return cls(runner.run, runner.meta, "onnx")
-        import torch
+            predictor = cls(runner.run, runner.meta, "onnx")
+        else:
+            import torch
 
-        if threads:
-            torch.set_num_threads(threads)
-        model, meta = load_model(path, device=device)
-        return cls.from_model(model, meta)
+            if threads:
+                torch.set_num_threads(threads)
+            model, meta = load_model(path, device=device)
+            if size is not None:
+                meta = replace(meta, width=size[0], height=size[1])
+            predictor = cls.from_model(model, meta)
+        _check_size(predictor.meta, path, size)
+        return predictor
 
     @classmethod
-    def _openvino(cls, path: Path, precision: str, threads: int | None, streams: int) -> Predictor:
+    def _openvino(cls, path: Path, precision: str, threads: int | None, streams: int, size) -> Predictor:
         from . import openvino_ir
 
         if path.suffix == ".xml":
@@ -159,9 +178,12 @@ class Predictor:
                 openvino_ir.onnx_to_openvino(path), read_onnx_meta(path), path, precision, threads, streams
             )
         else:
-            with _exported_onnx(path) as onnx_path:
+            with _exported_onnx(path, size) as onnx_path:
                 ov_model = openvino_ir.onnx_to_openvino(onnx_path)
-            runner = openvino_ir.compile_ir(ov_model, read_meta(path), path, precision, threads, streams)
+            meta = read_meta(path)
+            if size is not None:
+                meta = replace(meta, width=size[0], height=size[1])
+            runner = openvino_ir.compile_ir(ov_model, meta, path, precision, threads, streams)
         predictor = cls(runner.run, runner.meta, "openvino")
         predictor.precision, predictor.streams, predictor._openvino = runner.precision, streams, runner
         return predictor

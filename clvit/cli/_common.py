@@ -214,6 +214,14 @@ def add_weights_argument(p) -> None:
         help="checkpoint (.safetensors), exported model (.onnx) or OpenVINO IR (.xml) (default: the shipped "
         "clvit-light-lite0 trained on rendered caves only, docs/model-card.md)",
     )
+    p.add_argument(
+        "--input-size",
+        type=size_arg,
+        metavar="WxH",
+        help="run a checkpoint's model at WxH instead of the size it was trained at: smaller is faster "
+        "and less accurate (the shipped model, trained at 640x360, at 480x270: see docs/model-card.md); "
+        "an exported .onnx / .xml runs only at its own size",
+    )
 
 
 def add_runtime_arguments(p, spin: bool = False) -> None:

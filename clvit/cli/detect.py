@@ -81,6 +81,7 @@ def run_detect(args) -> int:
         threads=args.threads,
         spin=not args.no_spin,
         precision=args.precision,
+        size=args.input_size,
         streams=args.streams or default_streams(runtime, args.threads),
     )
     leave_cores_to_runtime(predictor)
@@ -107,6 +108,6 @@ def run_detect(args) -> int:
         args,
         summary.to_dict(),
         f"{summary.frames} frames ({summary.frames_with_line} with a line), mean model "
-        f"latency {summary.mean_latency_ms} ms: {summary.lines_jsonl}{extra}",
+        f"latency {summary.mean_latency_ms} ms at {summary.model_input}: {summary.lines_jsonl}{extra}",
     )
     return 0

@@ -146,6 +146,7 @@ def run_follow(args) -> int:
         threads=args.threads,
         spin=not args.no_spin,
         precision=args.precision,
+        size=args.input_size,
     )
     leave_cores_to_runtime(predictor)
     if camera is None:

@@ -369,6 +369,7 @@ def test_follow_records_and_outlives_a_vanished_mavlink_peer(scene, tmp_path):
             "--mavlink udpin:192.0.2.1:14550: cannot open",
         ),
         (lambda s, p: [s / "line.mp4", "--foxglove", str(p)], "cannot serve on 127.0.0.1 (Failed to bind port"),
+        (lambda s, p: [s / "line.mp4", "--input-size", "480x270"], "bright.onnx: exported to run at"),
     ],
 )
 def test_follow_bad_input_is_one_error_line(scene, make_args, fragment, capsys):
