@@ -90,3 +90,26 @@ def test_detect_without_weights_uses_the_shipped_checkpoint(tmp_path, capsys):
     assert main(["detect", str(tmp_path / "frame.png"), "--out", str(tmp_path / "det"), "--threads", "1"]) == 0
     assert "shipped checkpoint" in capsys.readouterr().err
     assert (tmp_path / "det" / "lines.jsonl").is_file()
+
+
+def test_export_without_weights_exports_the_shipped_checkpoint_at_the_size_asked(tmp_path, capsys):
+    """The camera-rate path of the model card: the shipped model exported at 480x270 still finds
+    a plain bright line (x = 150..155 of 320) where the frame has it."""
+    import json
+
+    from clvit.io import write_image
+
+    out = tmp_path / "fast.onnx"
+    assert main(["export", "--out", str(out), "--size", "480x270", "--json"]) == 0
+    captured = capsys.readouterr()
+    assert "shipped checkpoint" in captured.err
+    exported = json.loads(captured.out)
+    assert (exported["model"], exported["width"], exported["height"]) == ("clvit-light-lite0", 480, 270)
+    image = np.full((180, 320, 3), 40, np.uint8)
+    image[:, 150:156] = 230
+    write_image(tmp_path / "frame.png", image)
+    assert main(["detect", str(tmp_path / "frame.png"), "--weights", str(out), "--out", str(tmp_path / "d")]) == 0
+    record = json.loads((tmp_path / "d" / "lines.jsonl").read_text().splitlines()[0])
+    dominant = record["dominant"]
+    assert dominant is not None and abs(dominant["angle_deg"] - 90) < 5
+    assert 148 <= (dominant["x1"] + dominant["x2"]) / 2 <= 158

@@ -16,7 +16,11 @@ def add_command(sub) -> None:
         "checked against PyTorch on a random input (max |logit difference|).",
         epilog="example: clvit export --weights best.safetensors --out model.onnx --size 960x540",
     )
-    e.add_argument("--weights", required=True, help="checkpoint (.safetensors)")
+    e.add_argument(
+        "--weights",
+        help="checkpoint (.safetensors) (default: the shipped one, docs/model-card.md; with --size 480x270 "
+        "it runs at camera rate on two cores)",
+    )
     e.add_argument("--out", required=True, help="output NAME.onnx, or NAME.xml for an OpenVINO IR")
     e.add_argument(
         "--size", type=size_arg, metavar="WxH", help="input WxH (default: the size the checkpoint was trained at)"
@@ -92,7 +96,9 @@ def run_export(args) -> int:
     from ..checkpoint import load_model
     from ..errors import ClvitError
     from ..export import export_onnx, load_onnx, parity_max_abs_diff
+    from ..shipped import weights_or_shipped
 
+    args.weights = weights_or_shipped(args.weights)
     fmt = args.format or ("openvino" if Path(args.out).suffix == ".xml" else "onnx")
     if fmt == "openvino":
         return _run_export_openvino(args)
