@@ -36,6 +36,7 @@ from .io import write_bytes
 INPUT_NAME, OUTPUT_NAME = "image", "logits"
 DEFAULT_OPSET = 17
 DYNAMIC_MIN_OPSET = 18  # the torch.export-based exporter starts there
+MODEL_SIDES_PX = (64, 1920)  # the input sides a model runs at by choice: --dynamic's range, --input-size's
 
 
 def export_onnx(
@@ -76,8 +77,8 @@ def export_onnx(
             try:
                 common = dict(input_names=[INPUT_NAME], output_names=[OUTPUT_NAME], opset_version=opset)
                 if dynamic:
-                    height_dim = torch.export.Dim("height", min=64, max=1920)
-                    width_dim = torch.export.Dim("width", min=64, max=1920)
+                    height_dim = torch.export.Dim("height", min=MODEL_SIDES_PX[0], max=MODEL_SIDES_PX[1])
+                    width_dim = torch.export.Dim("width", min=MODEL_SIDES_PX[0], max=MODEL_SIDES_PX[1])
                     forward_arg = next(iter(_forward_parameters(model)))
                     shapes = {forward_arg: {2: height_dim, 3: width_dim}}
                     torch.onnx.export(

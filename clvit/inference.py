@@ -51,13 +51,18 @@ def _exported_onnx(checkpoint: Path, size: tuple[int, int] | None = None) -> Ite
         yield export_onnx(model, Path(tmp) / "model.onnx", size or (meta.width, meta.height), meta=meta)
 
 
-def _check_size(meta: ModelMeta, path: Path, size: tuple[int, int] | None) -> None:
-    """An exported model runs at the size it was exported at; another size needs the checkpoint."""
-    if size is not None and size != (meta.width, meta.height):
-        raise ClvitError(
-            f"{path}: exported to run at {meta.width}x{meta.height}, not {size[0]}x{size[1]}; give the "
-            "checkpoint (.safetensors) or export it again with --size"
-        )
+def _at_size(meta: ModelMeta, path: Path, size: tuple[int, int] | None) -> ModelMeta:
+    """`meta` of a model asked to run at `size`. A fixed-size export runs only at the size it was
+    exported at (another needs the checkpoint); a dynamic ONNX export (`clvit export --dynamic`)
+    runs at any."""
+    if size is None or size == (meta.width, meta.height):
+        return meta
+    if meta.extra.get("onnx", {}).get("dynamic") is True:
+        return replace(meta, width=size[0], height=size[1])
+    raise ClvitError(
+        f"{path}: exported to run at {meta.width}x{meta.height}, not {size[0]}x{size[1]}; give the "
+        "checkpoint (.safetensors) or export it again with --size"
+    )
 
 
 def default_streams(runtime: str, threads: int | None) -> int:
@@ -129,7 +134,7 @@ class Predictor:
         file is for. A checkpoint given to onnx or openvino is exported in memory first.
         `size` (width, height): run a checkpoint at this input instead of the size it was trained
         at (a smaller one is faster and less accurate; docs/model-card.md measures the shipped one);
-        an exported file runs only at its own."""
+        an exported file runs only at its own, a dynamic ONNX export at any."""
         path = Path(path)
         runtime = runtime or runtime_for(path)
         if runtime not in RUNTIMES:
@@ -140,6 +145,12 @@ class Predictor:
             raise ClvitError(f"streams {streams}: must be 1 or more")
         if streams > 1 and runtime != "openvino":
             raise ClvitError(f"streams {streams}: several frames in the model at once need --runtime openvino")
+        if size is not None:
+            from .export import MODEL_SIDES_PX
+
+            low, high = MODEL_SIDES_PX
+            if not all(low <= side <= high for side in size):  # past that: no gain, or out of memory
+                raise ClvitError(f"input size {size[0]}x{size[1]}: each side must be {low} to {high} px")
         if runtime != "openvino" and path.suffix == ".xml":
             raise ClvitError(f"{path}: an OpenVINO IR runs with --runtime openvino")
         if runtime == "openvino":
@@ -162,7 +173,7 @@ class Predictor:
             if size is not None:
                 meta = replace(meta, width=size[0], height=size[1])
             predictor = cls.from_model(model, meta)
-        _check_size(predictor.meta, path, size)
+        predictor.meta = _at_size(predictor.meta, path, size)
         return predictor
 
     @classmethod

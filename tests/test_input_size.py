@@ -17,7 +17,7 @@ from clvit.errors import ClvitError
 from clvit.inference import Predictor
 from clvit.io import write_image
 
-SMALL = (64, 32)  # the tiny checkpoint was trained at 128x72
+SMALL = (96, 64)  # the tiny checkpoint was trained at 128x72
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +57,7 @@ def test_an_exported_model_refuses_another_size(tiny_checkpoint, tmp_path):
     onnx = tmp_path / "tiny.onnx"
     assert main(["export", "--weights", str(tiny_checkpoint), "--out", str(onnx)]) == 0
     assert Predictor.from_weights(onnx, size=(128, 72)).meta.width == 128  # its own size is fine
-    with pytest.raises(ClvitError, match=r"tiny\.onnx: exported to run at 128x72, not 64x32"):
+    with pytest.raises(ClvitError, match=r"tiny\.onnx: exported to run at 128x72, not 96x64"):
         Predictor.from_weights(onnx, size=SMALL)
 
 
@@ -66,16 +66,44 @@ def test_detect_says_the_size_it_ran_at(tiny_checkpoint, tmp_path, capsys):
     folder.mkdir()
     write_image(folder / "f0.png", a_frame(1))
     args = ["detect", str(folder), "--weights", str(tiny_checkpoint), "--no-frame-images", "--json"]
-    assert main([*args, "--out", str(tmp_path / "a"), "--input-size", "64x32"]) == 0
-    assert json.loads(capsys.readouterr().out)["model_input"] == "64x32"
+    assert main([*args, "--out", str(tmp_path / "a"), "--input-size", "96x64"]) == 0
+    assert json.loads(capsys.readouterr().out)["model_input"] == "96x64"
     assert main([*args, "--out", str(tmp_path / "b")]) == 0
     assert json.loads(capsys.readouterr().out)["model_input"] == "128x72"
 
 
-@pytest.mark.parametrize("bad", ["8x8", "64by32"])
-def test_detect_refuses_a_bad_input_size_in_one_line(tiny_checkpoint, tmp_path, capsys, bad):
+@pytest.mark.parametrize(
+    "bad,says",
+    [
+        ("8x8", "--input-size"),
+        ("64by32", "--input-size"),
+        ("63x64", "input size 63x64: each side must be 64 to 1920 px"),
+        ("8192x8192", "input size 8192x8192: each side must be 64 to 1920 px"),  # was out of memory, a traceback
+    ],
+)
+def test_detect_refuses_a_bad_input_size_in_one_line(tiny_checkpoint, tmp_path, capsys, bad, says):
     args = ["detect", str(tmp_path), "--weights", str(tiny_checkpoint), "--out", str(tmp_path / "o")]
     assert main([*args, "--input-size", bad]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error:") and "--input-size" in err and err.count("\n") == 1
+    assert err.startswith("error:") and says in err and err.count("\n") == 1
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("runtime", ["onnx", "openvino"])
+def test_a_dynamic_export_runs_at_the_size_asked_for(tmp_path, runtime):
+    """`clvit export --dynamic` runs at any size (64..1920 a side), so it takes --input-size like a
+    checkpoint; the reference is the same model exported at that fixed size."""
+    if runtime == "openvino":
+        pytest.importorskip("openvino")
+    from conftest import BrightPixels
+
+    from clvit.export import export_onnx
+
+    meta = ModelMeta(model="bright", width=96, height=64)
+    dynamic = export_onnx(BrightPixels(), tmp_path / "dyn.onnx", size=(96, 64), dynamic=True, meta=meta)
+    fixed = export_onnx(BrightPixels(), tmp_path / "fixed.onnx", size=(160, 96), meta=meta)
+    asked = Predictor.from_weights(dynamic, runtime=runtime, size=(160, 96), precision="fp32")
+    frame = a_frame(2)
+    assert asked.preprocess(frame).shape == (3, 96, 160)
+    reference = Predictor.from_weights(fixed, runtime=runtime, precision="fp32").probability(frame)
+    np.testing.assert_allclose(asked.probability(frame), reference, atol=1e-4)

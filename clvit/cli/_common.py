@@ -218,9 +218,10 @@ def add_weights_argument(p) -> None:
         "--input-size",
         type=size_arg,
         metavar="WxH",
-        help="run a checkpoint's model at WxH instead of the size it was trained at: smaller is faster "
-        "and less accurate (the shipped model, trained at 640x360, at 480x270: see docs/model-card.md); "
-        "an exported .onnx / .xml runs only at its own size",
+        help="run the model at WxH (each side 64 to 1920) instead of the size it was trained at; the "
+        "outputs stay at the frame's size. Smaller is faster and less accurate: the shipped model, trained "
+        "at 640x360, keeps most of its accuracy at 480x270 (docs/model-card.md). An exported .onnx / .xml "
+        "runs only at its own size (a --dynamic ONNX export at any)",
     )
 
 

@@ -18,8 +18,8 @@ def add_command(sub) -> None:
     )
     e.add_argument(
         "--weights",
-        help="checkpoint (.safetensors) (default: the shipped one, docs/model-card.md; with --size 480x270 "
-        "it runs at camera rate on two cores)",
+        help="checkpoint (.safetensors) (default: the shipped one, trained at 640x360; docs/model-card.md "
+        "measures it at the faster --size 480x270)",
     )
     e.add_argument("--out", required=True, help="output NAME.onnx, or NAME.xml for an OpenVINO IR")
     e.add_argument(

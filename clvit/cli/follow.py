@@ -197,6 +197,7 @@ def run_follow(args) -> int:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+    summary.model_input = f"{predictor.meta.width}x{predictor.meta.height}"
     status.done(summary)
     return 0
 
@@ -237,7 +238,7 @@ class _Status:
         else:
             s = summary.to_dict()
             sys.stderr.write(
-                f"follow: {s['frames']} frames ({s['fps']} fps), {s['dropped']} dropped, latency "
-                f"median {s['latency_total_ms_median']} ms p95 {s['latency_total_ms_p95']} ms; "
+                f"follow: {s['frames']} frames ({s['fps']} fps, model at {s['model_input']}), {s['dropped']} "
+                f"dropped, latency median {s['latency_total_ms_median']} ms p95 {s['latency_total_ms_p95']} ms; "
                 f"stopped by {s['stopped_by']}\n"
             )

@@ -138,11 +138,13 @@ class FollowSummary:
     stopped_by: str = "end of input"
     total_latency_ms: list = field(default_factory=list, repr=False)
     fps: float | None = None
+    model_input: str = ""  # WxH the model ran at (set by the caller that built the detector)
 
     def to_dict(self) -> dict:
         lat = np.array(self.total_latency_ms) if self.total_latency_ms else None
         return {
             "frames": self.frames,
+            "model_input": self.model_input,
             "dropped": self.dropped,
             "fps": None if self.fps is None else round(self.fps, 2),
             "latency_total_ms_median": None if lat is None else round(float(np.median(lat)), 2),

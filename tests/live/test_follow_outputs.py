@@ -319,6 +319,7 @@ def test_follow_steers_by_mavlink_and_sigterm_sends_neutral(scene):
     assert proc.returncode == 0, err
     records = [json.loads(line) for line in out.splitlines()]
     assert records[-1]["summary"]["stopped_by"] == "SIGTERM"
+    assert records[-1]["summary"]["model_input"] == "96x64"  # bright.onnx's size
     frames = [r for r in records if "frame" in r]
     # the line is 24.5 px right of the camera centre: 0.245 m to the right (cross-track -0.245, REP 103)
     assert frames[-1]["cross_track_m"] == pytest.approx(-0.245, abs=0.03)
