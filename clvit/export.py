@@ -22,6 +22,7 @@ import contextlib
 import dataclasses
 import io
 import os
+import re
 import sys
 import tempfile
 import warnings
@@ -96,7 +97,14 @@ def export_onnx(
                     )
             except Exception as e:  # the exporters raise many kinds; the first line says what
                 sys.stderr.write(chatter.getvalue())
-                raise ClvitError(f"{path}: ONNX export failed ({type(e).__name__}: {str(e).splitlines()[0]})") from e
+                first_line = re.sub(r"\x1b\[[0-9;]*m", "", str(e).splitlines()[0])  # no terminal colours
+                hint = (
+                    "; torch.export could not make every size of this model symbolic: export at a fixed "
+                    "size (--size WxH) instead"
+                    if dynamic
+                    else ""
+                )
+                raise ClvitError(f"{path}: ONNX export failed ({type(e).__name__}: {first_line}){hint}") from e
         proto = onnx.load(str(tmp_path))
 
     # the runner resizes frames to meta.width x meta.height: for a fixed export that is `size`

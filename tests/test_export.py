@@ -104,6 +104,26 @@ def test_dynamic_export_runs_any_size(tmp_path):
     assert read_onnx_meta(path).extra["onnx"]["dynamic"] is True
 
 
+def test_a_failed_dynamic_export_is_one_plain_line_that_says_what_to_do(tmp_path, monkeypatch):
+    """torch.onnx's own error (as torch 2.14 raises it for the CL-ViT builds with --dynamic): several
+    lines with terminal colours. The error is its first line without them, and what to do."""
+
+    def fails(*args, **kwargs):
+        raise RuntimeError(
+            "Failed to export the model with torch.export. \x1b[96mThis is step 1/3\x1b[0m.\nNext steps: ..."
+        )
+
+    monkeypatch.setattr(torch.onnx, "export", fails)
+    with pytest.raises(ClvitError) as failed:
+        export_onnx(TinyNet(), tmp_path / "d.onnx", size=(128, 72), dynamic=True, meta=ModelMeta(model="s"))
+    assert str(failed.value) == (
+        f"{tmp_path / 'd.onnx'}: ONNX export failed (RuntimeError: Failed to export the model with "
+        "torch.export. This is step 1/3.); torch.export could not make every size of this model symbolic: "
+        "export at a fixed size (--size WxH) instead"
+    )
+    assert not (tmp_path / "d.onnx").exists()
+
+
 def test_bad_onnx_files(tmp_path, capsys):
     (tmp_path / "junk.onnx").write_bytes(b"definitely not protobuf")
     with pytest.raises(ClvitError, match="not a readable ONNX model"):
