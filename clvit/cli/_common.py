@@ -214,6 +214,11 @@ def add_weights_argument(p) -> None:
         help="checkpoint (.safetensors), exported model (.onnx) or OpenVINO IR (.xml) (default: the shipped "
         "clvit-light-lite0 trained on rendered caves only, docs/model-card.md)",
     )
+    add_input_size_argument(p)
+
+
+def add_input_size_argument(p) -> None:
+    """--input-size of the commands that run a model on frames (detect, follow, sim)."""
     p.add_argument(
         "--input-size",
         type=size_arg,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from ._common import add_runtime_arguments, positive_int
+from ._common import add_input_size_argument, add_runtime_arguments, positive_int
 
 
 def add_command(sub) -> None:
@@ -28,7 +28,7 @@ def add_command(sub) -> None:
         "--detector",
         default="oracle,classic",
         help="comma-separated: oracle (rendered truth), classic (threshold), blind (never a line), "
-        "or .safetensors / .onnx model files (default: %(default)s)",
+        "or model files: .safetensors, .onnx, or .xml (an OpenVINO IR) (default: %(default)s)",
     )
     p.add_argument(
         "--looks",
@@ -59,6 +59,7 @@ def add_command(sub) -> None:
         help="keep DIR/results.json, a top-down plot (.png) and a camera video (.mp4) per run",
     )
     add_runtime_arguments(p)
+    add_input_size_argument(p)
     p.add_argument("--threads", type=positive_int, help="CPU threads for a model detector")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of the table")
     p.set_defaults(handler=run_sim_command)
@@ -99,6 +100,7 @@ def run_sim_command(args) -> int:
         runtime=args.runtime,
         precision=args.precision,
         threads=args.threads,
+        input_size=args.input_size,
     )
     if args.out:
         write_json(Path(args.out) / "results.json", results)

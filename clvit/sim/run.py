@@ -71,10 +71,14 @@ class Detector:
 
 
 def make_detector(
-    spec: str, runtime: str | None = None, precision: str = "auto", threads: int | None = None
+    spec: str,
+    runtime: str | None = None,
+    precision: str = "auto",
+    threads: int | None = None,
+    input_size: tuple[int, int] | None = None,
 ) -> Detector:
-    """`oracle`, `classic`, `blind`, or a path to a .safetensors / .onnx model, run by
-    `runtime` / `precision` / `threads` (clvit.inference.Predictor.from_weights)."""
+    """`oracle`, `classic`, `blind`, or a path to a .safetensors / .onnx / .xml model, run by
+    `runtime` / `precision` / `threads` at `input_size` (clvit.inference.Predictor.from_weights)."""
     if spec == "oracle":
         return Detector(spec, lambda image, truth: truth)
     if spec == "classic":
@@ -84,13 +88,13 @@ def make_detector(
     if spec == "blind":
         return Detector(spec, lambda image, truth: np.zeros_like(truth))
     path = Path(spec)
-    if path.suffix not in (".safetensors", ".onnx"):
+    if path.suffix not in (".safetensors", ".onnx", ".xml"):
         raise ClvitError(
-            f"detector {spec!r}: expected {', '.join(BUILTIN_DETECTORS)}, or a .safetensors or .onnx model file"
+            f"detector {spec!r}: expected {', '.join(BUILTIN_DETECTORS)}, or a .safetensors, .onnx or .xml model file"
         )
     from ..inference import Predictor
 
-    predictor = Predictor.from_weights(path, runtime=runtime, threads=threads, precision=precision)
+    predictor = Predictor.from_weights(path, runtime=runtime, threads=threads, precision=precision, size=input_size)
     return Detector(
         path.stem, lambda image, truth: predictor.probability(image), f"{predictor.runtime} {predictor.precision}"
     )
@@ -205,6 +209,7 @@ def run_suite(
     runtime: str | None = None,
     precision: str = "auto",
     threads: int | None = None,
+    input_size: tuple[int, int] | None = None,
 ) -> dict:
     """Every detector on the same courses. With `out`, each run keeps a top-down plot and an MP4
     of the camera view. Ctrl-C stops after the run in progress is dropped; what finished is
@@ -219,7 +224,7 @@ def run_suite(
         if look not in LOOK_NAMES:
             raise ClvitError(f"look {look!r}: choose from {', '.join(LOOK_NAMES)}")
     # fail on a bad name before any work
-    made = [make_detector(spec, runtime, precision, threads) for spec in detectors]
+    made = [make_detector(spec, runtime, precision, threads, input_size) for spec in detectors]
     camera, params = camera or default_camera(), params or SimParams()
     out = Path(out) if out is not None else None
     per_course: dict[str, list[dict]] = {d.name: [] for d in made}

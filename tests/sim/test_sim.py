@@ -161,3 +161,27 @@ def test_classic_detector_is_the_demo_threshold():
 def test_unknown_detector_name():
     with pytest.raises(ClvitError, match="detector 'yolo'"):
         make_detector("yolo")
+
+
+@pytest.mark.parametrize("runtime", ["torch", "openvino"])
+def test_a_model_detector_runs_at_the_input_size_asked_for(tiny_checkpoint, tmp_path, runtime):
+    """`clvit sim --input-size` and an OpenVINO IR as a detector: the same map as the model saved
+    as if trained at that size (each runtime runs a file at its own size)."""
+    from clvit.checkpoint import ModelMeta, load_model, save_checkpoint
+    from clvit.inference import Predictor
+
+    if runtime == "openvino":
+        pytest.importorskip("openvino")
+    model, meta = load_model(tiny_checkpoint)
+    resaved = tmp_path / "small.safetensors"
+    save_checkpoint(resaved, model, ModelMeta(model=meta.model, width=96, height=64, model_kwargs=meta.model_kwargs))
+    image = np.random.default_rng(1).integers(0, 255, (90, 160, 3), dtype=np.uint8)
+    expected = Predictor.from_weights(resaved, precision="fp32").probability(image)
+    if runtime == "openvino":
+        from clvit.openvino_ir import export_openvino
+
+        ir = export_openvino(model, tmp_path / "small.xml", size=(96, 64), meta=meta)
+        detector = make_detector(str(ir), precision="fp32")
+    else:
+        detector = make_detector(str(tiny_checkpoint), input_size=(96, 64))
+    np.testing.assert_allclose(detector.run(image, None), expected, atol=1e-4)
