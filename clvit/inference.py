@@ -52,12 +52,12 @@ def _exported_onnx(checkpoint: Path, size: tuple[int, int] | None = None) -> Ite
 
 
 def _at_size(meta: ModelMeta, path: Path, size: tuple[int, int] | None) -> ModelMeta:
-    """`meta` of a model asked to run at `size`. A fixed-size export runs only at the size it was
-    exported at (another needs the checkpoint); a dynamic ONNX export (`clvit export --dynamic`)
-    runs at any."""
+    """`meta` of the model of `path` asked to run at `size`. A checkpoint runs at any size (an
+    exported graph of it is made at `size`), and so does a dynamic ONNX export (`clvit export
+    --dynamic`); a fixed-size export only at the size it was exported at."""
     if size is None or size == (meta.width, meta.height):
         return meta
-    if meta.extra.get("onnx", {}).get("dynamic") is True:
+    if path.suffix not in (".onnx", ".xml") or meta.extra.get("onnx", {}).get("dynamic") is True:
         return replace(meta, width=size[0], height=size[1])
     raise ClvitError(
         f"{path}: exported to run at {meta.width}x{meta.height}, not {size[0]}x{size[1]}; give the "
@@ -170,10 +170,8 @@ class Predictor:
             if threads:
                 torch.set_num_threads(threads)
             model, meta = load_model(path, device=device)
-            if size is not None:
-                meta = replace(meta, width=size[0], height=size[1])
             predictor = cls.from_model(model, meta)
-        predictor.meta = _at_size(predictor.meta, path, size)
+        predictor.meta = _at_size(predictor.meta, path, size)  # the size frames are resized to
         return predictor
 
     @classmethod
@@ -191,10 +189,7 @@ class Predictor:
         else:
             with _exported_onnx(path, size) as onnx_path:
                 ov_model = openvino_ir.onnx_to_openvino(onnx_path)
-            meta = read_meta(path)
-            if size is not None:
-                meta = replace(meta, width=size[0], height=size[1])
-            runner = openvino_ir.compile_ir(ov_model, meta, path, precision, threads, streams)
+            runner = openvino_ir.compile_ir(ov_model, read_meta(path), path, precision, threads, streams)
         predictor = cls(runner.run, runner.meta, "openvino")
         predictor.precision, predictor.streams, predictor._openvino = runner.precision, streams, runner
         return predictor
