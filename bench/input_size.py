@@ -41,10 +41,10 @@ from clvit.shipped import SHIPPED_WEIGHTS  # noqa: E402
 
 def render_video(folder: Path, frames: int, fps: float = 15.0) -> Path:
     """`frames` rendered mexico frames at 960x540 (seed 4242) as an MP4."""
-    write_dataset(folder / "frames", ["mexico"], per_site=frames, size=(960, 540), seed=4242, progress=False)
+    write_dataset(folder / "video-frames", ["mexico"], per_site=frames, size=(960, 540), seed=4242, progress=False)
     video = folder / "dive960.mp4"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), fps, (960, 540))
-    for image in sorted((folder / "frames" / "mexico" / "images").iterdir()):
+    for image in sorted((folder / "video-frames" / "mexico" / "images").iterdir()):
         writer.write(cv2.cvtColor(read_image(image), cv2.COLOR_RGB2BGR))
     writer.release()
     return video
