@@ -185,3 +185,13 @@ def test_a_model_detector_runs_at_the_input_size_asked_for(tiny_checkpoint, tmp_
     else:
         detector = make_detector(str(tiny_checkpoint), input_size=(96, 64))
     np.testing.assert_allclose(detector.run(image, None), expected, atol=1e-4)
+
+
+def test_cli_passes_the_input_size_to_the_model(tiny_checkpoint, capsys):
+    """The flag reaches the detector: a size the model cannot take is refused before any course runs."""
+    from clvit.cli import main
+
+    args = ["sim", "--courses", "1", "--length-m", "5", "--detector", str(tiny_checkpoint), "--input-size", "63x64"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err == "error: input size 63x64: each side must be 64 to 1920 px\n"
