@@ -505,9 +505,13 @@ def run_detection(
     line_params = replace(line_params or LineParams(), probability_threshold=predictor.meta.threshold)
     navigation = NavigationFilter(nav_params)
     summary = DetectSummary(
-        str(input), source.kind, str(out), lines_jsonl=str(out / "lines.jsonl"), topic=getattr(source, "topic", None)
+        str(input),
+        source.kind,
+        str(out),
+        lines_jsonl=str(out / "lines.jsonl"),
+        topic=getattr(source, "topic", None),
+        model_input=predictor.input_size_text,
     )
-    summary.model_input = f"{predictor.meta.width}x{predictor.meta.height}"
     video = open_bag = None
     if source.kind in ("video", "camera", "bag"):
         video = OverlayVideo(out / "overlay.mp4", (source.fps or 30.0) / every)

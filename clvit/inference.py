@@ -194,6 +194,11 @@ class Predictor:
         predictor.precision, predictor.streams, predictor._openvino = runner.precision, streams, runner
         return predictor
 
+    @property
+    def input_size_text(self) -> str:
+        """'WxH': the size frames are resized to before the model (what summaries report)."""
+        return f"{self.meta.width}x{self.meta.height}"
+
     def preprocess(self, frame: np.ndarray) -> np.ndarray:
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
             raise ClvitError(f"expected an RGB uint8 frame (HxWx3), got {frame.dtype} array of shape {frame.shape}")

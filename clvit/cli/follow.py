@@ -197,7 +197,7 @@ def run_follow(args) -> int:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    summary.model_input = f"{predictor.meta.width}x{predictor.meta.height}"
+    summary.model_input = predictor.input_size_text
     status.done(summary)
     return 0
 
