@@ -57,6 +57,13 @@ def test_missing_data_folder_and_bad_flags(tmp_path):
     assert_one_line_error(clvit("train", "--data", tmp_path, "--size", "big"), "WIDTHxHEIGHT")
 
 
+def test_follow_names_a_bad_source_before_it_loads_a_model(tmp_path):
+    # it once loaded the shipped model first: its note came before the error, and seconds passed
+    assert_one_line_error(clvit("follow", tmp_path / "dive.mp4"), "dive.mp4", "no such file or folder")
+    (tmp_path / "frame.png").write_bytes(b"")
+    assert_one_line_error(clvit("follow", tmp_path / "frame.png"), "frame.png", "follow needs a camera")
+
+
 def test_eval_rejects_a_checkpoint_of_another_model(tmp_path, broken_data):
     from clvit.checkpoint import ModelMeta, save_checkpoint
     from clvit.models import create_model
