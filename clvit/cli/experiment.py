@@ -21,7 +21,7 @@ from ._common import (
 # The TrainConfig settings table1 passes to every phase's training.
 TRAIN_OPTIONS = ("epochs", "batch", "seed")
 # The TrainConfig settings generalise's training takes from the command line, beyond its own flags.
-GENERALISE_OPTIONS = ("max_steps", "pretrained", "augment", "lambda_thin", "lr")
+GENERALISE_OPTIONS = ("max_steps", "pretrained", "augment", "lambda_thin", "lr", "unseen_rope")
 
 
 def add_command(sub) -> None:

@@ -14,7 +14,7 @@ from ..errors import ClvitError, quote_path
 from ..io import IMAGE_SUFFIXES, image_size, read_image, read_mask
 from .augment import training_augmentation
 from .frames import normalise, resize_image, resize_mask
-from .synth.writer import INCOMPLETE_MARKER
+from .synth.writer import INCOMPLETE_MARKER, read_rope
 
 
 @dataclass(frozen=True)
@@ -90,12 +90,23 @@ def check_samples(samples: list[Sample]) -> None:
 
 
 class CavelineDataset(Dataset):
-    """Samples resized to `size` = (width, height); returns dict(image 3xHxW, mask 1xHxW, weight).
-    `augment`: False, True (the strong augmentation of clvit.data.augment) or a strength name."""
+    """Samples resized to `size` = (width, height); returns dict(image 3xHxW, mask 1xHxW, weight),
+    and with `unseen_rope` "ignore" also `valid` 1xHxW: 0 where the loss is not to look.
+    `augment`: False, True (the strong augmentation of clvit.data.augment) or a strength name.
 
-    def __init__(self, samples: list[Sample], size: tuple[int, int], augment: bool | str = False):
+    `unseen_rope` "ignore": where a mask marks only the rope a person can see (`clvit synth
+    --truth seen` writes the whole rope beside it, SITE/ropes/), the rest of the rope is neither
+    caveline nor background: a model is not taught to call a visible-enough dark rope background
+    because the renderer judged it unseen, nor to trace rope nobody can see."""
+
+    def __init__(
+        self, samples: list[Sample], size: tuple[int, int], augment: bool | str = False, unseen_rope: str = "background"
+    ):
+        if unseen_rope not in ("background", "ignore"):
+            raise ValueError(f"unseen_rope {unseen_rope!r}: choose background or ignore")
         self.samples = list(samples)
         self.size = size
+        self.ignore_unseen = unseen_rope == "ignore"
         strength = "strong" if augment is True else augment
         self.augment = training_augmentation(strength, size) if strength else None
 
@@ -103,7 +114,8 @@ class CavelineDataset(Dataset):
         return len(self.samples)
 
     def load(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """The sample's image and {0,1} mask at the dataset size, before augmentation."""
+        """The sample's image and label at the dataset size, before augmentation: 1 caveline,
+        0 background, 2 (with `unseen_rope` "ignore") rope that is not seen."""
         s = self.samples[i]
         image = read_image(s.image)
         mask = read_mask(s.mask) if s.mask is not None else np.zeros(image.shape[:2], np.uint8)
@@ -112,15 +124,22 @@ class CavelineDataset(Dataset):
                 f"{quote_path(s.mask)}: mask is {mask.shape[1]}x{mask.shape[0]} "
                 f"but its image is {image.shape[1]}x{image.shape[0]}"
             )
-        return resize_image(image, self.size), resize_mask(mask, self.size)
+        label = resize_mask(mask, self.size)
+        rope = read_rope(s.mask, mask.shape) if self.ignore_unseen and s.mask is not None else None
+        if rope is not None:  # resized on its own, so a thin unseen stretch stays ignored
+            label = np.where(label > 0, np.uint8(1), resize_mask(rope & (mask == 0), self.size) * np.uint8(2))
+        return resize_image(image, self.size), label
 
     def __getitem__(self, i: int) -> dict:
-        image, mask = self.load(i)
-        if self.augment is not None:
-            out = self.augment(image=image, mask=mask)
-            image, mask = out["image"], out["mask"]
-        return {
+        image, label = self.load(i)
+        if self.augment is not None:  # one label map, so geometry moves caveline and ignored rope alike
+            out = self.augment(image=image, mask=label)
+            image, label = out["image"], out["mask"]
+        item = {
             "image": torch.from_numpy(normalise(image)),
-            "mask": torch.from_numpy(np.ascontiguousarray(mask)).float().unsqueeze(0),
+            "mask": torch.from_numpy(np.ascontiguousarray(label == 1)).float().unsqueeze(0),
             "weight": torch.tensor(self.samples[i].weight, dtype=torch.float32),
         }
+        if self.ignore_unseen:
+            item["valid"] = torch.from_numpy(np.ascontiguousarray(label != 2)).float().unsqueeze(0)
+        return item

@@ -127,6 +127,8 @@ def generalise(
     ):
         if value < 1:
             raise ClvitError(f"{what} {value}: must be at least 1")
+    if (train_options or {}).get("unseen_rope") == "ignore" and truth != "seen":
+        raise ClvitError("--unseen-rope ignore needs --truth seen: only then do the masks leave rope out")
     if presets < 0:
         raise ClvitError(f"preset frames {presets}: must be 0 or more")
     if weights is None and (out / "run" / "state.safetensors").exists():
@@ -234,6 +236,7 @@ def _train(cfg, say) -> tuple[Path, dict]:
         "recipe": used.recipe,
         "augment": used.augment,
         "lambda_thin": used.lambda_thin,
+        "unseen_rope": used.unseen_rope,
     }
 
 

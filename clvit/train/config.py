@@ -40,6 +40,7 @@ from ..errors import ClvitError
 
 Recipe = Literal["cpu", "paper"]
 Precision = Literal["auto", "bf16", "fp16", "off"]
+UnseenRope = Literal["background", "ignore"]
 
 # Recipes set the optimiser and defaults; explicit settings override them.
 RECIPES: dict[str, dict] = {
@@ -141,6 +142,12 @@ class TrainConfig:
     lambda_dice: float = setting(1.0, min=0, help="weight of the Dice loss (paper Eq. 3)")
     lambda_thin: float | None = setting(
         None, min=0, default_text="the recipe's", help="weight of the skeleton-recall loss (clvit.train.loss)"
+    )
+    unseen_rope: UnseenRope = setting(
+        "background",
+        help="where a site's masks mark only the rope a person can see ('clvit synth --truth seen', "
+        "the whole rope in SITE/ropes/): background trains the rest of the rope as background; "
+        "ignore leaves it out of the loss, neither found nor missed",
     )
     augment: str | None = setting(
         None,

@@ -30,15 +30,28 @@ def caveline_loss(
     lambda_dice: float = 1.0,
     smooth: float = 1.0,
     lambda_thin: float = 0.0,
+    valid: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """λ_CE·BCE + λ_D·Dice per image, then averaged with per-sample weights.
 
     Dice = 1 - (2Σyŷ + s) / (Σy² + Σŷ² + s); the smoothing s makes an empty mask predicted empty
     cost nothing instead of 0/0. Worked example: one 2x2 image, logits 0 (ŷ = 0.5 everywhere),
     one true pixel: BCE = ln 2 ≈ 0.693, Dice = 1 - (2·0.5 + 1) / (1 + 4·0.25 + 1) = 1/3.
+
+    `valid` (N, 1, H, W) in {0, 1}: pixels at 0 (rope nobody can see) count in neither term; BCE
+    is the mean over the valid pixels. In the example with one of the three background pixels
+    not valid: BCE = ln 2 again, Dice = 1 - 2 / (1 + 3·0.25 + 1) = 3/11.
     """
-    bce = F.binary_cross_entropy_with_logits(logits, target, reduction="none").mean(dim=(1, 2, 3))
+    if valid is not None:
+        target, valid = target * valid, valid.float()
+    bce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    if valid is None:
+        bce = bce.mean(dim=(1, 2, 3))
+    else:
+        bce = (bce * valid).sum(dim=(1, 2, 3)) / valid.sum(dim=(1, 2, 3)).clamp_min(1)
     p = torch.sigmoid(logits)
+    if valid is not None:
+        p = p * valid
     inter = (p * target).sum(dim=(1, 2, 3))
     dice = 1 - (2 * inter + smooth) / ((target**2).sum(dim=(1, 2, 3)) + (p**2).sum(dim=(1, 2, 3)) + smooth)
     per_image = lambda_ce * bce + lambda_dice * dice

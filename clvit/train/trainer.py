@@ -42,6 +42,7 @@ from torch.utils.data import DataLoader
 from .. import distributed
 from ..checkpoint import ModelMeta, check_model, load_weights, read_safetensors, save_checkpoint
 from ..data.dataset import CavelineDataset, Sample, check_samples, find_samples
+from ..data.synth.writer import rope_path
 from ..errors import ClvitError
 from ..io import atomic_open, make_folder
 from ..metrics import SegmentationScores
@@ -142,7 +143,10 @@ class Trainer:
             persistent_workers=workers > 0,
             worker_init_fn=_quiet_worker if workers else None,
         )
-        train_set = SeededDataset(CavelineDataset(self.train_samples, size, augment=cfg.augment or False), cfg.seed)
+        train_set = SeededDataset(
+            CavelineDataset(self.train_samples, size, augment=cfg.augment or False, unseen_rope=cfg.unseen_rope),
+            cfg.seed,
+        )
         self.n = len(train_set)
         self.sampler = EpochSampler(self.n, cfg.seed, world=ctx.world, rank=ctx.rank)
         self.loader = DataLoader(
@@ -232,11 +236,12 @@ class Trainer:
         x = batch["image"].to(self.device, non_blocking=True)
         y = batch["mask"].to(self.device, non_blocking=True)
         w = batch["weight"].to(self.device, non_blocking=True)
+        valid = batch["valid"].to(self.device, non_blocking=True) if "valid" in batch else None
         try:
             with torch.autocast(self.device.type, dtype=self.amp) if self.amp else nullcontext():
                 logits = self.model(x)
             loss = caveline_loss(
-                logits.float(), y, w, cfg.lambda_ce, cfg.lambda_dice, lambda_thin=cfg.lambda_thin or 0.0
+                logits.float(), y, w, cfg.lambda_ce, cfg.lambda_dice, lambda_thin=cfg.lambda_thin or 0.0, valid=valid
             )
             self.optimizer.zero_grad(set_to_none=True)
             self.scaler.scale(loss).backward()  # DDP averages the gradients over processes here
@@ -378,6 +383,11 @@ def resolve_samples(
             val_samples = find_samples(cfg.data, [cfg.val_site]) if cfg.val_site else []
     if not train_samples:
         raise ClvitError("no training samples")
+    if cfg.unseen_rope == "ignore" and not any(s.mask and rope_path(s.mask) for s in train_samples):
+        raise ClvitError(
+            f"{cfg.data or 'the training samples'}: --unseen-rope ignore needs sites with ropes/ beside masks/ "
+            "(the whole rope, written by 'clvit synth --truth seen'); without them it would change nothing"
+        )
     return list(train_samples), list(val_samples or [])
 
 

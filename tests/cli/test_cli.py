@@ -57,6 +57,28 @@ def test_missing_data_folder_and_bad_flags(tmp_path):
     assert_one_line_error(clvit("train", "--data", tmp_path, "--size", "big"), "WIDTHxHEIGHT")
 
 
+def test_ignoring_unseen_rope_needs_sites_that_have_it(broken_data, tmp_path):
+    out = tmp_path / "run"
+    proc = clvit(
+        "train",
+        "--data",
+        broken_data,
+        "--train-sites",
+        "good",
+        "--val-site",
+        "",
+        "--unseen-rope",
+        "ignore",
+        "--out",
+        out,
+    )
+    assert_one_line_error(proc, str(broken_data), "--unseen-rope ignore", "ropes/")
+    assert not out.exists()
+    proc = clvit("experiment", "generalise", "--out", tmp_path / "g", "--unseen-rope", "ignore")
+    assert_one_line_error(proc, "--unseen-rope ignore needs --truth seen")
+    assert not (tmp_path / "g").exists()
+
+
 def test_follow_names_a_bad_source_before_it_loads_a_model(tmp_path):
     # it once loaded the shipped model first: its note came before the error, and seconds passed
     assert_one_line_error(clvit("follow", tmp_path / "dive.mp4"), "dive.mp4", "no such file or folder")

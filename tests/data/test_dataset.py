@@ -49,3 +49,43 @@ def test_bad_layouts_name_the_file(tmp_path):
     (tmp_path / "e" / "images" / "f0.png").write_bytes(b"\x89PNG truncated")
     with pytest.raises(ClvitError, match="f0.png: not a readable image"):
         find_samples(tmp_path, ["e"])
+
+
+def _seen_site(root, name="s"):
+    """One 40x30 frame whose rope runs along row 10; only its left half is seen."""
+    for sub in ("images", "masks", "ropes"):
+        (root / name / sub).mkdir(parents=True)
+    image = np.full((30, 40, 3), 60, np.uint8)
+    rope = np.zeros((30, 40), np.uint8)
+    rope[10, :] = 255
+    seen = rope.copy()
+    seen[:, 20:] = 0
+    cv2.imwrite(str(root / name / "images" / "f.png"), image)
+    cv2.imwrite(str(root / name / "masks" / "f.png"), seen)
+    cv2.imwrite(str(root / name / "ropes" / "f.png"), rope)
+
+
+def test_unseen_rope_is_left_out_of_the_loss_only_when_asked(tmp_path):
+    _seen_site(tmp_path)
+    samples = find_samples(tmp_path, ["s"])
+    item = CavelineDataset(samples, size=(40, 30), unseen_rope="ignore")[0]
+    mask, valid = item["mask"][0].numpy(), item["valid"][0].numpy()
+    assert mask[10, :20].all() and not mask[10, 20:].any() and mask.sum() == 20  # the seen half is caveline
+    assert not valid[10, 20:].any() and valid.sum() == 40 * 30 - 20  # the unseen half, and only it, is ignored
+    plain = CavelineDataset(samples, size=(40, 30))[0]
+    assert "valid" not in plain and plain["mask"].sum() == 20  # background: the unseen half trains as background
+    # after augmentation the ignored rope still lies beside the caveline, never on it
+    for seed in range(5):
+        np.random.seed(seed)
+        item = CavelineDataset(samples, size=(40, 30), augment="basic", unseen_rope="ignore")[0]
+        assert ((item["mask"] > 0) & (item["valid"] == 0)).sum() == 0
+    with pytest.raises(ValueError, match="unseen_rope"):
+        CavelineDataset(samples, size=(40, 30), unseen_rope="maybe")
+
+
+def test_ignore_on_a_site_without_ropes_changes_nothing(tmp_path):
+    make_site(tmp_path, "a")
+    samples = find_samples(tmp_path, ["a"])
+    item = CavelineDataset(samples, size=(32, 24), unseen_rope="ignore")[0]
+    assert item["valid"].min() == 1
+    assert torch.equal(item["mask"], CavelineDataset(samples, size=(32, 24))[0]["mask"])

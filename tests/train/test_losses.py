@@ -75,3 +75,22 @@ def test_training_loss_adds_the_thin_term_when_asked():
     assert caveline_loss(logits, line, lambda_thin=0.0).item() == pytest.approx(base.item())
     with_thin = caveline_loss(logits, line, lambda_thin=2.0).item()
     assert with_thin == pytest.approx(base.item() + 2.0 * skeleton_recall_loss(logits, line).item(), rel=1e-5)
+
+
+def test_pixels_not_valid_count_in_neither_term():
+    """The docstring's hand-worked 2x2 case: logits 0, one true pixel, one background pixel not valid."""
+    from clvit.train.loss import caveline_loss
+
+    logits = torch.zeros(1, 1, 2, 2)
+    target = torch.tensor([[[[1.0, 0.0], [0.0, 0.0]]]])
+    valid = torch.tensor([[[[1.0, 1.0], [1.0, 0.0]]]])
+    assert caveline_loss(logits, target, lambda_dice=0, valid=valid).item() == pytest.approx(np.log(2))
+    assert caveline_loss(logits, target, lambda_ce=0, valid=valid).item() == pytest.approx(3 / 11)
+    assert caveline_loss(logits, target, lambda_ce=0).item() == pytest.approx(1 / 3)  # all valid: as before
+    # whatever is predicted on an ignored pixel costs nothing: only the valid ones move the loss
+    wild = logits.clone()
+    wild[0, 0, 1, 1] = 30.0
+    assert caveline_loss(wild, target, valid=valid).item() == pytest.approx(
+        caveline_loss(logits, target, valid=valid).item()
+    )
+    assert caveline_loss(wild, target).item() > caveline_loss(logits, target).item() + 1

@@ -151,3 +151,57 @@ def test_unknown_model_leaves_no_run_folder(synthetic_root, tmp_path):
     with pytest.raises(ClvitError, match="unknown model"):
         train(tiny_config(synthetic_root, tmp_path / "r", model="no-such-model"))
     assert not (tmp_path / "r").exists()
+
+
+def _rope_line(i: int) -> np.ndarray:
+    import cv2
+
+    line = np.zeros((48, 64), np.uint8)
+    cv2.line(line, (0, 10 + 6 * i), (63, 14 + 6 * i), 1, 3)
+    return line
+
+
+def _half_seen_site(root, n=4):
+    """ROOT/s: a bright rope across dark frames, its masks marking the left half only (as
+    `clvit synth --truth seen` marks a rope that fades into the dark), the whole rope in ropes/."""
+    from clvit.io import write_image
+
+    for i in range(n):
+        rope = _rope_line(i)
+        image = np.where(rope[..., None] > 0, 220, 30).astype(np.uint8).repeat(3, axis=2)
+        seen = rope.copy()
+        seen[:, 32:] = 0
+        write_image(root / "s" / "images" / f"f{i}.png", image)
+        write_image(root / "s" / "masks" / f"f{i}.png", seen * 255)
+        write_image(root / "s" / "ropes" / f"f{i}.png", rope * 255)
+
+
+def test_unseen_rope_ignored_is_not_taught_as_background(tmp_path):
+    from clvit.io import read_image
+
+    _half_seen_site(tmp_path / "data")
+    probability = {}
+    for mode in ("background", "ignore"):
+        cfg = tiny_config(
+            tmp_path / "data",
+            tmp_path / mode,
+            train_sites=["s"],
+            val_site=None,
+            size=(64, 48),
+            epochs=20,
+            augment="basic",
+            unseen_rope=mode,
+        )
+        model, meta = load_model(train(cfg).best)
+        assert json.loads((tmp_path / mode / "config.json").read_text())["unseen_rope"] == mode
+        predictor = Predictor.from_model(model, meta)
+        on_unseen = []
+        for i in range(4):
+            unseen = _rope_line(i) > 0
+            unseen[:, :36] = False  # the right half, a few px clear of the cut
+            on_unseen.append(
+                predictor.probability(read_image(tmp_path / "data" / "s" / "images" / f"f{i}.png"))[unseen]
+            )
+        probability[mode] = float(np.concatenate(on_unseen).mean())
+    # taught as background the unseen half fades; left out of the loss the model traces the rope there too
+    assert probability["ignore"] > probability["background"] + 0.15, probability

@@ -44,13 +44,19 @@ def parse_sites(sites, extra=()) -> list[str]:
 INCOMPLETE_MARKER = ".clvit-synth-incomplete"
 
 
+def rope_path(mask: str | Path) -> Path | None:
+    """SITE/ropes/<name>.png beside SITE/masks/<name>.png where that file exists, else None."""
+    mask = Path(mask)
+    path = mask.parent.parent / "ropes" / mask.name
+    return path if mask.parent.name == "masks" and path.is_file() else None
+
+
 def read_rope(mask: str | Path, shape: tuple[int, int]) -> np.ndarray | None:
     """The whole rope beside a mask that marks only what can be seen (truth "seen"):
     SITE/ropes/<name>.png for SITE/masks/<name>.png, checked to be `shape` (rows, columns);
     None for an ordinary mask, or one that a ropes/ folder merely lies beside."""
-    mask = Path(mask)
-    path = mask.parent.parent / "ropes" / mask.name
-    if mask.parent.name != "masks" or not path.is_file():
+    path = rope_path(mask)
+    if path is None:
         return None
     rope = read_mask(path)
     if rope.shape != tuple(shape):
