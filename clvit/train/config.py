@@ -145,9 +145,9 @@ class TrainConfig:
     )
     unseen_rope: UnseenRope = setting(
         "background",
-        help="where a site's masks mark only the rope a person can see ('clvit synth --truth seen', "
-        "the whole rope in SITE/ropes/): background trains the rest of the rope as background; "
-        "ignore leaves it out of the loss, neither found nor missed",
+        help="for masks of only the rope a person can see, with the whole rope in SITE/ropes/ ('clvit synth "
+        "--truth seen'; generalise: --truth seen): background trains the rope the mask leaves out as "
+        "background, ignore leaves it out of the loss (refused where no training site has ropes/)",
     )
     augment: str | None = setting(
         None,

@@ -72,7 +72,7 @@ def test_ignoring_unseen_rope_needs_sites_that_have_it(broken_data, tmp_path):
         "--out",
         out,
     )
-    assert_one_line_error(proc, str(broken_data), "--unseen-rope ignore", "ropes/")
+    assert_one_line_error(proc, str(broken_data), "--unseen-rope ignore", "ropes/", "no training site (good)")
     assert not out.exists()
     proc = clvit("experiment", "generalise", "--out", tmp_path / "g", "--unseen-rope", "ignore")
     assert_one_line_error(proc, "--unseen-rope ignore needs --truth seen")

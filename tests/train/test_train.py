@@ -205,3 +205,21 @@ def test_unseen_rope_ignored_is_not_taught_as_background(tmp_path):
         probability[mode] = float(np.concatenate(on_unseen).mean())
     # taught as background the unseen half fades; left out of the loss the model traces the rope there too
     assert probability["ignore"] > probability["background"] + 0.15, probability
+
+
+def test_a_site_without_ropes_is_named_when_unseen_rope_is_ignored(tmp_path, capsys):
+    from conftest import make_site
+
+    _half_seen_site(tmp_path / "data")
+    make_site(tmp_path / "data", "plain", size=(64, 48))
+    cfg = tiny_config(
+        tmp_path / "data",
+        tmp_path / "run",
+        train_sites=["s", "plain"],
+        val_site=None,
+        size=(64, 48),
+        max_steps=1,
+        unseen_rope="ignore",
+    )
+    train(cfg)
+    assert "note: --unseen-rope ignore: plain has no ropes/; its masks train as they are" in capsys.readouterr().err
