@@ -75,10 +75,11 @@ def test_unseen_rope_is_left_out_of_the_loss_only_when_asked(tmp_path):
     plain = CavelineDataset(samples, size=(40, 30))[0]
     assert "valid" not in plain and plain["mask"].sum() == 20  # background: the unseen half trains as background
     # after augmentation the ignored rope still lies beside the caveline, never on it
-    for seed in range(5):
-        np.random.seed(seed)
-        item = CavelineDataset(samples, size=(40, 30), augment="basic", unseen_rope="ignore")[0]
+    augmented = CavelineDataset(samples, size=(40, 30), augment="basic", unseen_rope="ignore")
+    for _ in range(8):  # each call draws its own flips and affine
+        item = augmented[0]
         assert ((item["mask"] > 0) & (item["valid"] == 0)).sum() == 0
+        assert item["mask"].sum() > 0 and (item["valid"] == 0).sum() > 0
     with pytest.raises(ValueError, match="unseen_rope"):
         CavelineDataset(samples, size=(40, 30), unseen_rope="maybe")
 
