@@ -134,14 +134,13 @@ def run_follow(args) -> int:
     from ..errors import ClvitError
     from ..inference import Predictor, leave_cores_to_runtime
     from ..live.loop import Detector, FollowLoop, LineFollower, LoopParams
-    from ..live.sources import is_stream_url, open_live_source
+    from ..live.sources import check_file_source, open_live_source
     from ..navigation import NavigationFilter
     from ..shipped import weights_or_shipped
 
     camera = load_camera(args.camera) if args.camera else None
     gains = load_gains(args.control) if args.control else None
-    if not (is_stream_url(args.source) or args.source.startswith("/dev/") or args.source.isdigit()):
-        open_live_source(args.source, args.topic).close()  # a file's mistakes before the model loads (seconds)
+    check_file_source(args.source, args.topic)
     predictor = Predictor.from_weights(
         weights_or_shipped(args.weights),
         runtime=args.runtime,

@@ -19,6 +19,13 @@ def is_stream_url(text: str) -> bool:
     return "://" in text or " ! " in text
 
 
+def check_file_source(text: str, topic: str | None = None) -> None:
+    """Refuse a file SOURCE's mistakes (missing, an image, a wrong --topic) now, before a model
+    loads for seconds; cameras and streams are left to open when the loop starts."""
+    if not (is_stream_url(text) or text.startswith("/dev/") or (text.isdigit() and not Path(text).exists())):
+        open_live_source(text, topic).close()
+
+
 def open_live_source(text: str, topic: str | None = None) -> FrameSource:
     """The reader for SOURCE; ClvitError when it cannot be opened."""
     if is_stream_url(text):

@@ -42,16 +42,14 @@ def caveline_loss(
     is the mean over the valid pixels. In the example with one of the three background pixels
     not valid: BCE = ln 2 again, Dice = 1 - 2 / (1 + 3·0.25 + 1) = 3/11.
     """
-    if valid is not None:
-        target, valid = target * valid, valid.float()
     bce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    p = torch.sigmoid(logits)
     if valid is None:
         bce = bce.mean(dim=(1, 2, 3))
-    else:
+    else:  # an ignored pixel is neither predicted nor true
+        valid = valid.float()
         bce = (bce * valid).sum(dim=(1, 2, 3)) / valid.sum(dim=(1, 2, 3)).clamp_min(1)
-    p = torch.sigmoid(logits)
-    if valid is not None:
-        p = p * valid
+        p, target = p * valid, target * valid
     inter = (p * target).sum(dim=(1, 2, 3))
     dice = 1 - (2 * inter + smooth) / ((target**2).sum(dim=(1, 2, 3)) + (p**2).sum(dim=(1, 2, 3)) + smooth)
     per_image = lambda_ce * bce + lambda_dice * dice

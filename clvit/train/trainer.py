@@ -118,7 +118,7 @@ class Trainer:
                     f"{self.out}: already holds a run; use --resume to continue it or choose another --out"
                 )
             self.train_samples, self.val_samples = resolve_samples(cfg, *self.given_samples)
-            plain = sites_without_ropes(self.train_samples) if cfg.unseen_rope == "ignore" else []
+            plain = sites_without_ropes(cfg, self.train_samples)
             if plain and self.rank0:
                 sys.stderr.write(
                     f"note: --unseen-rope ignore: {', '.join(plain)} has no ropes/; its masks train as they are\n"
@@ -388,19 +388,22 @@ def resolve_samples(
             val_samples = find_samples(cfg.data, [cfg.val_site]) if cfg.val_site else []
     if not train_samples:
         raise ClvitError("no training samples")
-    sites = sorted({s.site for s in train_samples})
-    if cfg.unseen_rope == "ignore" and sites_without_ropes(train_samples) == sites:
+    return list(train_samples), list(val_samples or [])
+
+
+def sites_without_ropes(cfg: TrainConfig, samples: list[Sample]) -> list[str]:
+    """With --unseen-rope ignore, the training sites none of whose samples has the whole rope beside
+    its mask (SITE/ropes/); refused when that is every site, since the flag would change nothing."""
+    if cfg.unseen_rope != "ignore":
+        return []
+    sites = sorted({s.site for s in samples})
+    plain = sorted(set(sites) - {s.site for s in samples if s.mask is not None and rope_path(s.mask)})
+    if plain == sites:
         raise ClvitError(
             f"{cfg.data or 'the training samples'}: --unseen-rope ignore needs ropes/ beside masks/ (the whole "
             f"rope, written by 'clvit synth --truth seen'), and no training site ({', '.join(sites)}) has them"
         )
-    return list(train_samples), list(val_samples or [])
-
-
-def sites_without_ropes(samples: list[Sample]) -> list[str]:
-    """The sites none of whose samples has the whole rope beside its mask (SITE/ropes/)."""
-    with_ropes = {s.site for s in samples if s.mask is not None and rope_path(s.mask)}
-    return sorted({s.site for s in samples} - with_ropes)
+    return plain
 
 
 def amp_dtype(mode: str, device: torch.device) -> torch.dtype | None:
