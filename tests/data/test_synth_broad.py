@@ -305,3 +305,16 @@ def test_seen_truth_dataset_writes_ropes_and_a_rope_rerun_removes_them(tmp_path)
         assert r["truth"] == "seen" and r["rope"] == f"ropes/{r['name']}.png" and not (seen & ~rope).any()
     assert main(["synth", str(tmp_path), "--sites", "broad", "--per-site", "3", "--size", "96x64"]) == 0
     assert not (site / "ropes").exists()  # no stale rope beside a mask of the whole rope
+
+
+def test_seen_mask_keeps_an_interlaced_rope():
+    """An interlaced frame shifts its odd rows (one field) 3 px: a slanted 1 px rope then has no
+    two pixels that touch (even rows at x = y, odd rows at x = y - 3), yet all of it is bright
+    and 200 px long, so a person sees all of it - and 8-connected runs saw none of it."""
+    from clvit.data.synth.frame import seen_mask
+
+    mask = np.zeros((200, 320), np.uint8)
+    rows = np.arange(200)
+    mask[rows, rows + 10 - 3 * (rows % 2)] = 1
+    seen = seen_mask(mask, 30.0 * mask.astype(np.float32), 1.0)
+    assert int(seen.sum()) == 200

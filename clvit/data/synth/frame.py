@@ -107,7 +107,9 @@ def seen_mask(mask: np.ndarray, difference: np.ndarray, line_width_px: float, le
     """The part of the rope a person can see: the mask pixels whose contrast, averaged over a
     short stretch of the line (a window 2 % of the frame wide, so sensor-level flicker along a
     thin rope does not cut it into dashes), is at least `levels` sRGB levels; runs shorter than
-    the window are dropped. `difference`: what the ropes change, from `_with_bare_render`.
+    the window are dropped. A run may step over gaps of up to 2 px: an interlaced frame's two
+    fields lay a slanted rope's rows 3 px apart, which no pixel neighbourhood joins, yet a person
+    sees one rope. `difference`: what the ropes change, from `_with_bare_render`.
 
         >>> mask = np.zeros((20, 100), np.uint8); mask[10, 5:95] = 1
         >>> difference = np.zeros((20, 100), np.float32); difference[10, 5:50] = 30.0; difference[10, 50:95] = 2.0
@@ -121,8 +123,9 @@ def seen_mask(mask: np.ndarray, difference: np.ndarray, line_width_px: float, le
     weight = cv2.boxFilter(on.astype(np.float32), -1, (window, window), normalize=False)
     total = cv2.boxFilter(np.where(on, difference, 0).astype(np.float32), -1, (window, window), normalize=False)
     seen = (on & (total >= levels * np.maximum(weight, 1e-6))).astype(np.uint8)
-    _, labels, stats, _ = cv2.connectedComponentsWithStats(seen, connectivity=8)
-    too_small = stats[:, cv2.CC_STAT_AREA] < window * max(1.0, float(line_width_px))
+    _, labels = cv2.connectedComponents(cv2.dilate(seen, np.ones((3, 3), np.uint8)), connectivity=8)
+    run_px = np.bincount(labels[seen > 0], minlength=int(labels.max()) + 1)  # seen pixels per run
+    too_small = run_px < window * max(1.0, float(line_width_px))
     too_small[0] = False
     seen[too_small[labels]] = 0
     return seen
