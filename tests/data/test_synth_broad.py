@@ -309,12 +309,17 @@ def test_seen_truth_dataset_writes_ropes_and_a_rope_rerun_removes_them(tmp_path)
 
 def test_seen_mask_keeps_an_interlaced_rope():
     """An interlaced frame shifts its odd rows (one field) 3 px: a slanted 1 px rope then has no
-    two pixels that touch (even rows at x = y, odd rows at x = y - 3), yet all of it is bright
-    and 200 px long, so a person sees all of it - and 8-connected runs saw none of it."""
+    two pixels that touch (even rows at x = y + 10, odd rows at x = y + 7), yet all of it is
+    bright and 200 px long, so a person sees all of it - and 8-connected runs saw none of it.
+    A run steps over a gap of 2 px, not 3: two bright 5 px dashes (the run must be 7 px, the
+    window at 320 wide) are one seen run 2 px apart and two dropped ones 3 px apart."""
     from clvit.data.synth.frame import seen_mask
 
     mask = np.zeros((200, 320), np.uint8)
     rows = np.arange(200)
     mask[rows, rows + 10 - 3 * (rows % 2)] = 1
-    seen = seen_mask(mask, 30.0 * mask.astype(np.float32), 1.0)
-    assert int(seen.sum()) == 200
+    assert int(seen_mask(mask, 30.0 * mask.astype(np.float32), 1.0).sum()) == 200
+    for gap, seen_px in ((2, 10), (3, 0)):
+        dashes = np.zeros((20, 320), np.uint8)
+        dashes[10, 100:105] = dashes[10, 105 + gap : 110 + gap] = 1
+        assert int(seen_mask(dashes, 30.0 * dashes.astype(np.float32), 1.0).sum()) == seen_px, gap
