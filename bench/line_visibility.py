@@ -5,8 +5,12 @@ traces (tolerance F1 >= 0.8 at 2 px: what the simulated expert accepts with
 and count), so the table says where that loop's hand labels go, and the traced count is what the
 loop's phase 1 accepts: a minute's proxy for a start, where the loop takes half an hour. With
 `--truth seen` the frames are judged as that loop's expert judges them with `--truth seen`.
+The JSON lists the frames not traced (index, contrast, tolerance F1); `--sheets DIR` draws them,
+one contact sheet per family (DIR/<family>-missed.png: each frame beside its mask in magenta
+over the truth in green, white where both), to look at what the model misses.
 
-    OMP_NUM_THREADS=1 .venv/bin/python bench/line_visibility.py --frames 60 [--weights CKPT] [--truth seen] [--json]
+    OMP_NUM_THREADS=1 .venv/bin/python bench/line_visibility.py --frames 60 [--weights CKPT] [--truth seen] \
+        [--json] [--sheets DIR]
 
 Rendered data only.
 """
@@ -24,7 +28,9 @@ import numpy as np  # noqa: E402
 from clvit.checkpoint import read_meta  # noqa: E402
 from clvit.data.synth import FAMILIES, BroadSpace, frame_rng, line_contrast  # noqa: E402
 from clvit.data.synth.frame import render, render_seen  # noqa: E402
+from clvit.experiments.demo import contact_sheet, overlay  # noqa: E402
 from clvit.inference import Predictor  # noqa: E402
+from clvit.io import write_image  # noqa: E402
 from clvit.shipped import SHIPPED_WEIGHTS  # noqa: E402
 from clvit.weak.expert import judge  # noqa: E402
 
@@ -41,6 +47,7 @@ def main() -> None:
         "--truth", choices=("rope", "seen"), default="rope", help="judge against the whole rope, or as seen"
     )
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--sheets", default=None, help="draw the frames not traced to DIR/<family>-missed.png")
     args = ap.parse_args()
     weights = args.weights or SHIPPED_WEIGHTS
     meta = read_meta(weights)
@@ -51,7 +58,7 @@ def main() -> None:
     report.update(size=list(size), bins=list(BINS), families={})
     for family in args.families.split(","):
         only = space.only(FAMILIES[family])
-        contrast, traced = [], []
+        contrast, traced, missed, tiles = [], [], [], []
         for i in range(args.frames):
             rng = frame_rng(args.seed, family, i)
             if args.truth == "seen":
@@ -59,13 +66,23 @@ def main() -> None:
             else:
                 (_, image, mask, _), rope = render("broad", rng, size, space=only), None
             contrast.append(line_contrast("broad", frame_rng(args.seed, family, i), size, space=only))
-            traced.append(judge(predictor.probabilities([image])[0] > meta.threshold, mask, rope)[1] >= 0.8)
+            pred = predictor.probabilities([image])[0] > meta.threshold
+            f1 = judge(pred, mask, rope)[1]
+            traced.append(f1 >= 0.8)
+            if not traced[-1]:
+                missed.append({"frame": i, "contrast": round(float(contrast[-1]), 1), "tolerance_f1": round(f1, 3)})
+                tiles.append(np.concatenate([image, overlay(image, pred, mask)], axis=1))
+        if args.sheets and tiles:
+            labels = [
+                f"{family}_{m['frame']:05d}  F1 {m['tolerance_f1']:.2f}  {m['contrast']:g} levels" for m in missed
+            ]
+            write_image(f"{args.sheets}/{family}-missed.png", contact_sheet(tiles, 2, labels))
         contrast, traced = np.asarray(contrast), np.asarray(traced)
         rows = []
         for lo, hi in zip(BINS, BINS[1:], strict=False):
             inside = (contrast >= lo) & (contrast < hi)
             rows.append({"levels": [lo, hi], "frames": int(inside.sum()), "traced": int(traced[inside].sum())})
-        report["families"][family] = {"bins": rows, "traced": int(traced.sum())}
+        report["families"][family] = {"bins": rows, "traced": int(traced.sum()), "missed": missed}
     if args.json:
         print(json.dumps(report, indent=2))
         return
