@@ -123,8 +123,8 @@ def seen_mask(mask: np.ndarray, difference: np.ndarray, line_width_px: float, le
     weight = cv2.boxFilter(on.astype(np.float32), -1, (window, window), normalize=False)
     total = cv2.boxFilter(np.where(on, difference, 0).astype(np.float32), -1, (window, window), normalize=False)
     seen = (on & (total >= levels * np.maximum(weight, 1e-6))).astype(np.uint8)
-    _, labels = cv2.connectedComponents(cv2.dilate(seen, np.ones((3, 3), np.uint8)), connectivity=8)
-    run_px = np.bincount(labels[seen > 0], minlength=int(labels.max()) + 1)  # seen pixels per run
+    runs, labels = cv2.connectedComponents(cv2.dilate(seen, np.ones((3, 3), np.uint8)), connectivity=8)
+    run_px = np.bincount(labels[seen > 0], minlength=runs)  # seen pixels per run
     too_small = run_px < window * max(1.0, float(line_width_px))
     too_small[0] = False
     seen[too_small[labels]] = 0
