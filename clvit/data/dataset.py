@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import get_args
 
 import numpy as np
 import torch
@@ -12,6 +13,7 @@ from torch.utils.data import Dataset
 
 from ..errors import ClvitError, quote_path
 from ..io import IMAGE_SUFFIXES, image_size, read_image, read_mask
+from ..train.config import UnseenRope  # the choices, defined once where the setting is (torch-free)
 from .augment import training_augmentation
 from .frames import normalise, resize_image, resize_mask
 from .synth.writer import INCOMPLETE_MARKER, read_rope
@@ -100,10 +102,14 @@ class CavelineDataset(Dataset):
     because the renderer judged it unseen, nor to trace rope nobody can see."""
 
     def __init__(
-        self, samples: list[Sample], size: tuple[int, int], augment: bool | str = False, unseen_rope: str = "background"
+        self,
+        samples: list[Sample],
+        size: tuple[int, int],
+        augment: bool | str = False,
+        unseen_rope: UnseenRope = "background",
     ):
-        if unseen_rope not in ("background", "ignore"):
-            raise ValueError(f"unseen_rope {unseen_rope!r}: choose background or ignore")
+        if unseen_rope not in get_args(UnseenRope):
+            raise ValueError(f"unseen_rope {unseen_rope!r}: choose {' or '.join(get_args(UnseenRope))}")
         self.samples = list(samples)
         self.size = size
         self.ignore_unseen = unseen_rope == "ignore"
