@@ -65,6 +65,17 @@ def _at_size(meta: ModelMeta, path: Path, size: tuple[int, int] | None) -> Model
     )
 
 
+def _exported_meta(path: Path) -> ModelMeta:
+    """The metadata of an exported .onnx or .xml file, read without compiling it."""
+    if path.suffix == ".onnx":
+        from .export import read_onnx_meta
+
+        return read_onnx_meta(path)
+    from .openvino_ir import read_ir_meta
+
+    return read_ir_meta(path)
+
+
 def default_streams(runtime: str, threads: int | None) -> int:
     """Frames in the model at once when the user does not say: two 1-thread OpenVINO requests
     on two cores keep both busy without the barriers a 2-thread request waits at (see
@@ -153,6 +164,8 @@ class Predictor:
                 raise ClvitError(f"input size {size[0]}x{size[1]}: each side must be {low} to {high} px")
         if runtime != "openvino" and path.suffix == ".xml":
             raise ClvitError(f"{path}: an OpenVINO IR runs with --runtime openvino")
+        if size is not None and path.suffix in (".onnx", ".xml"):  # refused before seconds of compiling
+            _at_size(_exported_meta(path), path, size)
         if runtime == "openvino":
             predictor = cls._openvino(path, precision, threads, streams, size)
         elif runtime == "onnx":

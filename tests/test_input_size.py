@@ -61,6 +61,22 @@ def test_an_exported_model_refuses_another_size(tiny_checkpoint, tmp_path):
         Predictor.from_weights(onnx, size=SMALL)
 
 
+@pytest.mark.parametrize("runtime", ["onnx", "openvino"])
+def test_a_fixed_size_export_is_refused_before_it_is_compiled(tiny_checkpoint, tmp_path, monkeypatch, runtime):
+    if runtime == "openvino":
+        pytest.importorskip("openvino")
+    onnx = tmp_path / "tiny.onnx"
+    assert main(["export", "--weights", str(tiny_checkpoint), "--out", str(onnx)]) == 0
+
+    def compiled(*args, **kwargs):
+        raise AssertionError("compiled before the size was checked")
+
+    monkeypatch.setattr("clvit.export.load_onnx", compiled)
+    monkeypatch.setattr("clvit.openvino_ir.compile_ir", compiled)
+    with pytest.raises(ClvitError, match="exported to run at 128x72"):
+        Predictor.from_weights(onnx, runtime=runtime, size=SMALL)
+
+
 def test_detect_says_the_size_it_ran_at(tiny_checkpoint, tmp_path, capsys):
     folder = tmp_path / "frames"
     folder.mkdir()
