@@ -323,3 +323,34 @@ def test_seen_mask_keeps_an_interlaced_rope():
         dashes = np.zeros((20, 320), np.uint8)
         dashes[10, 100:105] = dashes[10, 105 + gap : 110 + gap] = 1
         assert int(seen_mask(dashes, 30.0 * dashes.astype(np.float32), 1.0).sum()) == seen_px, gap
+
+
+def test_seen_truth_needs_the_rope_at_the_sensor_not_only_after_compression(monkeypatch):
+    """A faint rope in a dark, heavily compressed frame shifts whole compression blocks: the
+    stored frame then differs from the frame without the rope by more than the rope itself
+    differed at the sensor. A bright 20-level difference after compression over a 2-level one
+    before it is no rope anyone can trace: nothing seen; 20 levels at both is all seen."""
+    from clvit.data.synth import frame
+
+    rope = np.zeros((40, 320), np.uint8)
+    rope[20, 10:310] = 1
+    for sensed_levels, seen_px in ((2.0, 0), (20.0, 300)):
+        shown, sensed = 20.0 * rope.astype(np.float32), sensed_levels * rope.astype(np.float32)
+        made = (b"", np.zeros((40, 320, 3), np.uint8), rope, {"width_px": 1.0}, shown, sensed)
+        monkeypatch.setattr(frame, "_with_bare_render", lambda *args, made=made: made)
+        assert int(frame.render_seen("broad", None, (320, 40))[3].sum()) == seen_px, sensed_levels
+
+
+def test_the_sensor_difference_is_the_stored_one_without_compression():
+    """`_with_bare_render`'s two differences: the same where the frame is stored losslessly
+    enough (JPEG quality 100, no video pass), far apart under a video codec's coarse blocks."""
+    from clvit.data.synth.frame import _with_bare_render
+
+    gap = {}
+    for quality, blocks in ((100, False), (10, True)):
+        look = dict(PLAIN, line_colour="white", line_width_px=3.0, jpeg_quality=quality, video_blocks=blocks)
+        _, _, rope, _, shown, sensed = _with_bare_render("broad", frame_rng(0, "plain", 5), SIZE, None, None, look)
+        on = rope > 0
+        assert np.median(sensed[on]) > 40  # a bright rope at the sensor
+        gap[quality] = float(np.mean(np.abs(shown - sensed)[on]))
+    assert gap[100] < 3 < 10 < gap[10], gap

@@ -22,7 +22,8 @@ def _noise_bank(width: int, height: int) -> np.ndarray:
 
 
 def camera(f):
-    """Blur, tone curve, noise, compression. Returns (JPEG bytes, the decoded RGB uint8 image)."""
+    """Blur, tone curve, noise, compression. Returns (JPEG bytes, the decoded RGB uint8 image);
+    `f.uncompressed` keeps the BGR uint8 image before compression."""
     if f.look is not None:
         return _broad_camera(f)
     rng = f.rng
@@ -33,6 +34,7 @@ def camera(f):
     row = int(rng.integers(0, 257))
     bgr = _sensor(f, cv2.sqrt(image), float(rng.uniform(0.008, 0.03)), row)
     f.jpeg_quality = int(rng.integers(55, 93))
+    f.uncompressed = bgr  # what the sensor recorded, before compression (the seen truth compares it)
     return _encode(bgr, f.jpeg_quality)
 
 
@@ -91,6 +93,7 @@ def _broad_camera(f):
         for layer in (bgr, f.mask):
             layer[1::2] = np.roll(layer[1::2], shift, axis=1)
     f.jpeg_quality = look.jpeg_quality
+    f.uncompressed = bgr  # what the sensor recorded, before compression (the seen truth compares it)
     if look.video_blocks:  # a video codec's coarse pass before the camera's own JPEG
         small = cv2.resize(bgr, (max(8, w // 2), max(8, h // 2)), interpolation=cv2.INTER_AREA)
         _, coarse = _encode(small, int(rng.integers(8, 30)))

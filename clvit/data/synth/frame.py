@@ -89,18 +89,26 @@ def line_contrast(style: str, rng: np.random.Generator, size=(960, 540), conditi
         >>> line_contrast("broad", rng, (320, 180), line_colour="black", water="tannic") < 8
         True
     """
-    _, _, mask, _, difference = _with_bare_render(style, copy.deepcopy(rng), size, condition, space, look)
-    return float(np.median(difference[mask > 0])) if mask.any() else 0.0
+    _, _, mask, _, shown, _ = _with_bare_render(style, copy.deepcopy(rng), size, condition, space, look)
+    return float(np.median(shown[mask > 0])) if mask.any() else 0.0
 
 
 def _with_bare_render(style, rng, size, condition, space, fixed):
     """render, plus per pixel the largest per-channel sRGB difference the ropes make (HxW
-    float32): the frame rendered a second time from a copy of `rng` with its ropes drawn aside."""
+    float32) in the frame as stored (`shown`, after compression) and as the sensor recorded it
+    (`sensed`, before): the frame rendered a second time from a copy of `rng` with its ropes drawn
+    aside. Returns (jpeg, image, rope mask, meta, shown, sensed)."""
     bare_rng = copy.deepcopy(rng)
-    jpeg, image, rope, meta = render(style, rng, size, condition, space, fixed)
-    _, bare, _, _ = render(style, bare_rng, size, condition, space, fixed, lines=False)
-    r, g, b = cv2.split(cv2.absdiff(image, bare))  # |a - b| of two uint8 images fits in uint8
-    return jpeg, image, rope, meta, cv2.max(cv2.max(r, g), b).astype(np.float32)
+    jpeg, image, rope, meta, frame = _render(style, rng, size, condition, space, fixed)
+    _, bare, _, _, bare_frame = _render(style, bare_rng, size, condition, space, fixed, lines=False)
+    shown = _largest_channel_difference(image, bare)
+    sensed = _largest_channel_difference(frame.uncompressed, bare_frame.uncompressed)
+    return jpeg, image, rope, meta, shown, sensed
+
+
+def _largest_channel_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    r, g, b = cv2.split(cv2.absdiff(a, b))  # |a - b| of two uint8 images fits in uint8
+    return cv2.max(cv2.max(r, g), b).astype(np.float32)
 
 
 def seen_mask(mask: np.ndarray, difference: np.ndarray, line_width_px: float, levels: float = SEEN_LEVELS):
@@ -109,7 +117,7 @@ def seen_mask(mask: np.ndarray, difference: np.ndarray, line_width_px: float, le
     thin rope does not cut it into dashes), is at least `levels` sRGB levels; runs shorter than
     the window are dropped. A run may step over gaps of up to 2 px: an interlaced frame's two
     fields lay a slanted rope's rows 3 px apart, which no pixel neighbourhood joins, yet a person
-    sees one rope. `difference`: what the ropes change, from `_with_bare_render`.
+    sees one rope. `difference`: what the ropes change (render_seen: the smaller of `_with_bare_render`'s two).
 
         >>> mask = np.zeros((20, 100), np.uint8); mask[10, 5:95] = 1
         >>> difference = np.zeros((20, 100), np.float32); difference[10, 5:50] = 30.0; difference[10, 50:95] = 2.0
@@ -141,6 +149,11 @@ def render(style, rng, size, condition=None, space=None, fixed=None, lines=True,
     if truth == "seen":
         jpeg, image, _, seen, meta = render_seen(style, rng, size, condition, space, fixed)
         return jpeg, image, seen, meta
+    return _render(style, rng, size, condition, space, fixed, lines)[:4]
+
+
+def _render(style, rng, size, condition, space, fixed, lines=True):
+    """render's frame with its whole rope: (jpeg, image, mask, meta, the Frame it was made in)."""
     w, h = (int(v) for v in size)
     look = None
     if style == CHALLENGE_SITE:
@@ -176,13 +189,16 @@ def render(style, rng, size, condition=None, space=None, fixed=None, lines=True,
     distractors.distractors(f)
     water.backscatter(f)
     jpeg, image = camera.camera(f)
-    return jpeg, image, f.mask, f.meta()
+    return jpeg, image, f.mask, f.meta(), f
 
 
 def render_seen(style, rng, size, condition=None, space=None, fixed=None):
     """render with truth "seen", keeping both masks: (jpeg, image, rope mask, seen mask, meta)."""
-    jpeg, image, rope, meta, difference = _with_bare_render(style, rng, size, condition, space, fixed)
-    seen = seen_mask(rope, difference, meta["width_px"])
+    jpeg, image, rope, meta, shown, sensed = _with_bare_render(style, rng, size, condition, space, fixed)
+    # Seen where the rope both made a difference at the sensor and kept it through compression:
+    # in a dark, heavily compressed frame a faint rope shifts whole blocks by more than it itself
+    # differs from the wall, and those block steps are no rope a person can trace.
+    seen = seen_mask(rope, cv2.min(shown, sensed), meta["width_px"])
     share = float(seen.sum()) / float(rope.sum()) if rope.any() else 1.0
     return jpeg, image, rope, seen, {**meta, "truth": "seen", "seen_share": round(share, 3)}
 
