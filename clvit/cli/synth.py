@@ -15,7 +15,7 @@ Site styles after the paper's Fig. 3: florida (thin grey line), mexico (thick ye
 speleothems), spain (thick orange line); --challenge adds the CL-Challenge conditions;
 --sites broad draws every factor of each frame (line, scene, water and light, camera,
 distractors) from wide ranges and records them in lines.jsonl under "look".
---truth seen makes the masks mark only the rope a person can see (a stretch under 6 sRGB
+--truth seen makes the masks mark only the rope a person can see (a stretch under 9 sRGB
 levels of contrast is dropped) and keeps the whole rope in OUT/<site>/ropes/*.png: the
 truth for a simulated expert (`clvit weak run --oracle OUT/<site>`), who then judges a
 prediction as a person would.

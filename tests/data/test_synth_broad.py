@@ -278,7 +278,7 @@ def test_seen_truth_keeps_a_bright_rope_and_drops_a_rope_lost_in_dark_water():
 
 def test_seen_mask_drops_runs_shorter_than_its_window():
     """A 1 px rope, 300 px long at 320 wide (window 7 px, so a pixel is seen when at least 2 of
-    the 7 in its window are bright: 40 j / 7 >= 6): a bright run of 40 px is seen 2 px beyond
+    the 7 in its window are bright: 40 j / 7 >= 9): a bright run of 40 px is seen 2 px beyond
     each end (44 px); a bright run of 2 px gives 6 seen pixels, a run shorter than the window,
     dropped; the dark rest is dropped."""
     from clvit.data.synth.frame import seen_mask

@@ -73,7 +73,9 @@ def render_frame(
 
 
 TRUTHS = ("rope", "seen")
-SEEN_LEVELS = 6.0  # a stretch of rope whose mean contrast is under this many sRGB levels is not seen
+# A stretch of rope whose mean contrast is under this many sRGB levels is not seen: where half of
+# the blind raters of bench/seen_study.py saw a rope (8.8 levels, 90 % interval 7.6-10.2).
+SEEN_LEVELS = 9.0
 
 
 def line_contrast(style: str, rng: np.random.Generator, size=(960, 540), condition=None, *, space=None, **look):

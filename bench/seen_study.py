@@ -1,0 +1,209 @@
+"""How much contrast does a rope need to be seen? A blind rating study that calibrates the seen
+truth (`clvit.data.synth.frame.SEEN_LEVELS`, what `clvit synth --truth seen` keeps of a rope).
+
+`sheets DIR` renders crops (64x64 px, shown 3x) of held-out-family frames at 640x360 (seed 779:
+no frame of the test pools, which are 777 and 778), most with their rope, some controls rendered
+without it, in a shuffled order on numbered sheets DIR/sheetNN.png, and the key DIR/key.json
+(per tile: family, frame, centre, and the rope's statistics, among them `diff_mean`, the mean
+difference over the tile's rope pixels that the seen rule thresholds). Raters who never see the
+key write, per sheet and tile, "yes" (I can see a line), "no" or "unsure":
+{"sheet01": {"1": "no", ...}, ...}. `score KEY RATINGS...` then reports, per contrast bin, the
+share of raters who saw the rope, the contrast at which half of them see it (a logistic fit with a
+bootstrap interval), how often each threshold agrees with them, and how well other statistics
+(luminance, contrast over the wall's noise) separate seen from unseen tiles (ROC AUC).
+
+    .venv/bin/python bench/seen_study.py sheets /tmp/study
+    .venv/bin/python bench/seen_study.py score bench/seen-study/key.json bench/seen-study/ratings-*.json [--json]
+
+Rendered data only; a crop shows less of the rope than a whole frame does, and the zoom shows more.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from clvit.data.synth import FAMILIES, BroadSpace, frame_rng  # noqa: E402
+from clvit.data.synth.frame import _largest_channel_difference, _render  # noqa: E402
+from clvit.io import write_image  # noqa: E402
+
+SEED, SIZE, CROP, ZOOM, FRAMES = 779, (640, 360), 64, 3, 40
+STUDY_FAMILIES = ("tannic", "thin_white", "open_water")
+# tiles per bin of diff_mean (sRGB levels), most near the expected threshold; then bare controls
+STRATA = ((0, 3, 16), (3, 6, 30), (6, 10, 34), (10, 16, 30), (16, 30, 24), (30, 999, 16))
+CONTROLS = 42
+BINS = (0, 3, 6, 10, 16, 30, 999)
+ANSWERS = {"yes": 1.0, "unsure": 0.5, "no": 0.0}
+
+
+def _grey(rgb: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
+
+
+def candidates(pick: np.random.Generator) -> list[dict]:
+    """Up to three crops per frame centred on a random rope pixel, with the crop and its bare twin."""
+    space, out = BroadSpace(), []
+    for family in STUDY_FAMILIES:
+        only = space.only(FAMILIES[family])
+        for i in range(FRAMES):
+            rng = frame_rng(SEED, family, i)
+            bare_rng = copy.deepcopy(rng)
+            _, image, rope, meta, frame = _render("broad", rng, SIZE, None, only, None)
+            _, bare, _, _, bare_frame = _render("broad", bare_rng, SIZE, None, only, None, lines=False)
+            # the seen rule's difference: the smaller of what the rope changes before and after compression
+            diff = cv2.min(
+                _largest_channel_difference(image, bare),
+                _largest_channel_difference(frame.uncompressed, bare_frame.uncompressed),
+            )
+            grey_bare = _grey(bare)
+            fine = grey_bare - cv2.GaussianBlur(grey_bare, (0, 0), 2.0)  # sensor noise and fine texture
+            grey_diff = np.abs(_grey(image) - grey_bare)
+            ys, xs = np.nonzero(rope)
+            for _ in range(3 if len(ys) else 0):
+                k = pick.integers(len(ys))
+                cy = int(np.clip(ys[k], CROP // 2, SIZE[1] - CROP // 2))
+                cx = int(np.clip(xs[k], CROP // 2, SIZE[0] - CROP // 2))
+                box = np.s_[cy - CROP // 2 : cy + CROP // 2, cx - CROP // 2 : cx + CROP // 2]
+                on = rope[box] > 0
+                if on.sum() < 20:
+                    continue
+                out.append(
+                    dict(
+                        family=family,
+                        frame=i,
+                        cx=cx,
+                        cy=cy,
+                        width_px=meta["width_px"],
+                        rope_px=int(on.sum()),
+                        diff_mean=float(diff[box][on].mean()),
+                        grey_diff_mean=float(grey_diff[box][on].mean()),
+                        fine_std=float(fine[box][~on].std()),
+                        grey_std=float(grey_bare[box][~on].std()),
+                        crop=image[box].copy(),
+                        bare=bare[box].copy(),
+                    )
+                )
+    return out
+
+
+def write_sheets(out: Path) -> None:
+    pick = np.random.default_rng(12345)
+    cands = candidates(pick)
+    chosen = []
+    for lo, hi, n in STRATA:
+        pool = [c for c in cands if lo <= c["diff_mean"] < hi]
+        chosen += [dict(pool[j], kind="rope") for j in pick.permutation(len(pool))[:n]]
+    chosen += [dict(cands[j], kind="bare") for j in pick.permutation(len(cands))[:CONTROLS]]
+    tiles = [chosen[j] for j in pick.permutation(len(chosen))]
+    side, key = CROP * ZOOM, []
+    for s in range((len(tiles) + 15) // 16):
+        sheet = np.full((4 * (side + 28) + 8, 4 * (side + 8) + 8, 3), 255, np.uint8)
+        for t, c in enumerate(tiles[s * 16 : s * 16 + 16]):
+            row, col = divmod(t, 4)
+            y0, x0 = 8 + row * (side + 28) + 24, 8 + col * (side + 8)
+            crop = c["crop"] if c["kind"] == "rope" else c["bare"]
+            sheet[y0 : y0 + side, x0 : x0 + side] = cv2.resize(crop, (side, side), interpolation=cv2.INTER_CUBIC)
+            cv2.putText(sheet, str(t + 1), (x0 + 2, y0 - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (0, 0, 0), 2)
+            key.append({k: v for k, v in c.items() if k not in ("crop", "bare")} | {"sheet": s + 1, "tile": t + 1})
+        write_image(out / f"sheet{s + 1:02d}.png", sheet)
+    (out / "key.json").write_text(json.dumps(key, indent=1) + "\n")
+    print(f"{len(key)} tiles on {(len(key) + 15) // 16} sheets in {out}; give raters the sheets, not key.json")
+
+
+def fifty_percent_point(x: np.ndarray, y: np.ndarray) -> float:
+    """The contrast at which a logistic in log contrast (floor 4 %, the controls' false-yes rate
+    rounded) crosses one half, by maximum likelihood on a grid."""
+    a = np.linspace(0.5, 4.5, 161)[:, None, None]  # log half point
+    b = np.linspace(0.5, 10, 39)[None, :, None]  # slope
+    lx = np.log(np.maximum(x, 0.3))[None, None, :]
+    p = np.clip(0.04 + 0.96 / (1 + np.exp(-b * (lx - a))), 1e-6, 1 - 1e-6)
+    ll = np.sum(y * np.log(p) + (1 - y) * np.log(1 - p), axis=2)
+    return float(np.exp(a.ravel()[np.unravel_index(np.argmax(ll), ll.shape)[0]]))
+
+
+def auc(score: np.ndarray, y: np.ndarray) -> float:
+    """ROC AUC of `score` between the tiles most raters saw (y >= 0.75) and those they did not (<= 0.25)."""
+    pos, neg = score[y >= 0.75], score[y <= 0.25]
+    return float(np.mean((pos[:, None] > neg[None, :]) + 0.5 * (pos[:, None] == neg[None, :])))
+
+
+def score(key_path: Path, rating_paths: list[Path]) -> dict:
+    key = json.loads(key_path.read_text())
+    ratings = [json.loads(p.read_text()) for p in rating_paths]
+    for tile in key:
+        votes = [ANSWERS[r[f"sheet{tile['sheet']:02d}"][str(tile["tile"])]] for r in ratings]
+        tile["seen"] = float(np.mean(votes))
+        tile["votes"] = votes
+    rope = [t for t in key if t["kind"] == "rope"]
+    bare = [t for t in key if t["kind"] == "bare"]
+    x = np.array([t["diff_mean"] for t in rope])
+    y = np.array([t["seen"] for t in rope])
+    report = {"raters": len(ratings), "rope_tiles": len(rope), "control_tiles": len(bare)}
+    report["controls_seen"] = round(float(np.mean([t["seen"] for t in bare])), 3)
+    if len(ratings) > 1:
+        votes = np.array([t["votes"] for t in rope])
+        report["raters_agree"] = round(float(np.mean(np.all(votes == votes[:, :1], axis=1))), 3)
+    report["bins"] = [
+        {"levels": [lo, hi], "tiles": int(np.sum(sel)), "seen": round(float(y[sel].mean()), 2)}
+        for lo, hi in zip(BINS[:-1], BINS[1:], strict=True)
+        if np.any(sel := (x >= lo) & (x < hi))
+    ]
+    report["fifty_percent_levels"] = round(fifty_percent_point(x, y), 1)
+    boot, rs = [], np.random.default_rng(0)
+    for _ in range(200):
+        j = rs.integers(len(x), size=len(x))
+        boot.append(fifty_percent_point(x[j], y[j]))
+    report["fifty_percent_90ci"] = [round(float(np.percentile(boot, q)), 1) for q in (5, 95)]
+    report["agreement_at"] = {
+        str(t): round(float(np.mean(np.where(x >= t, y, 1 - y))), 3) for t in (4, 6, 8, 9, 10, 12, 16)
+    }
+    fine = np.array([max(t["fine_std"], 0.5) for t in rope])
+    grey = np.array([max(t["grey_std"], 0.5) for t in rope])
+    gd = np.array([t["grey_diff_mean"] for t in rope])
+    report["auc"] = {
+        "diff_mean": round(auc(x, y), 3),
+        "grey_diff_mean": round(auc(gd, y), 3),
+        "diff_mean / fine_std": round(auc(x / fine, y), 3),
+        "diff_mean / grey_std": round(auc(x / grey, y), 3),
+    }
+    return report
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("sheets", help="render the rating sheets and their key")
+    s.add_argument("out", type=Path)
+    r = sub.add_parser("score", help="score ratings against the key")
+    r.add_argument("key", type=Path)
+    r.add_argument("ratings", type=Path, nargs="+")
+    r.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    if args.command == "sheets":
+        args.out.mkdir(parents=True, exist_ok=True)
+        write_sheets(args.out)
+        return
+    report = score(args.key, args.ratings)
+    if args.json:
+        print(json.dumps(report, indent=1))
+        return
+    print(f"{report['raters']} raters, {report['rope_tiles']} rope tiles, {report['control_tiles']} controls")
+    print(f"controls called seen: {report['controls_seen']}")
+    for b in report["bins"]:
+        print(f"  {b['levels'][0]:>3}-{b['levels'][1]:<3} levels: {b['tiles']:3d} tiles, seen by {b['seen']:.2f}")
+    lo, hi = report["fifty_percent_90ci"]
+    print(f"half the raters see a rope at {report['fifty_percent_levels']} levels (90 % interval {lo}-{hi})")
+    print("agreement of a threshold with the raters:", report["agreement_at"])
+    print("ROC AUC per statistic:", report["auc"])
+
+
+if __name__ == "__main__":
+    main()
