@@ -10,10 +10,13 @@ key write, per sheet and tile, "yes" (I can see a line), "no" or "unsure":
 {"sheet01": {"1": "no", ...}, ...}. `score KEY RATINGS...` then reports, per contrast bin, the
 share of raters who saw the rope, the contrast at which half of them see it (a logistic fit with a
 bootstrap interval), how often each threshold agrees with them, and how well other statistics
-(luminance, contrast over the wall's noise) separate seen from unseen tiles (ROC AUC).
+(luminance, contrast over the wall's noise) separate seen from unseen tiles (ROC AUC);
+`--as-applied` adds how much of a tile's rope the rule keeps, applied as the loop applies it
+(per window along the whole frame's rope), where the raters saw a rope and where they did not.
 
     .venv/bin/python bench/seen_study.py sheets /tmp/study
-    .venv/bin/python bench/seen_study.py score bench/seen-study/key.json bench/seen-study/ratings-*.json [--json]
+    .venv/bin/python bench/seen_study.py score bench/seen-study/key.json bench/seen-study/ratings-*.json \
+        [--as-applied] [--json]
 
 Rendered data only; a crop shows less of the rope than a whole frame does, and the zoom shows more.
 """
@@ -24,6 +27,7 @@ import argparse
 import copy
 import json
 import os
+import sys
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -32,7 +36,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from clvit.data.synth import FAMILIES, BroadSpace, frame_rng  # noqa: E402
-from clvit.data.synth.frame import _largest_channel_difference, _render  # noqa: E402
+from clvit.data.synth.frame import _largest_channel_difference, _render, seen_mask  # noqa: E402
 from clvit.io import write_image  # noqa: E402
 
 SEED, SIZE, CROP, ZOOM, FRAMES = 779, (640, 360), 64, 3, 40
@@ -48,21 +52,27 @@ def _grey(rgb: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
 
 
+def _frame_and_difference(family: str, i: int):
+    """A study frame's (image, bare twin, rope mask, meta, the seen rule's difference: the smaller
+    of what the rope changes before and after compression)."""
+    rng = frame_rng(SEED, family, i)
+    bare_rng = copy.deepcopy(rng)
+    only = BroadSpace().only(FAMILIES[family])
+    _, image, rope, meta, frame = _render("broad", rng, SIZE, None, only, None)
+    _, bare, _, _, bare_frame = _render("broad", bare_rng, SIZE, None, only, None, lines=False)
+    diff = cv2.min(
+        _largest_channel_difference(image, bare),
+        _largest_channel_difference(frame.uncompressed, bare_frame.uncompressed),
+    )
+    return image, bare, rope, meta, diff
+
+
 def candidates(pick: np.random.Generator) -> list[dict]:
     """Up to three crops per frame centred on a random rope pixel, with the crop and its bare twin."""
-    space, out = BroadSpace(), []
+    out = []
     for family in STUDY_FAMILIES:
-        only = space.only(FAMILIES[family])
         for i in range(FRAMES):
-            rng = frame_rng(SEED, family, i)
-            bare_rng = copy.deepcopy(rng)
-            _, image, rope, meta, frame = _render("broad", rng, SIZE, None, only, None)
-            _, bare, _, _, bare_frame = _render("broad", bare_rng, SIZE, None, only, None, lines=False)
-            # the seen rule's difference: the smaller of what the rope changes before and after compression
-            diff = cv2.min(
-                _largest_channel_difference(image, bare),
-                _largest_channel_difference(frame.uncompressed, bare_frame.uncompressed),
-            )
+            image, bare, rope, meta, diff = _frame_and_difference(family, i)
             grey_bare = _grey(bare)
             fine = grey_bare - cv2.GaussianBlur(grey_bare, (0, 0), 2.0)  # sensor noise and fine texture
             grey_diff = np.abs(_grey(image) - grey_bare)
@@ -135,20 +145,46 @@ def auc(score: np.ndarray, y: np.ndarray) -> float:
     return float(np.mean((pos[:, None] > neg[None, :]) + 0.5 * (pos[:, None] == neg[None, :])))
 
 
-def score(key_path: Path, rating_paths: list[Path]) -> dict:
-    key = json.loads(key_path.read_text())
-    ratings = [json.loads(p.read_text()) for p in rating_paths]
+def rated_key(key_path: Path, rating_paths: list[Path]) -> tuple[list[dict], int]:
+    """The key's tiles, each with its `votes` (1 seen, 0.5 unsure, 0 not) and their mean `seen`;
+    and the number of raters."""
+    key = _read_json(key_path)
     for tile in key:
-        votes = [ANSWERS[r[f"sheet{tile['sheet']:02d}"][str(tile["tile"])]] for r in ratings]
-        tile["seen"] = float(np.mean(votes))
-        tile["votes"] = votes
+        tile["votes"] = []
+    for path in rating_paths:
+        answers = _read_json(path)
+        for tile in key:
+            sheet, number = f"sheet{tile['sheet']:02d}", str(tile["tile"])
+            answer = answers.get(sheet, {}).get(number) if isinstance(answers, dict) else None
+            if answer not in ANSWERS:
+                _fail(f"{path}: {sheet} tile {number}: {answer!r}, not one of {', '.join(ANSWERS)}")
+            tile["votes"].append(ANSWERS[answer])
+    for tile in key:
+        tile["seen"] = float(np.mean(tile["votes"]))
+    return key, len(rating_paths)
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        _fail(f"{path}: {exc}")
+
+
+def _fail(message: str):
+    print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def score(key_path: Path, rating_paths: list[Path]) -> dict:
+    key, raters = rated_key(key_path, rating_paths)
     rope = [t for t in key if t["kind"] == "rope"]
     bare = [t for t in key if t["kind"] == "bare"]
     x = np.array([t["diff_mean"] for t in rope])
     y = np.array([t["seen"] for t in rope])
-    report = {"raters": len(ratings), "rope_tiles": len(rope), "control_tiles": len(bare)}
+    report = {"raters": raters, "rope_tiles": len(rope), "control_tiles": len(bare)}
     report["controls_seen"] = round(float(np.mean([t["seen"] for t in bare])), 3)
-    if len(ratings) > 1:
+    if raters > 1:
         votes = np.array([t["votes"] for t in rope])
         report["raters_agree"] = round(float(np.mean(np.all(votes == votes[:, :1], axis=1))), 3)
     report["bins"] = [
@@ -177,6 +213,30 @@ def score(key_path: Path, rating_paths: list[Path]) -> dict:
     return report
 
 
+def as_applied(key_path: Path, rating_paths: list[Path], levels=(6.0, 9.0, 12.0)) -> dict:
+    """The seen rule as the labelling loop applies it (per window along the whole frame's rope):
+    per level, the mean share of a tile's rope it keeps where most raters saw a rope and where
+    most did not. Renders the study's frames again (seconds)."""
+    key = [t for t in rated_key(key_path, rating_paths)[0] if t["kind"] == "rope"]
+    y = np.array([t["seen"] for t in key])
+    frames = {(t["family"], t["frame"]) for t in key}
+    rendered = {f: _frame_and_difference(*f) for f in sorted(frames)}
+    out = {}
+    for level in levels:
+        share = []
+        for t in key:
+            _, _, rope, meta, diff = rendered[(t["family"], t["frame"])]
+            seen = seen_mask(rope, diff, meta["width_px"], level)
+            box = np.s_[t["cy"] - CROP // 2 : t["cy"] + CROP // 2, t["cx"] - CROP // 2 : t["cx"] + CROP // 2]
+            share.append(seen[box].sum() / max(1, rope[box].sum()))
+        share = np.array(share)
+        out[str(level)] = {
+            "kept_where_seen": round(float(share[y >= 0.75].mean()), 2),
+            "kept_where_not_seen": round(float(share[y <= 0.25].mean()), 2),
+        }
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -185,6 +245,7 @@ def main() -> None:
     r = sub.add_parser("score", help="score ratings against the key")
     r.add_argument("key", type=Path)
     r.add_argument("ratings", type=Path, nargs="+")
+    r.add_argument("--as-applied", action="store_true", help="also the rule as the loop applies it (renders)")
     r.add_argument("--json", action="store_true")
     args = ap.parse_args()
     if args.command == "sheets":
@@ -192,6 +253,8 @@ def main() -> None:
         write_sheets(args.out)
         return
     report = score(args.key, args.ratings)
+    if args.as_applied:
+        report["as_applied"] = as_applied(args.key, args.ratings)
     if args.json:
         print(json.dumps(report, indent=1))
         return
@@ -203,6 +266,11 @@ def main() -> None:
     print(f"half the raters see a rope at {report['fifty_percent_levels']} levels (90 % interval {lo}-{hi})")
     print("agreement of a threshold with the raters:", report["agreement_at"])
     print("ROC AUC per statistic:", report["auc"])
+    for level, kept in report.get("as_applied", {}).items():
+        print(
+            f"rule at {level} levels keeps {kept['kept_where_seen']:.2f} of the rope where raters saw it,"
+            f" {kept['kept_where_not_seen']:.2f} where they did not"
+        )
 
 
 if __name__ == "__main__":
