@@ -50,3 +50,13 @@ def test_the_seen_rule_sits_where_the_stored_raters_put_it(seen_study):
     assert report["controls_seen"] < 0.15  # the raters rarely saw a rope that was not there
     key = json.loads((STUDY / "key.json").read_text())
     assert {t["kind"] for t in key} == {"rope", "bare"}
+
+
+def test_a_ratings_file_with_a_bad_answer_is_one_error_line(seen_study, tmp_path, capsys):
+    bad = tmp_path / "ratings.json"
+    bad.write_text(json.dumps({"sheet01": {"1": "maybe"}}))
+    with pytest.raises(SystemExit) as exit_info:
+        seen_study.rated_key(STUDY / "key.json", [bad])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: {bad}: sheet01 tile 1: 'maybe'")
