@@ -62,10 +62,11 @@ def main() -> None:
         for i in range(args.frames):
             rng = frame_rng(args.seed, family, i)
             if args.truth == "seen":
-                _, image, rope, mask, _ = render_seen("broad", rng, size, space=only)
+                _, image, rope, mask, meta_seen = render_seen("broad", rng, size, space=only)
+                contrast.append(meta_seen["line_contrast"])  # from the same two renders
             else:
                 (_, image, mask, _), rope = render("broad", rng, size, space=only), None
-            contrast.append(line_contrast("broad", frame_rng(args.seed, family, i), size, space=only))
+                contrast.append(line_contrast("broad", frame_rng(args.seed, family, i), size, space=only))
             pred = predictor.probabilities([image])[0] > meta.threshold
             f1 = judge(pred, mask, rope)[1]
             traced.append(f1 >= 0.8)

@@ -272,6 +272,8 @@ def test_seen_truth_keeps_a_bright_rope_and_drops_a_rope_lost_in_dark_water():
         assert seen.dtype == np.uint8 and not (seen & (1 - rope)).any()
         assert seen_meta["truth"] == "seen" and seen_meta["seen_share"] == pytest.approx(seen.sum() / rope.sum(), 1e-2)
         assert kept(seen.sum() / rope.sum()), seen_meta["seen_share"]
+        # the seen render's own two renders give the line contrast that line_contrast renders afresh
+        assert seen_meta["line_contrast"] == line_contrast("broad", frame_rng(0, "plain", 5), SIZE, **look)
     with pytest.raises(ClvitError, match="truth 'all'"):
         render_frame("broad", frame_rng(0, "plain", 5), SIZE, truth="all")
 

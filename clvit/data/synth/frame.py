@@ -92,7 +92,11 @@ def line_contrast(style: str, rng: np.random.Generator, size=(960, 540), conditi
         True
     """
     _, _, mask, _, shown, _ = _with_bare_render(style, copy.deepcopy(rng), size, condition, space, look)
-    return float(np.median(shown[mask > 0])) if mask.any() else 0.0
+    return _median_over(shown, mask)
+
+
+def _median_over(difference: np.ndarray, mask: np.ndarray) -> float:
+    return float(np.median(difference[mask > 0])) if mask.any() else 0.0
 
 
 def _with_bare_render(style, rng, size, condition, space, fixed):
@@ -145,7 +149,8 @@ def render(style, rng, size, condition=None, space=None, fixed=None, lines=True,
     """render_frame, plus the JPEG bytes so the dataset writer stores exactly what it returns.
     With `lines` False the ropes are drawn onto a scratch copy (every draw and the mask as usual).
     `truth` "seen" renders the frame a second time without its ropes (from a copy of `rng`) and
-    keeps only the rope a person can see (`seen_mask`); the meta then says `truth` and `seen_share`."""
+    keeps only the rope a person can see (`seen_mask`); the meta then says `truth`, `seen_share`
+    and `line_contrast` (what `line_contrast` gives for the frame, from the same two renders)."""
     if truth not in TRUTHS:
         raise ClvitError(f"truth {truth!r}: unknown (known: {', '.join(TRUTHS)})")
     if truth == "seen":
@@ -202,7 +207,8 @@ def render_seen(style, rng, size, condition=None, space=None, fixed=None):
     # differs from the wall, and those block steps are no rope a person can trace.
     seen = seen_mask(rope, cv2.min(shown, sensed), meta["width_px"])
     share = float(seen.sum()) / float(rope.sum()) if rope.any() else 1.0
-    return jpeg, image, rope, seen, {**meta, "truth": "seen", "seen_share": round(share, 3)}
+    contrast = round(_median_over(shown, rope), 1)
+    return jpeg, image, rope, seen, {**meta, "truth": "seen", "seen_share": round(share, 3), "line_contrast": contrast}
 
 
 class Frame:
