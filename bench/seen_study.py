@@ -24,7 +24,6 @@ Rendered data only; a crop shows less of the rope than a whole frame does, and t
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import os
 import sys
@@ -36,7 +35,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from clvit.data.synth import FAMILIES, BroadSpace, frame_rng  # noqa: E402
-from clvit.data.synth.frame import _largest_channel_difference, _render, seen_mask  # noqa: E402
+from clvit.data.synth.frame import _seen_difference, _with_bare_render, seen_mask  # noqa: E402
 from clvit.io import write_image  # noqa: E402
 
 SEED, SIZE, CROP, ZOOM, FRAMES = 779, (640, 360), 64, 3, 40
@@ -53,18 +52,12 @@ def _grey(rgb: np.ndarray) -> np.ndarray:
 
 
 def _frame_and_difference(family: str, i: int):
-    """A study frame's (image, bare twin, rope mask, meta, the seen rule's difference: the smaller
-    of what the rope changes before and after compression)."""
-    rng = frame_rng(SEED, family, i)
-    bare_rng = copy.deepcopy(rng)
+    """A study frame's (image, bare twin, rope mask, meta, the difference the seen rule thresholds)."""
     only = BroadSpace().only(FAMILIES[family])
-    _, image, rope, meta, frame = _render("broad", rng, SIZE, None, only, None)
-    _, bare, _, _, bare_frame = _render("broad", bare_rng, SIZE, None, only, None, lines=False)
-    diff = cv2.min(
-        _largest_channel_difference(image, bare),
-        _largest_channel_difference(frame.uncompressed, bare_frame.uncompressed),
+    _, image, rope, meta, shown, sensed, bare = _with_bare_render(
+        "broad", frame_rng(SEED, family, i), SIZE, None, only, None
     )
-    return image, bare, rope, meta, diff
+    return image, bare, rope, meta, _seen_difference(shown, sensed)
 
 
 def candidates(pick: np.random.Generator) -> list[dict]:

@@ -338,7 +338,8 @@ def test_seen_truth_needs_the_rope_at_the_sensor_not_only_after_compression(monk
     rope[20, 10:310] = 1
     for sensed_levels, seen_px in ((2.0, 0), (20.0, 300)):
         shown, sensed = 20.0 * rope.astype(np.float32), sensed_levels * rope.astype(np.float32)
-        made = (b"", np.zeros((40, 320, 3), np.uint8), rope, {"width_px": 1.0}, shown, sensed)
+        image = np.zeros((40, 320, 3), np.uint8)
+        made = (b"", image, rope, {"width_px": 1.0}, shown, sensed, image)
         monkeypatch.setattr(frame, "_with_bare_render", lambda *args, made=made: made)
         assert int(frame.render_seen("broad", None, (320, 40))[3].sum()) == seen_px, sensed_levels
 
@@ -351,7 +352,7 @@ def test_the_sensor_difference_is_the_stored_one_without_compression():
     gap = {}
     for quality, blocks in ((100, False), (10, True)):
         look = dict(PLAIN, line_colour="white", line_width_px=3.0, jpeg_quality=quality, video_blocks=blocks)
-        _, _, rope, _, shown, sensed = _with_bare_render("broad", frame_rng(0, "plain", 5), SIZE, None, None, look)
+        _, _, rope, _, shown, sensed, _ = _with_bare_render("broad", frame_rng(0, "plain", 5), SIZE, None, None, look)
         on = rope > 0
         assert np.median(sensed[on]) > 40  # a bright rope at the sensor
         gap[quality] = float(np.mean(np.abs(shown - sensed)[on]))

@@ -91,7 +91,7 @@ def line_contrast(style: str, rng: np.random.Generator, size=(960, 540), conditi
         >>> line_contrast("broad", rng, (320, 180), line_colour="black", water="tannic") < 8
         True
     """
-    _, _, mask, _, shown, _ = _with_bare_render(style, copy.deepcopy(rng), size, condition, space, look)
+    _, _, mask, _, shown, _, _ = _with_bare_render(style, copy.deepcopy(rng), size, condition, space, look)
     return _median_over(shown, mask)
 
 
@@ -103,13 +103,21 @@ def _with_bare_render(style, rng, size, condition, space, fixed):
     """render, plus per pixel the largest per-channel sRGB difference the ropes make (HxW
     float32) in the frame as stored (`shown`, after compression) and as the sensor recorded it
     (`sensed`, before): the frame rendered a second time from a copy of `rng` with its ropes drawn
-    aside. Returns (jpeg, image, rope mask, meta, shown, sensed)."""
+    aside. Returns (jpeg, image, rope mask, meta, shown, sensed, the bare image)."""
     bare_rng = copy.deepcopy(rng)
     jpeg, image, rope, meta, frame = _render(style, rng, size, condition, space, fixed)
     _, bare, _, _, bare_frame = _render(style, bare_rng, size, condition, space, fixed, lines=False)
     shown = _largest_channel_difference(image, bare)
     sensed = _largest_channel_difference(frame.uncompressed, bare_frame.uncompressed)
-    return jpeg, image, rope, meta, shown, sensed
+    return jpeg, image, rope, meta, shown, sensed, bare
+
+
+def _seen_difference(shown: np.ndarray, sensed: np.ndarray) -> np.ndarray:
+    """The difference the seen rule thresholds: where the rope both made a difference at the
+    sensor and kept it through compression. In a dark, heavily compressed frame a faint rope
+    shifts whole blocks by more than it itself differs from the wall, and those block steps are
+    no rope a person can trace."""
+    return cv2.min(shown, sensed)
 
 
 def _largest_channel_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -123,7 +131,7 @@ def seen_mask(mask: np.ndarray, difference: np.ndarray, line_width_px: float, le
     thin rope does not cut it into dashes), is at least `levels` sRGB levels; runs shorter than
     the window are dropped. A run may step over gaps of up to 2 px: an interlaced frame's two
     fields lay a slanted rope's rows 3 px apart, which no pixel neighbourhood joins, yet a person
-    sees one rope. `difference`: what the ropes change (render_seen: the smaller of `_with_bare_render`'s two).
+    sees one rope. `difference`: what the ropes change (render_seen: `_seen_difference`).
 
         >>> mask = np.zeros((20, 100), np.uint8); mask[10, 5:95] = 1
         >>> difference = np.zeros((20, 100), np.float32); difference[10, 5:50] = 30.0; difference[10, 50:95] = 2.0
@@ -201,11 +209,8 @@ def _render(style, rng, size, condition, space, fixed, lines=True):
 
 def render_seen(style, rng, size, condition=None, space=None, fixed=None):
     """render with truth "seen", keeping both masks: (jpeg, image, rope mask, seen mask, meta)."""
-    jpeg, image, rope, meta, shown, sensed = _with_bare_render(style, rng, size, condition, space, fixed)
-    # Seen where the rope both made a difference at the sensor and kept it through compression:
-    # in a dark, heavily compressed frame a faint rope shifts whole blocks by more than it itself
-    # differs from the wall, and those block steps are no rope a person can trace.
-    seen = seen_mask(rope, cv2.min(shown, sensed), meta["width_px"])
+    jpeg, image, rope, meta, shown, sensed, _ = _with_bare_render(style, rng, size, condition, space, fixed)
+    seen = seen_mask(rope, _seen_difference(shown, sensed), meta["width_px"])
     share = float(seen.sum()) / float(rope.sum()) if rope.any() else 1.0
     contrast = round(_median_over(shown, rope), 1)
     return jpeg, image, rope, seen, {**meta, "truth": "seen", "seen_share": round(share, 3), "line_contrast": contrast}
