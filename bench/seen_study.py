@@ -14,9 +14,21 @@ bootstrap interval), how often each threshold agrees with them, and how well oth
 `--as-applied` adds how much of a tile's rope the rule keeps, applied as the loop applies it
 (per window along the whole frame's rope), where the raters saw a rope and where they did not.
 
+A crop asks how much contrast a rope needs; a reviewer looks at whole frames, where a short faint
+stretch goes unnoticed. `frames DIR KEY` renders whole frames (640x360 at their size, on a margin
+naming grid columns A-H and rows 1-4; other frames of seed 779), chosen across how much rope the
+seen rule keeps (`seen_px`), with controls rendered without rope, and writes the key to KEY, away
+from what raters see. Raters answer per frame {"f001": {"line": "yes"|"no"|"unsure", "cells":
+["C3", ...]}, ...}. `score-frames KEY RATINGS...` counts a vote as found where it names a cell the
+rope crosses, and fits the seen length at which half the votes find the rope
+(`clvit.data.synth.frame.SEEN_LENGTH_SHARE`).
+
     .venv/bin/python bench/seen_study.py sheets /tmp/study
     .venv/bin/python bench/seen_study.py score bench/seen-study/key.json bench/seen-study/ratings-*.json \
         [--as-applied] [--json]
+    .venv/bin/python bench/seen_study.py frames /tmp/frames /tmp/frames-key.json
+    .venv/bin/python bench/seen_study.py score-frames bench/seen-study/frames-key.json \
+        bench/seen-study/frames-ratings-*.json
 
 Rendered data only; a crop shows less of the rope than a whole frame does, and the zoom shows more.
 """
@@ -121,10 +133,10 @@ def write_sheets(out: Path) -> None:
     print(f"{len(key)} tiles on {(len(key) + 15) // 16} sheets in {out}; give raters the sheets, not key.json")
 
 
-def fifty_percent_point(x: np.ndarray, y: np.ndarray) -> float:
-    """The contrast at which a logistic in log contrast (floor 4 %, the controls' false-yes rate
-    rounded) crosses one half, by maximum likelihood on a grid."""
-    a = np.linspace(0.5, 4.5, 161)[:, None, None]  # log half point
+def fifty_percent_point(x: np.ndarray, y: np.ndarray, log_range=(0.5, 4.5)) -> float:
+    """The contrast (or length) at which a logistic in its log (floor 4 %, the controls' false-yes
+    rate rounded) crosses one half, by maximum likelihood on a grid of log half points."""
+    a = np.linspace(*log_range, 161)[:, None, None]  # log half point
     b = np.linspace(0.5, 10, 39)[None, :, None]  # slope
     lx = np.log(np.maximum(x, 0.3))[None, None, :]
     p = np.clip(0.04 + 0.96 / (1 + np.exp(-b * (lx - a))), 1e-6, 1 - 1e-6)
@@ -230,6 +242,149 @@ def as_applied(key_path: Path, rating_paths: list[Path], levels=(6.0, 9.0, 12.0)
     return out
 
 
+# ---------------------------------------------------------------- whole frames: how much rope
+# The crops above ask how much contrast a rope needs; a reviewer of the labelling loop looks at
+# whole frames, where a short faint stretch is easy to miss. `frames DIR` shows whole frames at
+# their size (640x360, a margin with column letters A-H and row numbers 1-4), and raters say
+# whether they see a caveline and in which cells.
+FRAME_RANGE = range(40, 400)  # frames of seed 779 the crops did not use (short stretches are rare)
+LENGTH_STRATA = ((0, 1, 12), (1, 40, 16), (40, 80, 16), (80, 160, 16), (160, 320, 14), (320, 10**6, 12))
+FRAME_CONTROLS = 14
+LENGTH_BINS = (1, 40, 80, 160, 320, 10**6)
+COLUMNS, ROWS, MARGIN = "ABCDEFGH", 4, 24
+
+
+def _cells(mask: np.ndarray) -> list[str]:
+    """The grid cells (A1 .. H4) holding any pixel of `mask`."""
+    h, w = mask.shape
+    ys, xs = np.nonzero(mask)
+    return sorted({f"{COLUMNS[x * len(COLUMNS) // w]}{y * ROWS // h + 1}" for y, x in zip(ys, xs, strict=True)})
+
+
+def frame_candidates() -> list[dict]:
+    """Every study frame with what the seen rule keeps of its rope: `seen_px`, the longest run
+    (`longest_run_px`), and the grid cells of the rope and of what is seen."""
+    out = []
+    for family in STUDY_FAMILIES:
+        for i in FRAME_RANGE:
+            image, bare, rope, meta, diff = _frame_and_difference(family, i)
+            if not rope.any():
+                continue
+            seen = seen_mask(rope, diff, meta["width_px"])
+            runs, labels = cv2.connectedComponents(cv2.dilate(seen, np.ones((3, 3), np.uint8)), connectivity=8)
+            run_px = np.bincount(labels[seen > 0], minlength=runs)[1:]
+            out.append(
+                dict(
+                    family=family,
+                    frame=i,
+                    width_px=meta["width_px"],
+                    rope_px=int(rope.sum()),
+                    seen_px=int(seen.sum()),
+                    longest_run_px=int(run_px.max()) if len(run_px) else 0,
+                    seen_levels=round(float(diff[seen > 0].mean()), 1) if seen.any() else 0.0,
+                    rope_cells=_cells(rope),
+                    seen_cells=_cells(seen),
+                    image=image,
+                    bare=bare,
+                )
+            )
+    return out
+
+
+def _with_margin(image: np.ndarray) -> np.ndarray:
+    """The frame on a white margin that names the grid's columns (top) and rows (left)."""
+    h, w = image.shape[:2]
+    page = np.full((h + MARGIN, w + MARGIN, 3), 255, np.uint8)
+    page[MARGIN:, MARGIN:] = image
+    for c, letter in enumerate(COLUMNS):
+        x = MARGIN + c * w // len(COLUMNS)
+        cv2.line(page, (x, 0), (x, MARGIN - 2), (0, 0, 0), 1)
+        cv2.putText(page, letter, (x + w // len(COLUMNS) // 2 - 6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
+    for r in range(ROWS):
+        y = MARGIN + r * h // ROWS
+        cv2.line(page, (0, y), (MARGIN - 2, y), (0, 0, 0), 1)
+        cv2.putText(page, str(r + 1), (6, y + h // ROWS // 2 + 6), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
+    return page
+
+
+def write_frames(out: Path, key_path: Path) -> None:
+    pick = np.random.default_rng(54321)
+    cands = frame_candidates()
+    chosen = []
+    for lo, hi, n in LENGTH_STRATA:
+        pool = [c for c in cands if lo <= c["seen_px"] < hi]
+        chosen += [dict(pool[j], kind="rope") for j in pick.permutation(len(pool))[:n]]
+    chosen += [dict(cands[j], kind="bare") for j in pick.permutation(len(cands))[:FRAME_CONTROLS]]
+    key = []
+    for n, j in enumerate(pick.permutation(len(chosen)), start=1):
+        c = chosen[j]
+        write_image(out / f"f{n:03d}.png", _with_margin(c["image"] if c["kind"] == "rope" else c["bare"]))
+        key.append({k: v for k, v in c.items() if k not in ("image", "bare")} | {"id": f"f{n:03d}"})
+    key_path.write_text(json.dumps(key, indent=1) + "\n")
+    print(f"{len(key)} frames in {out}, key in {key_path}; give raters the frames, not the key")
+
+
+def rated_frames(key_path: Path, rating_paths: list[Path]) -> list[dict]:
+    """The key's frames, each with its `votes`: 1 where a rater saw a caveline in a cell the rope
+    passes through, 0.5 for "unsure" there, 0 otherwise (a "yes" in cells without rope is a false
+    alarm: `false_alarms`). A rater may leave frames out; each frame keeps the votes it has."""
+    key = _read_json(key_path)
+    for frame in key:
+        frame["votes"], frame["false_alarms"] = [], 0
+    for path in rating_paths:
+        answers = _read_json(path)
+        if not isinstance(answers, dict):
+            _fail(f"{path}: expected an object of frame ids")
+        for frame in key:
+            answer = answers.get(frame["id"])
+            if answer is None:
+                continue
+            line, cells = (answer.get("line"), answer.get("cells", [])) if isinstance(answer, dict) else (None, None)
+            if line not in ANSWERS or not isinstance(cells, list):
+                _fail(f'{path}: {frame["id"]}: {answer!r}, expected {{"line": yes|no|unsure, "cells": [...]}}')
+            on_rope = frame["kind"] == "rope" and bool(set(cells) & set(frame["rope_cells"]))
+            frame["votes"].append(ANSWERS[line] if on_rope else 0.0)
+            frame["false_alarms"] += int(line == "yes" and not on_rope)
+    return [f for f in key if f["votes"]]
+
+
+def score_frames(key_path: Path, rating_paths: list[Path]) -> dict:
+    key = rated_frames(key_path, rating_paths)
+    rope = [f for f in key if f["kind"] == "rope"]
+    bare = [f for f in key if f["kind"] == "bare"]
+    unseen = [f for f in rope if f["seen_px"] == 0]
+    some = [f for f in rope if f["seen_px"] > 0]
+    x = np.array([f["seen_px"] for f in some], float)
+    y = np.array([np.mean(f["votes"]) for f in some])
+    report = {"raters": len(rating_paths), "frames": len(key), "votes": sum(len(f["votes"]) for f in key)}
+    report["controls_false_alarm"] = round(float(np.mean([f["false_alarms"] / len(f["votes"]) for f in bare])), 3)
+    report["unseen_rope_found"] = round(float(np.mean([np.mean(f["votes"]) for f in unseen])), 3)
+    report["bins"] = [
+        {"seen_px": [lo, hi], "frames": int(np.sum(sel)), "found": round(float(y[sel].mean()), 2)}
+        for lo, hi in zip(LENGTH_BINS[:-1], LENGTH_BINS[1:], strict=True)
+        if np.any(sel := (x >= lo) & (x < hi))
+    ]
+    run = np.array([f["longest_run_px"] for f in some], float)
+    length = x / np.maximum(1.0, [f["width_px"] for f in some])  # px along the rope, as seen_mask counts
+    span = (2.0, 7.0)  # 7 to 1100 px
+    for name, stat in (("seen_px", x), ("seen_length", length)):
+        report[f"fifty_percent_{name}"] = round(fifty_percent_point(stat, y, span), 0)
+        boot, rs = [], np.random.default_rng(0)
+        for _ in range(200):
+            j = rs.integers(len(x), size=len(x))
+            boot.append(fifty_percent_point(stat[j], y[j], span))
+        report[f"fifty_percent_{name}_90ci"] = [round(float(np.percentile(boot, q)), 0) for q in (5, 95)]
+    report["auc"] = {
+        "seen_px": round(auc(x, y), 3),
+        "longest_run_px": round(auc(run, y), 3),
+        "seen_length": round(auc(length, y), 3),
+    }
+    report["agreement_at"] = {
+        str(t): round(float(np.mean(np.where(x >= t, y, 1 - y))), 3) for t in (13, 40, 60, 80, 120, 160)
+    }
+    return report
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -240,7 +395,20 @@ def main() -> None:
     r.add_argument("ratings", type=Path, nargs="+")
     r.add_argument("--as-applied", action="store_true", help="also the rule as the loop applies it (renders)")
     r.add_argument("--json", action="store_true")
+    f = sub.add_parser("frames", help="render whole frames for raters, and their key")
+    f.add_argument("out", type=Path)
+    f.add_argument("key", type=Path, help="where to write the key (outside OUT: raters see OUT)")
+    g = sub.add_parser("score-frames", help="score whole-frame ratings against their key")
+    g.add_argument("key", type=Path)
+    g.add_argument("ratings", type=Path, nargs="+")
     args = ap.parse_args()
+    if args.command == "frames":
+        args.out.mkdir(parents=True, exist_ok=True)
+        write_frames(args.out, args.key)
+        return
+    if args.command == "score-frames":
+        print(json.dumps(score_frames(args.key, args.ratings), indent=1))
+        return
     if args.command == "sheets":
         args.out.mkdir(parents=True, exist_ok=True)
         write_sheets(args.out)

@@ -16,7 +16,8 @@ speleothems), spain (thick orange line); --challenge adds the CL-Challenge condi
 --sites broad draws every factor of each frame (line, scene, water and light, camera,
 distractors) from wide ranges and records them in lines.jsonl under "look".
 --truth seen makes the masks mark only the rope a person can see (a stretch under 9 sRGB
-levels of contrast is dropped) and keeps the whole rope in OUT/<site>/ropes/*.png: the
+levels of contrast is dropped, and so is all of a frame's rope when what is left adds up to
+under 11 % of the frame's width) and keeps the whole rope in OUT/<site>/ropes/*.png: the
 truth for a simulated expert (`clvit weak run --oracle OUT/<site>`), who then judges a
 prediction as a person would.
 The paper's real data is not public: these frames are a procedural stand-in, and the

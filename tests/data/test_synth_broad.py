@@ -324,7 +324,22 @@ def test_seen_mask_keeps_an_interlaced_rope():
     for gap, seen_px in ((2, 10), (3, 0)):
         dashes = np.zeros((20, 320), np.uint8)
         dashes[10, 100:105] = dashes[10, 105 + gap : 110 + gap] = 1
-        assert int(seen_mask(dashes, 30.0 * dashes.astype(np.float32), 1.0).sum()) == seen_px, gap
+        # (length_share 0: the dashes are far shorter than a frame's noticeable stretch)
+        assert int(seen_mask(dashes, 30.0 * dashes.astype(np.float32), 1.0, length_share=0.0).sum()) == seen_px, gap
+
+
+@pytest.mark.parametrize("bright_px, seen_px", [(30, 0), (34, 38)])
+def test_a_frame_whose_seen_rope_is_too_short_to_notice_shows_none(bright_px, seen_px):
+    """At 320 wide a frame must show 11 % of its width, 35.2 px, of rope (the whole-frame raters'
+    half point): a bright 1 px stretch is seen 2 px beyond each end (see above), so 30 bright
+    px give 34 seen, too few, and 34 give 38, kept whole."""
+    from clvit.data.synth.frame import seen_mask
+
+    mask = np.zeros((20, 320), np.uint8)
+    mask[10, 10:310] = 1
+    difference = np.zeros((20, 320), np.float32)
+    difference[10, 100 : 100 + bright_px] = 40.0
+    assert int(seen_mask(mask, difference, 1.0).sum()) == seen_px
 
 
 def test_seen_truth_needs_the_rope_at_the_sensor_not_only_after_compression(monkeypatch):

@@ -76,6 +76,10 @@ TRUTHS = ("rope", "seen")
 # A stretch of rope whose mean contrast is under this many sRGB levels is not seen: where half of
 # the blind raters of bench/seen_study.py saw a rope (8.8 levels, 90 % interval 7.6-10.2).
 SEEN_LEVELS = 9.0
+# A frame whose seen rope adds up to less than this share of the frame's width (px along the rope)
+# shows no rope a person finds: where half the votes of bench/seen_study.py's whole-frame raters
+# found it (72 px of 640, 90 % interval 50-96).
+SEEN_LENGTH_SHARE = 0.11
 
 
 def line_contrast(style: str, rng: np.random.Generator, size=(960, 540), condition=None, *, space=None, **look):
@@ -125,13 +129,21 @@ def _largest_channel_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return cv2.max(cv2.max(r, g), b).astype(np.float32)
 
 
-def seen_mask(mask: np.ndarray, difference: np.ndarray, line_width_px: float, levels: float = SEEN_LEVELS):
+def seen_mask(
+    mask: np.ndarray,
+    difference: np.ndarray,
+    line_width_px: float,
+    levels: float = SEEN_LEVELS,
+    length_share: float = SEEN_LENGTH_SHARE,
+):
     """The part of the rope a person can see: the mask pixels whose contrast, averaged over a
     short stretch of the line (a window 2 % of the frame wide, so sensor-level flicker along a
     thin rope does not cut it into dashes), is at least `levels` sRGB levels; runs shorter than
     the window are dropped. A run may step over gaps of up to 2 px: an interlaced frame's two
     fields lay a slanted rope's rows 3 px apart, which no pixel neighbourhood joins, yet a person
-    sees one rope. `difference`: what the ropes change (render_seen: `_seen_difference`).
+    sees one rope. What is left counts only if it adds up to `length_share` of the frame's width
+    along the rope: a short faint stretch in a whole frame goes unnoticed. `difference`: what the
+    ropes change (render_seen: `_seen_difference`).
 
         >>> mask = np.zeros((20, 100), np.uint8); mask[10, 5:95] = 1
         >>> difference = np.zeros((20, 100), np.float32); difference[10, 5:50] = 30.0; difference[10, 50:95] = 2.0
@@ -150,6 +162,8 @@ def seen_mask(mask: np.ndarray, difference: np.ndarray, line_width_px: float, le
     too_small = run_px < window * max(1.0, float(line_width_px))
     too_small[0] = False
     seen[too_small[labels]] = 0
+    if seen.sum() < length_share * w * max(1.0, float(line_width_px)):
+        seen[:] = 0
     return seen
 
 
