@@ -26,8 +26,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from clvit.checkpoint import read_meta  # noqa: E402
-from clvit.data.synth import FAMILIES, BroadSpace, frame_rng, line_contrast  # noqa: E402
-from clvit.data.synth.frame import render, render_seen  # noqa: E402
+from clvit.data.synth import FAMILIES, BroadSpace, frame_rng  # noqa: E402
+from clvit.data.synth.frame import _median_over, _with_bare_render, render_seen  # noqa: E402
 from clvit.experiments.demo import contact_sheet, overlay  # noqa: E402
 from clvit.inference import Predictor  # noqa: E402
 from clvit.io import write_image  # noqa: E402
@@ -64,9 +64,10 @@ def main() -> None:
             if args.truth == "seen":
                 _, image, rope, mask, meta_seen = render_seen("broad", rng, size, space=only)
                 contrast.append(meta_seen["line_contrast"])  # from the same two renders
-            else:
-                (_, image, mask, _), rope = render("broad", rng, size, space=only), None
-                contrast.append(line_contrast("broad", frame_rng(args.seed, family, i), size, space=only))
+            else:  # the frame and its twin without ropes, once: what line_contrast renders
+                _, image, mask, _, shown, _, _ = _with_bare_render("broad", rng, size, None, only, None)
+                rope = None
+                contrast.append(_median_over(shown, mask))
             pred = predictor.probabilities([image])[0] > meta.threshold
             f1 = judge(pred, mask, rope)[1]
             traced.append(f1 >= 0.8)
