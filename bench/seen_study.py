@@ -219,7 +219,8 @@ def score(key_path: Path, rating_paths: list[Path]) -> dict:
 
 
 def as_applied(key_path: Path, rating_paths: list[Path], levels=(6.0, 9.0, 12.0)) -> dict:
-    """The seen rule as the labelling loop applies it (per window along the whole frame's rope):
+    """The seen rule's contrast threshold as the labelling loop applies it (per window along the
+    whole frame's rope; without the length rule, which the whole-frame study measures):
     per level, the mean share of a tile's rope it keeps where most raters saw a rope and where
     most did not. Renders the study's frames again (seconds)."""
     key = [t for t in rated_key(key_path, rating_paths)[0] if t["kind"] == "rope"]
@@ -231,7 +232,7 @@ def as_applied(key_path: Path, rating_paths: list[Path], levels=(6.0, 9.0, 12.0)
         share = []
         for t in key:
             _, _, rope, meta, diff = rendered[(t["family"], t["frame"])]
-            seen = seen_mask(rope, diff, meta["width_px"], level)
+            seen = seen_mask(rope, diff, meta["width_px"], level, length_share=0.0)  # contrast alone
             box = np.s_[t["cy"] - CROP // 2 : t["cy"] + CROP // 2, t["cx"] - CROP // 2 : t["cx"] + CROP // 2]
             share.append(seen[box].sum() / max(1, rope[box].sum()))
         share = np.array(share)
@@ -270,7 +271,7 @@ def frame_candidates() -> list[dict]:
             image, bare, rope, meta, diff = _frame_and_difference(family, i)
             if not rope.any():
                 continue
-            seen = seen_mask(rope, diff, meta["width_px"])
+            seen = seen_mask(rope, diff, meta["width_px"], length_share=0.0)  # the length is what is asked
             runs, labels = cv2.connectedComponents(cv2.dilate(seen, np.ones((3, 3), np.uint8)), connectivity=8)
             run_px = np.bincount(labels[seen > 0], minlength=runs)[1:]
             out.append(
