@@ -321,6 +321,7 @@ def write_frames(out: Path, key_path: Path) -> None:
         c = chosen[j]
         write_image(out / f"f{n:03d}.png", _with_margin(c["image"] if c["kind"] == "rope" else c["bare"]))
         key.append({k: v for k, v in c.items() if k not in ("image", "bare")} | {"id": f"f{n:03d}"})
+    key_path.parent.mkdir(parents=True, exist_ok=True)
     key_path.write_text(json.dumps(key, indent=1) + "\n")
     print(f"{len(key)} frames in {out}, key in {key_path}; give raters the frames, not the key")
 
@@ -349,6 +350,10 @@ def rated_frames(key_path: Path, rating_paths: list[Path]) -> list[dict]:
     return [f for f in key if f["votes"]]
 
 
+def _mean(values: list) -> float | None:
+    return round(float(np.mean(values)), 3) if values else None
+
+
 def score_frames(key_path: Path, rating_paths: list[Path]) -> dict:
     key = rated_frames(key_path, rating_paths)
     rope = [f for f in key if f["kind"] == "rope"]
@@ -358,8 +363,10 @@ def score_frames(key_path: Path, rating_paths: list[Path]) -> dict:
     x = np.array([f["seen_px"] for f in some], float)
     y = np.array([np.mean(f["votes"]) for f in some])
     report = {"raters": len(rating_paths), "frames": len(key), "votes": sum(len(f["votes"]) for f in key)}
-    report["controls_false_alarm"] = round(float(np.mean([f["false_alarms"] / len(f["votes"]) for f in bare])), 3)
-    report["unseen_rope_found"] = round(float(np.mean([np.mean(f["votes"]) for f in unseen])), 3)
+    if not some:
+        _fail(f"{key_path}: no rated frame shows any seen rope: nothing to fit")
+    report["controls_false_alarm"] = _mean([f["false_alarms"] / len(f["votes"]) for f in bare])
+    report["unseen_rope_found"] = _mean([np.mean(f["votes"]) for f in unseen])
     report["bins"] = [
         {"seen_px": [lo, hi], "frames": int(np.sum(sel)), "found": round(float(y[sel].mean()), 2)}
         for lo, hi in zip(LENGTH_BINS[:-1], LENGTH_BINS[1:], strict=True)
