@@ -47,7 +47,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from clvit.data.synth import FAMILIES, BroadSpace, frame_rng  # noqa: E402
-from clvit.data.synth.frame import _seen_difference, _with_bare_render, seen_mask  # noqa: E402
+from clvit.data.synth.frame import _seen_difference, _with_bare_render, seen_mask, seen_runs  # noqa: E402
 from clvit.io import write_image  # noqa: E402
 
 SEED, SIZE, CROP, ZOOM, FRAMES = 779, (640, 360), 64, 3, 40
@@ -144,6 +144,15 @@ def fifty_percent_point(x: np.ndarray, y: np.ndarray, log_range=(0.5, 4.5)) -> f
     return float(np.exp(a.ravel()[np.unravel_index(np.argmax(ll), ll.shape)[0]]))
 
 
+def bootstrap_interval(x: np.ndarray, y: np.ndarray, log_range=(0.5, 4.5)) -> list[float]:
+    """The 90 % interval of fifty_percent_point over 200 resamples of the rated items (seed 0)."""
+    boot, rs = [], np.random.default_rng(0)
+    for _ in range(200):
+        j = rs.integers(len(x), size=len(x))
+        boot.append(fifty_percent_point(x[j], y[j], log_range))
+    return [float(np.percentile(boot, q)) for q in (5, 95)]
+
+
 def auc(score: np.ndarray, y: np.ndarray) -> float:
     """ROC AUC of `score` between the tiles most raters saw (y >= 0.75) and those they did not (<= 0.25)."""
     pos, neg = score[y >= 0.75], score[y <= 0.25]
@@ -198,11 +207,7 @@ def score(key_path: Path, rating_paths: list[Path]) -> dict:
         if np.any(sel := (x >= lo) & (x < hi))
     ]
     report["fifty_percent_levels"] = round(fifty_percent_point(x, y), 1)
-    boot, rs = [], np.random.default_rng(0)
-    for _ in range(200):
-        j = rs.integers(len(x), size=len(x))
-        boot.append(fifty_percent_point(x[j], y[j]))
-    report["fifty_percent_90ci"] = [round(float(np.percentile(boot, q)), 1) for q in (5, 95)]
+    report["fifty_percent_90ci"] = [round(v, 1) for v in bootstrap_interval(x, y)]
     report["agreement_at"] = {
         str(t): round(float(np.mean(np.where(x >= t, y, 1 - y))), 3) for t in (4, 6, 8, 9, 10, 12, 16)
     }
@@ -272,8 +277,7 @@ def frame_candidates() -> list[dict]:
             if not rope.any():
                 continue
             seen = seen_mask(rope, diff, meta["width_px"], length_share=0.0)  # the length is what is asked
-            runs, labels = cv2.connectedComponents(cv2.dilate(seen, np.ones((3, 3), np.uint8)), connectivity=8)
-            run_px = np.bincount(labels[seen > 0], minlength=runs)[1:]
+            run_px = seen_runs(seen)[1][1:]
             out.append(
                 dict(
                     family=family,
@@ -377,11 +381,7 @@ def score_frames(key_path: Path, rating_paths: list[Path]) -> dict:
     span = (2.0, 7.0)  # 7 to 1100 px
     for name, stat in (("seen_px", x), ("seen_length", length)):
         report[f"fifty_percent_{name}"] = round(fifty_percent_point(stat, y, span), 0)
-        boot, rs = [], np.random.default_rng(0)
-        for _ in range(200):
-            j = rs.integers(len(x), size=len(x))
-            boot.append(fifty_percent_point(stat[j], y[j], span))
-        report[f"fifty_percent_{name}_90ci"] = [round(float(np.percentile(boot, q)), 0) for q in (5, 95)]
+        report[f"fifty_percent_{name}_90ci"] = [round(v, 0) for v in bootstrap_interval(stat, y, span)]
     report["auc"] = {
         "seen_px": round(auc(x, y), 3),
         "longest_run_px": round(auc(run, y), 3),

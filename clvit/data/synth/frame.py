@@ -157,14 +157,20 @@ def seen_mask(
     weight = cv2.boxFilter(on.astype(np.float32), -1, (window, window), normalize=False)
     total = cv2.boxFilter(np.where(on, difference, 0).astype(np.float32), -1, (window, window), normalize=False)
     seen = (on & (total >= levels * np.maximum(weight, 1e-6))).astype(np.uint8)
-    runs, labels = cv2.connectedComponents(cv2.dilate(seen, np.ones((3, 3), np.uint8)), connectivity=8)
-    run_px = np.bincount(labels[seen > 0], minlength=runs)  # seen pixels per run
+    labels, run_px = seen_runs(seen)
     too_small = run_px < window * max(1.0, float(line_width_px))
     too_small[0] = False
     seen[too_small[labels]] = 0
     if seen.sum() < length_share * w * max(1.0, float(line_width_px)):
         seen[:] = 0
     return seen
+
+
+def seen_runs(seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The runs of a seen mask, stepping over gaps of up to 2 px (see seen_mask): (a label per
+    pixel, 0 off every run; seen pixels per label, label 0's count being 0)."""
+    runs, labels = cv2.connectedComponents(cv2.dilate(seen, np.ones((3, 3), np.uint8)), connectivity=8)
+    return labels, np.bincount(labels[seen > 0], minlength=runs)
 
 
 def render(style, rng, size, condition=None, space=None, fixed=None, lines=True, truth="rope"):
