@@ -57,6 +57,9 @@ def main() -> None:
         default=0,
         help="also keep N frames of the start's own training space (broad, without the families) as seed data",
     )
+    ap.add_argument(
+        "--train-seed", type=int, default=0, help="seed of the loop's training (clvit weak run --seed; default 0)"
+    )
     ap.add_argument("--start", default=None, help="phase 1's checkpoint instead of the shipped one")
     ap.add_argument(
         "--truth",
@@ -111,7 +114,7 @@ def main() -> None:
             )
         code = clvit(
             ["weak", "run", str(proj), "--oracle", str(data / family), "--phases", "3", "--epochs", str(args.epochs)]
-            + ["--accept-iou", args.accept_iou, "--json"]
+            + ["--accept-iou", args.accept_iou, "--seed", str(args.train_seed), "--json"]
             + (["--lr", args.lr] if args.lr else [])
             + (["--augment", args.augment] if args.augment else [])
             + (["--accept-tolerance-f1", args.accept_tolerance_f1] if args.accept_tolerance_f1 else [])
