@@ -7,7 +7,9 @@ CKPT` takes another), and run the loop with the simulated expert for 3 phases (`
 --oracle`: accept at IoU 0.5 against the rendered truth, 8 % hand labels per phase, the last phase
 hand-labels every frame still rejected). With `--truth seen` the pool is rendered with masks of
 only what can be seen of the rope (`clvit synth --truth seen`), and the expert judges as a person
-would: recall against what can be seen, precision against the whole rope.
+would: recall against what can be seen, precision against the whole rope. `--train-seed N` draws
+the loop's training again (phase 1 is the start's own prediction and stays the same): a second
+draw moved a 60-frame pool by up to four hand labels (BENCHMARKS.md, "Run again").
 Prints and writes OUT/summary.json: per family the hand share, the labels per phase, the seconds,
 and how visible the lines are (`clvit.data.synth.line_contrast`: frames under 4 and 8 sRGB levels,
 where the starts so far traced almost nothing, so they end hand-labelled: a floor under the share).
