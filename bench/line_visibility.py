@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 
 from clvit.checkpoint import read_meta  # noqa: E402
 from clvit.data.synth import FAMILIES, BroadSpace, frame_rng  # noqa: E402
-from clvit.data.synth.frame import _median_over, _with_bare_render, render_seen  # noqa: E402
+from clvit.data.synth.frame import render_seen, render_twin  # noqa: E402
 from clvit.experiments.demo import contact_sheet, overlay  # noqa: E402
 from clvit.inference import Predictor  # noqa: E402
 from clvit.io import write_image  # noqa: E402
@@ -65,9 +65,9 @@ def main() -> None:
                 _, image, rope, mask, meta_seen = render_seen("broad", rng, size, space=only)
                 contrast.append(meta_seen["line_contrast"])  # from the same two renders
             else:  # the frame and its twin without ropes, once: what line_contrast renders
-                _, image, mask, _, shown, _, _ = _with_bare_render("broad", rng, size, None, only, None)
-                rope = None
-                contrast.append(_median_over(shown, mask))
+                twin = render_twin("broad", rng, size, space=only)
+                image, mask, rope = twin.image, twin.rope, None
+                contrast.append(twin.contrast)
             pred = predictor.probabilities([image])[0] > meta.threshold
             f1 = judge(pred, mask, rope)[1]
             traced.append(f1 >= 0.8)

@@ -47,7 +47,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from clvit.data.synth import FAMILIES, BroadSpace, frame_rng  # noqa: E402
-from clvit.data.synth.frame import _seen_difference, _with_bare_render, seen_mask, seen_runs  # noqa: E402
+from clvit.data.synth.frame import render_twin, seen_mask, seen_runs  # noqa: E402
 from clvit.io import write_image  # noqa: E402
 
 SEED, SIZE, CROP, ZOOM, FRAMES = 779, (640, 360), 64, 3, 40
@@ -66,10 +66,8 @@ def _grey(rgb: np.ndarray) -> np.ndarray:
 def _frame_and_difference(family: str, i: int):
     """A study frame's (image, bare twin, rope mask, meta, the difference the seen rule thresholds)."""
     only = BroadSpace().only(FAMILIES[family])
-    _, image, rope, meta, shown, sensed, bare = _with_bare_render(
-        "broad", frame_rng(SEED, family, i), SIZE, None, only, None
-    )
-    return image, bare, rope, meta, _seen_difference(shown, sensed)
+    twin = render_twin("broad", frame_rng(SEED, family, i), SIZE, space=only)
+    return twin.image, twin.bare, twin.rope, twin.meta, twin.seen_difference
 
 
 def candidates(pick: np.random.Generator) -> list[dict]:

@@ -354,20 +354,21 @@ def test_seen_truth_needs_the_rope_at_the_sensor_not_only_after_compression(monk
     for sensed_levels, seen_px in ((2.0, 0), (20.0, 300)):
         shown, sensed = 20.0 * rope.astype(np.float32), sensed_levels * rope.astype(np.float32)
         image = np.zeros((40, 320, 3), np.uint8)
-        made = (b"", image, rope, {"width_px": 1.0}, shown, sensed, image)
-        monkeypatch.setattr(frame, "_with_bare_render", lambda *args, made=made: made)
+        made = frame.Twin(b"", image, rope, {"width_px": 1.0}, shown, sensed, image)
+        monkeypatch.setattr(frame, "render_twin", lambda *args, made=made: made)
         assert int(frame.render_seen("broad", None, (320, 40))[3].sum()) == seen_px, sensed_levels
 
 
 def test_the_sensor_difference_is_the_stored_one_without_compression():
-    """`_with_bare_render`'s two differences: the same where the frame is stored losslessly
+    """`render_twin`'s two differences: the same where the frame is stored losslessly
     enough (JPEG quality 100, no video pass), far apart under a video codec's coarse blocks."""
-    from clvit.data.synth.frame import _with_bare_render
+    from clvit.data.synth.frame import render_twin
 
     gap = {}
     for quality, blocks in ((100, False), (10, True)):
         look = dict(PLAIN, line_colour="white", line_width_px=3.0, jpeg_quality=quality, video_blocks=blocks)
-        _, _, rope, _, shown, sensed, _ = _with_bare_render("broad", frame_rng(0, "plain", 5), SIZE, None, None, look)
+        twin = render_twin("broad", frame_rng(0, "plain", 5), SIZE, fixed=look)
+        rope, shown, sensed = twin.rope, twin.shown, twin.sensed
         on = rope > 0
         assert np.median(sensed[on]) > 40  # a bright rope at the sensor
         gap[quality] = float(np.mean(np.abs(shown - sensed)[on]))

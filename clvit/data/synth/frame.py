@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import zlib
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -95,33 +96,45 @@ def line_contrast(style: str, rng: np.random.Generator, size=(960, 540), conditi
         >>> line_contrast("broad", rng, (320, 180), line_colour="black", water="tannic") < 8
         True
     """
-    _, _, mask, _, shown, _, _ = _with_bare_render(style, copy.deepcopy(rng), size, condition, space, look)
-    return _median_over(shown, mask)
+    return render_twin(style, copy.deepcopy(rng), size, condition, space, look).contrast
 
 
-def _median_over(difference: np.ndarray, mask: np.ndarray) -> float:
-    return float(np.median(difference[mask > 0])) if mask.any() else 0.0
+class Twin(NamedTuple):
+    """A frame and its twin rendered from the same draws with its ropes drawn aside (render_twin).
+    `shown` and `sensed`: per pixel the largest per-channel sRGB difference (HxW float32) the ropes
+    make in the frame as stored (after compression) and as the sensor recorded it (before)."""
+
+    jpeg: bytes
+    image: np.ndarray
+    rope: np.ndarray
+    meta: dict
+    shown: np.ndarray
+    sensed: np.ndarray
+    bare: np.ndarray
+
+    @property
+    def contrast(self) -> float:
+        """The median of `shown` over the rope (line_contrast); 0 without a rope."""
+        return float(np.median(self.shown[self.rope > 0])) if self.rope.any() else 0.0
+
+    @property
+    def seen_difference(self) -> np.ndarray:
+        """The difference the seen rule thresholds: where the rope both made a difference at the
+        sensor and kept it through compression. In a dark, heavily compressed frame a faint rope
+        shifts whole blocks by more than it itself differs from the wall, and those block steps
+        are no rope a person can trace."""
+        return cv2.min(self.shown, self.sensed)
 
 
-def _with_bare_render(style, rng, size, condition, space, fixed):
-    """render, plus per pixel the largest per-channel sRGB difference the ropes make (HxW
-    float32) in the frame as stored (`shown`, after compression) and as the sensor recorded it
-    (`sensed`, before): the frame rendered a second time from a copy of `rng` with its ropes drawn
-    aside. Returns (jpeg, image, rope mask, meta, shown, sensed, the bare image)."""
+def render_twin(style, rng, size, condition=None, space=None, fixed=None) -> Twin:
+    """render's frame (whole-rope mask) and, from a copy of `rng`, the same frame without its
+    ropes: what the contrast and the seen truth are measured from. Arguments as render."""
     bare_rng = copy.deepcopy(rng)
     jpeg, image, rope, meta, frame = _render(style, rng, size, condition, space, fixed)
     _, bare, _, _, bare_frame = _render(style, bare_rng, size, condition, space, fixed, lines=False)
     shown = _largest_channel_difference(image, bare)
     sensed = _largest_channel_difference(frame.uncompressed, bare_frame.uncompressed)
-    return jpeg, image, rope, meta, shown, sensed, bare
-
-
-def _seen_difference(shown: np.ndarray, sensed: np.ndarray) -> np.ndarray:
-    """The difference the seen rule thresholds: where the rope both made a difference at the
-    sensor and kept it through compression. In a dark, heavily compressed frame a faint rope
-    shifts whole blocks by more than it itself differs from the wall, and those block steps are
-    no rope a person can trace."""
-    return cv2.min(shown, sensed)
+    return Twin(jpeg, image, rope, meta, shown, sensed, bare)
 
 
 def _largest_channel_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -143,7 +156,7 @@ def seen_mask(
     fields lay a slanted rope's rows 3 px apart, which no pixel neighbourhood joins, yet a person
     sees one rope. What is left counts only if it adds up to `length_share` of the frame's width
     along the rope: a short faint stretch in a whole frame goes unnoticed. `difference`: what the
-    ropes change (render_seen: `_seen_difference`).
+    ropes change (render_seen: `Twin.seen_difference`).
 
         >>> mask = np.zeros((20, 100), np.uint8); mask[10, 5:95] = 1
         >>> difference = np.zeros((20, 100), np.float32); difference[10, 5:50] = 30.0; difference[10, 50:95] = 2.0
@@ -229,11 +242,12 @@ def _render(style, rng, size, condition, space, fixed, lines=True):
 
 def render_seen(style, rng, size, condition=None, space=None, fixed=None):
     """render with truth "seen", keeping both masks: (jpeg, image, rope mask, seen mask, meta)."""
-    jpeg, image, rope, meta, shown, sensed, _ = _with_bare_render(style, rng, size, condition, space, fixed)
-    seen = seen_mask(rope, _seen_difference(shown, sensed), meta["width_px"])
+    twin = render_twin(style, rng, size, condition, space, fixed)
+    rope, meta = twin.rope, twin.meta
+    seen = seen_mask(rope, twin.seen_difference, meta["width_px"])
     share = float(seen.sum()) / float(rope.sum()) if rope.any() else 1.0
-    contrast = round(_median_over(shown, rope), 1)
-    return jpeg, image, rope, seen, {**meta, "truth": "seen", "seen_share": round(share, 3), "line_contrast": contrast}
+    meta = {**meta, "truth": "seen", "seen_share": round(share, 3), "line_contrast": round(twin.contrast, 1)}
+    return twin.jpeg, twin.image, rope, seen, meta
 
 
 class Frame:
