@@ -51,6 +51,9 @@ def main() -> None:
     ap.add_argument(
         "--augment", default=None, help="augmentation of phases 2 and 3: strong | basic (default: the recipe's)"
     )
+    ap.add_argument(
+        "--budget-per-phase", default=None, help="hand labels per phase before the last (default: 8 %% of the frames)"
+    )
     ap.add_argument("--accept-iou", default="0.5", help="the simulated expert accepts at this IoU (default 0.5)")
     ap.add_argument("--accept-tolerance-f1", default=None, help="instead: accept at this tolerance F1 (2 px)")
     ap.add_argument(
@@ -119,6 +122,7 @@ def main() -> None:
             + ["--accept-iou", args.accept_iou, "--seed", str(args.train_seed), "--json"]
             + (["--lr", args.lr] if args.lr else [])
             + (["--augment", args.augment] if args.augment else [])
+            + (["--budget-per-phase", args.budget_per_phase] if args.budget_per_phase else [])
             + (["--accept-tolerance-f1", args.accept_tolerance_f1] if args.accept_tolerance_f1 else [])
         )
         assert code == 0
