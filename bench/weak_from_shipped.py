@@ -4,12 +4,13 @@ new "cave" (a held-out family of the broad renderer) need before every frame is 
 For each family: render N frames of that family alone (a seed no training used), make a project
 whose phase 1 is the shipped checkpoint (`clvit weak init --start shipped`; this script's `--start
 CKPT` takes another), and run the loop with the simulated expert for 3 phases (`clvit weak run
---oracle`: accept at IoU 0.5 against the rendered truth, 8 % hand labels per phase, the last phase
-hand-labels every frame still rejected). With `--truth seen` the pool is rendered with masks of
-only what can be seen of the rope (`clvit synth --truth seen`), and the expert judges as a person
-would: recall against what can be seen, precision against the whole rope. `--train-seed N` draws
-the loop's training again (phase 1 is the start's own prediction and stays the same): a second
-draw moved a 60-frame pool by up to four hand labels (BENCHMARKS.md, "Run again").
+--oracle`: accept at IoU 0.5 against the rendered truth, 8 % hand labels per phase or
+`--budget-per-phase N`, the last phase hand-labels every frame still rejected). With `--truth
+seen` the pool is rendered with masks of only what can be seen of the rope (`clvit synth --truth
+seen`), and the expert judges as a person would: recall against what can be seen, precision
+against the whole rope. `--train-seed N` draws the loop's training again (phase 1 is the start's
+own prediction and stays the same): a second draw moved a 60-frame pool by up to four hand
+labels (BENCHMARKS.md, "Run again").
 Prints and writes OUT/summary.json: per family the hand share, the labels per phase, the seconds,
 and how visible the lines are (`clvit.data.synth.line_contrast`: frames under 4 and 8 sRGB levels,
 where the starts so far traced almost nothing, so they end hand-labelled: a floor under the share).
